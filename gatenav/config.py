@@ -1,0 +1,343 @@
+"""Configuration: one YAML file picks the backend and every parameter.
+
+All defaults live here, in one place, each with its source. Loading
+validates everything; a bad file fails with one line that names the field
+and says what is allowed, e.g.::
+
+    config error in my.yaml: sitl.physics.rate_hz: Input should be a valid number (got 'fast')
+    config error in my.yaml: sitl.sensorz: unknown key (allowed: camera, estimator, ...)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = REPO_ROOT / "configs" / "sitl.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; the message is one line."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------- vehicle
+
+
+class VehicleConfig(_Section):
+    """Crazyflie 2.1 + AI-deck + Flow-deck v2 as one rigid body."""
+
+    # cf2x.urdf (gym-pybullet-drones) 27 g + AI-deck 4.4 g + Flow-deck 1.6 g (Bitcraze datasheets)
+    bare_mass_kg: float = Field(0.027, gt=0)
+    aideck_mass_kg: float = Field(0.0044, ge=0)
+    flowdeck_mass_kg: float = Field(0.0016, ge=0)
+    # cf2x.urdf inertia of the bare frame; the decks' share is added in sitl.vehicle
+    bare_inertia_kgm2: tuple[float, float, float] = (1.4e-5, 1.4e-5, 2.17e-5)
+    arm_length_m: float = Field(0.0397, gt=0)  # cf2x.urdf, centre to motor
+    kf: float = Field(3.16e-10, gt=0)  # N/rpm^2, cf2x.urdf
+    km: float = Field(7.94e-12, gt=0)  # N m/rpm^2, cf2x.urdf
+    # rpm = scale * pwm + const (Foerster 2015 system identification, as used by gym-pybullet-drones)
+    pwm2rpm_scale: float = 0.2685
+    pwm2rpm_const: float = 4070.3
+    # first-order motor+prop lag; brushed 7x16 mm motors, ~20 ms (our choice, see docs/sitl.md)
+    motor_time_constant_s: float = Field(0.02, gt=0)
+    drag: bool = True
+    # BaseAviary._drag: F = -C * sum(omega_rad_s) * v_body
+    drag_coeff_xy: float = 9.1785e-7
+    drag_coeff_z: float = 10.311e-7
+    ground_effect: bool = True
+    # BaseAviary._groundEffect (Shi et al. 2019)
+    ground_effect_coeff: float = 11.36859
+    prop_radius_m: float = 0.0231
+    ground_effect_h_clip_m: float = 0.038
+    # collision box: 92 mm motor-to-motor diagonal, ~30 mm tall with both decks
+    collision_box_m: tuple[float, float, float] = (0.092, 0.092, 0.03)
+
+
+# --------------------------------------------------------------------------- sensors
+
+
+class ImuConfig(_Section):
+    rate_hz: float = Field(500.0, gt=0)  # the firmware's attitude loop consumes the BMI088 at 500 Hz
+    # BMI088 datasheet: gyro 0.014 dps/sqrt(Hz), accel 175 ug/sqrt(Hz), ~250 Hz bandwidth
+    gyro_noise_std_dps: float = Field(0.2, ge=0)
+    acc_noise_std_mps2: float = Field(0.03, ge=0)
+    # turn-on bias; the simulated firmware removes the gyro's at start-up as sensors_bmi088 does
+    gyro_bias_std_dps: float = Field(0.5, ge=0)
+    acc_bias_std_mps2: float = Field(0.03, ge=0)
+    gyro_bias_walk_dps_sqrt_s: float = Field(0.002, ge=0)
+
+
+class ToFConfig(_Section):
+    rate_hz: float = Field(40.0, gt=0)  # zranger2.c
+    max_range_m: float = Field(4.0, gt=0)  # zranger2.c: readings past 4 m are flagged out of range
+    # zranger2.c: std = a * (1 + exp(k (d - d0))), k = ln(0.2/0.0025)/1.5
+    noise_a_m: float = Field(0.0025, ge=0)
+    noise_d0_m: float = 2.5
+    noise_scale: float = Field(1.0, ge=0)  # multiplies the firmware's std for the simulated noise
+
+
+class FlowConfig(_Section):
+    rate_hz: float = Field(100.0, gt=0)  # flowdeck_v1v2.c task period 10 ms
+    npix: float = 35.0  # mm_flow.c
+    thetapix: float = 0.71674  # mm_flow.c, 42 deg aperture
+    # raw counts: one count is 0.1 px (FLOW_RESOLUTION). The accumulator keeps sub-count motion,
+    # so quantisation does not drift; on top, white noise (our choice, gives a few cm/min drift).
+    count_noise_std: float = Field(0.25, ge=0)
+    outlier_limit_counts: float = 100.0  # flowdeck_v1v2.c drops |counts| >= 100
+    min_height_m: float = 0.1  # mm_flow.c floors z at 0.1 m
+    squal_textured: int = 60
+    squal_threshold: int = 10
+
+
+class CameraConfig(_Section):
+    """Himax HM01B0 on the AI-deck: 324x244 greyscale, forward looking."""
+
+    enabled: bool = True
+    rate_hz: float = Field(30.0, gt=0)  # CPX streaming rate, and the paper's closed loop
+    sensor_size: tuple[int, int] = (324, 244)
+    # f = 0.6 mm lens over 3.6 um pixels (HM01B0 datasheet, paper's Webots model): 166.7 px, ~88 deg HFOV
+    focal_px: float = Field(166.7, gt=0)
+    # what is rendered: the network's 160x160 centre crop, or the full sensor
+    output: Literal["crop", "full"] = "crop"
+    crop_size: tuple[int, int] = (160, 160)
+    # AI-deck camera ~2.5 cm ahead of the centre, ~1.5 cm above (Bitcraze mechanical drawing, rounded)
+    mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)
+    mount_pitch_up_deg: float = 0.0
+    noise_std_dn: float = Field(3.0, ge=0)  # read noise in digital numbers (0..255)
+    vignetting: float = Field(0.35, ge=0, le=1)  # brightness loss at the corners of the full sensor
+    motion_blur: bool = False
+    exposure_s: float = Field(0.01, gt=0)
+    shadows: bool = False
+    # frames reach the flight side this long after capture (HM01B0 readout + CPX transfer; our estimate)
+    latency_s: float = Field(0.02, ge=0)
+    # processes that render in parallel to the physics (0: render in this process)
+    render_workers: int = Field(1, ge=0, le=8)
+
+
+class SensorsConfig(_Section):
+    imu: ImuConfig = ImuConfig()
+    tof: ToFConfig = ToFConfig()
+    flow: FlowConfig = FlowConfig()
+    camera: CameraConfig = CameraConfig()
+
+
+# --------------------------------------------------------------------------- estimator
+
+
+class EstimatorConfig(_Section):
+    # sensfusion6.c (the firmware's Mahony filter): twoKp = 2 * 0.4, twoKi = 2 * 0.001
+    mahony_kp: float = 0.4
+    mahony_ki: float = 0.001
+    rate_hz: float = Field(100.0, gt=0)  # kalman prediction rate (estimator_kalman.c)
+    acc_process_std_mps2: float = Field(0.5, ge=0)  # process noise on acceleration
+    flow_std_counts: float = Field(2.0, gt=0)  # flowdeck_v1v2.c flowStdFixed
+    tof_std_scale: float = Field(1.0, gt=0)
+    initial_height_m: float = 0.0
+    gyro_calibration_s: float = Field(1.0, ge=0)  # time at rest used to find the gyro bias
+
+
+# --------------------------------------------------------------------------- firmware
+
+
+class PidGains(_Section):
+    kp: float
+    ki: float
+    kd: float = 0.0
+    i_limit: float = 5000.0  # pid.h DEFAULT_PID_INTEGRATION_LIMIT
+
+
+class FirmwareConfig(_Section):
+    """The Crazyflie's PID cascade (controller_pid.c); gains from platform_defaults_cf2.h."""
+
+    attitude_rate_hz: float = 500.0
+    position_rate_hz: float = 100.0
+    roll_rate: PidGains = PidGains(kp=250.0, ki=500.0, kd=2.5, i_limit=33.3)
+    pitch_rate: PidGains = PidGains(kp=250.0, ki=500.0, kd=2.5, i_limit=33.3)
+    yaw_rate: PidGains = PidGains(kp=120.0, ki=16.7, kd=0.0, i_limit=166.7)
+    roll: PidGains = PidGains(kp=6.0, ki=3.0, kd=0.0, i_limit=20.0)
+    pitch: PidGains = PidGains(kp=6.0, ki=3.0, kd=0.0, i_limit=20.0)
+    yaw: PidGains = PidGains(kp=6.0, ki=1.0, kd=0.35, i_limit=360.0)
+    vel_xy: PidGains = PidGains(kp=25.0, ki=1.0, kd=0.0)
+    vel_z: PidGains = PidGains(kp=25.0, ki=15.0, kd=0.0)
+    pos_xy: PidGains = PidGains(kp=2.0, ki=0.0, kd=0.0)
+    pos_z: PidGains = PidGains(kp=2.0, ki=0.5, kd=0.0)
+    roll_pitch_limit_deg: float = 20.0  # PID_VEL_ROLL_MAX / PID_VEL_PITCH_MAX
+    rp_limit_overhead: float = 1.10
+    vel_max_mps: float = 1.0  # PID_POS_VEL_{X,Y,Z}_MAX
+    vel_max_overhead: float = 1.10
+    thrust_scale: float = 1000.0  # position_controller_pid.c
+    # posCtlPid.thrustBase: 36000 is tuned for a bare 27 g Crazyflie; None = hover PWM of this vehicle,
+    # as AI-deck users set it
+    thrust_base: float | None = None
+    thrust_min: float = 20000.0  # PID_VEL_THRUST_MIN
+    watchdog_level_s: float = 0.5  # supervisor.c / commander.c COMMANDER_WDT_TIMEOUT_STABILIZE
+    watchdog_shutdown_s: float = 2.0  # COMMANDER_WDT_TIMEOUT_SHUTDOWN
+
+
+# --------------------------------------------------------------------------- sim
+
+
+class PhysicsConfig(_Section):
+    rate_hz: float = Field(500.0, gt=0)  # lockstep with the firmware's attitude loop
+
+
+class StartConfig(_Section):
+    position_m: tuple[float, float] = (0.0, 0.0)
+    yaw_deg: float = 0.0
+
+
+class SitlConfig(_Section):
+    world: str = "two_gates"  # a name in gatenav/sitl/worlds/ or a path to a world YAML
+    gui: bool = False
+    realtime: bool = False  # pace the simulation to wall-clock time (useful with the GUI)
+    physics: PhysicsConfig = PhysicsConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    firmware: FirmwareConfig = FirmwareConfig()
+    start: StartConfig = StartConfig()
+    # a contact with a wall or gate, or touching the floor faster than this, is a crash
+    crash_speed_mps: float = Field(1.0, gt=0)
+
+
+# --------------------------------------------------------------------------- mission
+
+
+class ScriptSegment(_Section):
+    name: str
+    duration_s: float = Field(gt=0)
+    vx: float = 0.0  # m/s, yaw-aligned body frame
+    vy: float = 0.0
+    climb_m: float = 0.0  # height change spread over the segment
+    yaw_rate_dps: float = 0.0
+
+
+def _default_script() -> tuple[ScriptSegment, ...]:
+    return (
+        ScriptSegment(name="hover", duration_s=3.0),
+        ScriptSegment(name="forward", duration_s=2.0, vx=0.5),
+        ScriptSegment(name="hover", duration_s=1.5),
+        ScriptSegment(name="sideways", duration_s=2.0, vy=0.5),
+        ScriptSegment(name="hover", duration_s=1.5),
+        ScriptSegment(name="up", duration_s=2.0, climb_m=0.3),
+        ScriptSegment(name="yaw", duration_s=1.0, yaw_rate_dps=90.0),
+        ScriptSegment(name="hover", duration_s=2.0),
+    )
+
+
+class MissionConfig(_Section):
+    kind: Literal["scripted"] = "scripted"
+    control_rate_hz: float = Field(100.0, gt=0)
+    takeoff_height_m: float = Field(1.0, gt=0)
+    takeoff_speed_mps: float = Field(0.5, gt=0)
+    takeoff_settle_s: float = Field(1.0, ge=0)
+    land_speed_mps: float = Field(0.3, gt=0)
+    script: tuple[ScriptSegment, ...] = Field(default_factory=_default_script)
+    progress_every_s: float = Field(1.0, gt=0)
+
+
+# --------------------------------------------------------------------------- top level
+
+
+class GatenavConfig(_Section):
+    backend: str = "sitl"
+    seed: int = 0
+    mission: MissionConfig = MissionConfig()
+    sitl: SitlConfig = SitlConfig()
+
+    @model_validator(mode="after")
+    def _known_backend(self) -> "GatenavConfig":
+        from gatenav.hal.registry import available_backends
+
+        if self.backend not in available_backends():
+            raise ValueError(f"unknown backend {self.backend!r} (allowed: {', '.join(available_backends())})")
+        return self
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str]:
+    """Field names of the section that holds ``loc`` (for 'unknown key' errors)."""
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        ann = getattr(field, "annotation", None) if field else None
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            model = ann
+        else:
+            return []
+    return sorted(model.model_fields)
+
+
+def format_validation_error(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = tuple(first["loc"])
+    where = ".".join(str(p) for p in loc) or "(top level)"
+    if first["type"] == "extra_forbidden":
+        allowed = _allowed_keys(GatenavConfig, loc)
+        return f"{where}: unknown key (allowed: {', '.join(allowed)})"
+    msg = first["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    if first["type"] not in ("value_error", "missing") and "input" in first:
+        inp = repr(first["input"])
+        msg = f"{msg} (got {inp[:60]})"
+    more = len(err.errors()) - 1
+    if more:
+        msg += f" [+{more} more]"
+    if first["type"] == "value_error" and not loc:
+        return f"backend: {msg}" if "backend" in msg else msg
+    return f"{where}: {msg}"
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> GatenavConfig:
+    if not isinstance(data, dict):
+        raise ConfigError(f"config error in {source}: the file must hold a mapping of sections, got {type(data).__name__}")
+    try:
+        return GatenavConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"config error in {source}: {format_validation_error(err)}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> GatenavConfig:
+    """Load and validate a YAML config; ``overrides`` is merged on top (dotted keys allowed)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"config error: cannot read {path}: {err.strerror}") from None
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"config error in {path}:{where} not valid YAML") from None
+    if overrides:
+        data = merge(data, expand_dotted(overrides))
+    return config_from_dict(data, str(path))
+
+
+def expand_dotted(flat: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out

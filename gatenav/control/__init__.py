@@ -1,0 +1,4 @@
+"""Control laws the mission uses (IBVS lands here with the gate mission).
+
+Must not import ``gatenav.sitl``: it runs unchanged on every backend.
+"""

@@ -1,0 +1,36 @@
+"""Backend registry: the config's ``backend`` name picks the factory.
+
+Backends register lazily (module path + attribute) so that choosing the
+SITL does not import cflib, and choosing a Crazyflie does not import PyBullet.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Callable
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
+    from .interfaces import Hal
+
+_BACKENDS: dict[str, str] = {
+    "sitl": "gatenav.sitl.backend:build_sitl_hal",
+}
+
+
+def register_backend(name: str, target: str) -> None:
+    """Register ``"package.module:function"`` as the factory for ``name``."""
+    _BACKENDS[name] = target
+
+
+def available_backends() -> list[str]:
+    return sorted(_BACKENDS)
+
+
+def build_hal(config: "GatenavConfig") -> "Hal":
+    target = _BACKENDS.get(config.backend)
+    if target is None:
+        raise KeyError(f"backend: unknown backend {config.backend!r} (allowed: {', '.join(available_backends())})")
+    module_name, attr = target.split(":")
+    factory: Callable[["GatenavConfig"], "Hal"] = getattr(importlib.import_module(module_name), attr)
+    return factory(config)

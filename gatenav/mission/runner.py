@@ -1,0 +1,109 @@
+"""The mission runner: builds the HAL, runs the control loop, writes the summary.
+
+The loop is the same on every backend: read the estimate and the events,
+ask the mission for a setpoint, send it, log the tick, sleep on the HAL
+clock. Only the wall-clock figures (``wall_time_s``, the real-time factor)
+use ``time.perf_counter``; they describe the run, they never steer it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Callable, TextIO
+
+from gatenav.config import GatenavConfig
+from gatenav.hal.interfaces import Hal
+from gatenav.hal.registry import build_hal
+from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
+
+from .flightlog import FlightLog
+from .scripted import ScriptedFlight
+
+# a mission that is still flying after this much vehicle time has gone wrong
+_MAX_MISSION_S = 600.0
+
+
+def _send(hal: Hal, sp) -> None:
+    if isinstance(sp, HoverSetpoint):
+        hal.commander.send_hover(sp)
+    elif isinstance(sp, VelocityWorldSetpoint):
+        hal.commander.send_velocity_world(sp)
+    elif isinstance(sp, StopSetpoint):
+        hal.commander.send_stop()
+
+
+def fly(hal: Hal, mission: ScriptedFlight, control_rate_hz: float, out: TextIO | None = None,
+        progress_every_s: float = 1.0, log: FlightLog | None = None) -> FlightLog:
+    """Run ``mission`` on ``hal`` until it is done; returns the flight log."""
+    log = log if log is not None else FlightLog()
+    dt = 1.0 / control_rate_hz
+    clock = hal.clock
+    next_progress = 0.0
+    last_phase = None
+    t0 = clock.now()
+    while not mission.done:
+        t = clock.now()
+        est = hal.estimator.read()
+        for ev in hal.poll_events():
+            if out is not None and ev.kind != "touchdown":
+                print(f"[{ev.timestamp:7.2f}s] event: {ev.kind} {ev.detail}", file=out)
+            if ev.kind == "crash" and not mission.done:
+                _send(hal, mission.abort(t, f"crash ({ev.detail})"))
+        if mission.done:
+            break
+        if t - t0 > _MAX_MISSION_S:
+            _send(hal, mission.abort(t, "mission timeout"))
+            break
+        sp = mission.step(t, est, dt)
+        if sp is not None:
+            _send(hal, sp)
+        truth = hal.truth.read() if hal.truth is not None else None
+        log.append(t, mission.phase.name, est, truth, sp)
+        if out is not None:
+            if mission.phase.name != last_phase:
+                print(f"[{t:7.2f}s] phase: {mission.phase.name}", file=out)
+                last_phase = mission.phase.name
+            if t >= next_progress:
+                x, y, z = est.position
+                v = sum(c * c for c in est.velocity) ** 0.5
+                print(f"[{t:7.2f}s] {mission.phase.name:<10} est x={x:+.2f} y={y:+.2f} z={z:.2f} m  |v|={v:.2f} m/s", file=out)
+                next_progress = t + progress_every_s
+        clock.sleep(dt)
+    # let the vehicle settle after the motors stop, so the log ends at rest
+    clock.sleep(0.2)
+    return log
+
+
+def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv: str | Path | None = None,
+                hal_factory: Callable[[GatenavConfig], Hal] = build_hal) -> dict:
+    """Build the backend from ``config``, fly the configured mission, return the summary."""
+    wall0 = time.perf_counter()
+    with hal_factory(config) as hal:
+        mission = ScriptedFlight(config.mission)
+        if out is not None:
+            print(f"gatenav: backend={config.backend} world={getattr(config.sitl, 'world', '?')} seed={config.seed}", file=out)
+        log = fly(hal, mission, config.mission.control_rate_hz, out, config.mission.progress_every_s)
+        sim_time = hal.clock.now()
+        report = hal.report()
+    wall = time.perf_counter() - wall0
+    summary = {
+        "backend": config.backend,
+        "outcome": mission.outcome,
+        "sim_time_s": round(sim_time, 4),
+        "wall_time_s": round(wall, 3),
+        "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
+        "crashed": bool(report.get("crashed", False)) or mission.outcome.startswith("aborted: crash"),
+    }
+    summary.update({k: (round(v, 4) if isinstance(v, float) else v) for k, v in log.summary().items()})
+    summary["phases"] = [p.name for p in mission.history[1:]] + [mission.phase.name]
+    summary["backend_report"] = report
+    if log_csv is not None:
+        log.write_csv(log_csv)
+    return summary
+
+
+def write_summary(summary: dict, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(summary, indent=2) + "\n")

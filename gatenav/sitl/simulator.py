@@ -1,0 +1,289 @@
+"""The lockstep simulation: physics, sensors, estimator and firmware, tick by tick.
+
+One tick is one physics step at ``sitl.physics.rate_hz`` (500 Hz, the
+firmware's attitude-loop rate). In each tick, in the firmware's order:
+
+1. read the rigid-body state from PyBullet;
+2. sample the IMU; the estimator's attitude filter consumes it;
+3. every 10 ms: the estimator predicts, the flow deck and ToF report when due,
+   and the position/velocity loops run;
+4. the attitude and rate loops and the mixer produce four PWMs from the
+   commander's setpoint (after its watchdog);
+5. the motor model, drag and ground effect give a wrench; PyBullet steps;
+6. contacts are judged: a wall, gate or hard landing is a crash.
+
+Nothing here reads wall-clock time (except when ``realtime`` pacing is
+asked for), so a config and a seed give the same flight bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+import pybullet as p
+
+from gatenav.config import GatenavConfig
+from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
+
+from .estimator import OnboardEstimator
+from .firmware.commander import Commander
+from .firmware.controller import PidCascade
+from .sensors.flow import FlowModel
+from .sensors.imu import ImuModel
+from .sensors.tof import ToFModel
+from .vehicle import GRAVITY, Vehicle
+from .world import build_world, load_world
+
+# independent random streams, so adding a consumer never shifts another one's noise
+_STREAMS = ("imu", "tof", "flow", "camera")
+
+
+def _tick_period(rate_hz: float, physics_hz: float, what: str) -> int:
+    n = physics_hz / rate_hz
+    if abs(n - round(n)) > 1e-9 or round(n) < 1:
+        raise ValueError(f"sitl: {what} rate {rate_hz} Hz must divide the physics rate {physics_hz} Hz")
+    return int(round(n))
+
+
+class Simulation:
+    def __init__(self, config: GatenavConfig, on_event: Callable[[VehicleEvent], None] | None = None) -> None:
+        sc = config.sitl
+        self.config = config
+        self.sc = sc
+        self.on_event = on_event or (lambda e: None)
+        self.dt = 1.0 / sc.physics.rate_hz
+        self.client = p.connect(p.GUI if sc.gui else p.DIRECT)
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        self.world_spec = load_world(sc.world)
+        self.world = build_world(c, self.world_spec)
+        self.vehicle = Vehicle(sc.vehicle, c, self.dt)
+        self.body = self.vehicle.body
+        x0, y0 = sc.start.position_m
+        yaw0 = math.radians(sc.start.yaw_deg)
+        p.resetBasePositionAndOrientation(
+            self.body, [x0, y0, self.vehicle.rest_height()], p.getQuaternionFromEuler([0, 0, yaw0]), physicsClientId=c
+        )
+
+        seeds = np.random.SeedSequence(config.seed).spawn(len(_STREAMS))
+        rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seeds)}
+        ss = sc.sensors
+        self.imu = ImuModel(ss.imu, rngs["imu"])
+        self.tof = ToFModel(ss.tof, rngs["tof"])
+        self.flow = FlowModel(ss.flow, rngs["flow"])
+        self.estimator = OnboardEstimator(sc.estimator, ss.flow, ss.imu.rate_hz)
+        self.estimator.reset(position=(x0, y0, self.vehicle.rest_height()), yaw=yaw0)
+
+        fw = sc.firmware
+        hz = sc.physics.rate_hz
+        self.imu_every = _tick_period(ss.imu.rate_hz, hz, "imu")
+        self.att_every = _tick_period(fw.attitude_rate_hz, hz, "attitude loop")
+        self.pos_every = _tick_period(fw.position_rate_hz, hz, "position loop")
+        self.est_every = _tick_period(sc.estimator.rate_hz, hz, "estimator")
+        self.flow_every = _tick_period(ss.flow.rate_hz, hz, "flow")
+        self.tof_period = 1.0 / ss.tof.rate_hz  # 40 Hz does not divide 500 Hz: scheduled by time
+        self.next_tof = 0.0
+
+        thrust_base = fw.thrust_base if fw.thrust_base is not None else self.vehicle.params.hover_pwm
+        self.commander = Commander(fw.watchdog_level_s, fw.watchdog_shutdown_s)
+        self.cascade = PidCascade(fw, thrust_base)
+        self.motor_override: tuple[int, int, int, int] | None = None
+
+        self.camera = None
+        if ss.camera.enabled:
+            from .camera_pipeline import CameraPipeline
+
+            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec)
+
+        self.tick = 0
+        self.t = 0.0
+        self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self.last_imu: ImuSample | None = None
+        self.last_range: RangeSample | None = None
+        self.last_flow: FlowSample | None = None
+        self.crashed = False
+        self.collisions: list[VehicleEvent] = []
+        self._watchdog_state = "idle"
+        self._v_prev = (0.0, 0.0, 0.0)
+        self._wall_start: float | None = None
+        self._floor_ids = {b for b, k in self.world.body_kinds.items() if k == "floor"}
+        self._in_contact: set[int] = set()
+        self._state = None
+        self._read_state()
+
+    # ------------------------------------------------------------------ state
+    def _read_state(self):
+        c = self.client
+        pos, quat = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        vel, omega = p.getBaseVelocity(self.body, physicsClientId=c)
+        R = p.getMatrixFromQuaternion(quat)
+        self._state = (pos, quat, vel, omega, R)
+        return self._state
+
+    def truth(self) -> TruthState:
+        pos, quat, vel, omega, R = self._state
+        w_body = (
+            R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2],
+            R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
+            R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2],
+        )
+        return TruthState(self.t, tuple(pos), tuple(vel), _rpy_from_R(R), w_body)
+
+    def estimate(self) -> StateEstimate:
+        return self.estimator.estimate()
+
+    # ------------------------------------------------------------------ loop
+    def run_until(self, t_end: float) -> None:
+        # ticks are counted, not accumulated, so long runs do not drift
+        n_end = int(math.floor(t_end / self.dt + 1e-9))
+        while self.tick < n_end:
+            self.step()
+            if self.sc.realtime:
+                self._pace()
+
+    def step(self) -> None:
+        tick = self.tick
+        t = self.t
+        pos, quat, vel, omega, R = self._state
+        # body-frame velocity and rates: R^T v
+        v_body = (
+            R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2],
+            R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2],
+            R[2] * vel[0] + R[5] * vel[1] + R[8] * vel[2],
+        )
+        w_body = (
+            R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2],
+            R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
+            R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2],
+        )
+        est = self.estimator
+        if tick % self.imu_every == 0:
+            # specific force: the acceleration over the last step, plus gravity, in the body frame
+            vp = self._v_prev
+            inv_dt = 1.0 / self.dt
+            ax = (vel[0] - vp[0]) * inv_dt
+            ay = (vel[1] - vp[1]) * inv_dt
+            az = (vel[2] - vp[2]) * inv_dt + GRAVITY
+            acc_body = (
+                R[0] * ax + R[3] * ay + R[6] * az,
+                R[1] * ax + R[4] * ay + R[7] * az,
+                R[2] * ax + R[5] * ay + R[8] * az,
+            )
+            self.last_imu = s = self.imu.sample(t, w_body, acc_body)
+            est.on_imu(s)
+        self._v_prev = vel
+
+        if tick % self.est_every == 0 and tick > 0:
+            est.predict(t)
+        flow_due = tick % self.flow_every == 0 and tick > 0
+        tof_due = t + 1e-12 >= self.next_tof
+        if flow_due or tof_due:
+            rng, textured = self._range_down(pos, R)
+            if tof_due:
+                self.next_tof += self.tof_period
+                self.last_range = s = self.tof.sample(t, rng)
+                est.on_range(s)
+            if flow_due:
+                self.last_flow = s = self.flow.sample(t, self.flow_every * self.dt, v_body, w_body, rng, textured)
+                est.on_flow(s)
+
+        sp = self.commander.current(t)
+        if self.commander.state != self._watchdog_state:
+            self._watchdog_transition(self.commander.state)
+        if tick % self.pos_every == 0:
+            e = est.estimate()
+            self.cascade.position_step(sp, e.position, e.velocity, e.attitude[2])
+        if tick % self.att_every == 0:
+            pwm = self.cascade.attitude_step(sp, est.attitude_rpy(), est.rates())
+            self.pwm = self.motor_override if self.motor_override is not None else pwm
+
+        if self.camera is not None:
+            self.camera.on_tick(t, pos, quat, vel, omega)
+
+        self.vehicle.step_motors(self.pwm)
+        self.vehicle.apply(pos, R, v_body)
+        p.stepSimulation(physicsClientId=self.client)
+        self.tick = tick + 1
+        self.t = self.tick * self.dt
+        self._read_state()
+        self._judge_contacts()
+
+    def _range_down(self, pos, R) -> tuple[float | None, bool]:
+        """Ray-cast along body -z from just outside the body; range is from the centre of mass."""
+        off = self.vehicle.half_height + 1e-3
+        zx, zy, zz = R[2], R[5], R[8]
+        max_r = self.sc.sensors.tof.max_range_m * 1.5
+        start = (pos[0] - zx * off, pos[1] - zy * off, pos[2] - zz * off)
+        end = (pos[0] - zx * max_r, pos[1] - zy * max_r, pos[2] - zz * max_r)
+        hit = p.rayTest(start, end, physicsClientId=self.client)[0]
+        if hit[0] < 0:
+            return None, False
+        rng = off + hit[2] * (max_r - off)
+        kind = self.world.body_kinds.get(hit[0])
+        textured = self.world.floor_textured if kind == "floor" else True
+        return rng, textured
+
+    def _judge_contacts(self) -> None:
+        contacts = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
+        now = set()
+        for cp in contacts:
+            other = cp[2]
+            now.add(other)
+            if other in self._in_contact:
+                continue
+            kind = self.world.body_kinds.get(other, "object")
+            name = self.world.body_names.get(other, str(other))
+            vel = self._state[2]
+            speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
+            hard = speed > self.sc.crash_speed_mps or self._state[4][8] < 0.5
+            crash = kind != "floor" or hard
+            ev = VehicleEvent(
+                self.t, "crash" if crash else "touchdown", f"{kind} {name}",
+                {"kind": kind, "name": name, "speed_mps": round(speed, 3)},
+            )
+            if crash:
+                self.crashed = True
+                self.collisions.append(ev)
+            self.on_event(ev)
+        self._in_contact = now
+
+    def _watchdog_transition(self, state: str) -> None:
+        if state in ("levelled", "shutdown"):
+            self.on_event(VehicleEvent(self.t, f"watchdog_{state}", "no setpoint from the commander"))
+        self._watchdog_state = state
+
+    def _pace(self) -> None:
+        if self._wall_start is None:
+            self._wall_start = time.perf_counter() - self.t
+        ahead = self.t - (time.perf_counter() - self._wall_start)
+        if ahead > 0.005:
+            time.sleep(ahead)
+
+    # ------------------------------------------------------------------ misc
+    def latest_frame(self) -> Frame | None:
+        return self.camera.latest() if self.camera is not None else None
+
+    def close(self) -> None:
+        if self.camera is not None:
+            self.camera.close()
+            self.camera = None
+        if self.client is not None:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+            self.client = None
+
+
+def _rpy_from_R(R) -> tuple[float, float, float]:
+    """ZYX Euler angles of a row-major rotation matrix (see gatenav.hal.types)."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[6])))
+    roll = math.atan2(R[7], R[8])
+    yaw = math.atan2(R[3], R[0])
+    return (roll, pitch, yaw)

@@ -1,0 +1,167 @@
+"""The Crazyflie 2.1 + AI-deck + Flow-deck as one rigid body with four motors.
+
+Forces are computed here in plain floats and handed to PyBullet as one force
+and one torque per step (world frame), which is both cheaper and clearer
+than four per-motor calls. Each physical effect is its own small method, as
+in gym-pybullet-drones' ``BaseAviary``, so it can be read and switched off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pybullet as p
+
+from gatenav.config import VehicleConfig
+
+GRAVITY = 9.81
+_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+# Deck placement used for the inertia budget (Bitcraze mechanical drawings, rounded): the AI-deck
+# sits ~15 mm above the frame centre, the Flow-deck ~10 mm below; both ~30 x 30 mm boards.
+_AIDECK_Z_M = 0.015
+_FLOWDECK_Z_M = -0.010
+_DECK_SIDE_M = 0.030
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass: float
+    inertia: tuple[float, float, float]
+    arm_xy: float  # motor offset along body x and y (X configuration)
+    hover_rpm: float
+    hover_pwm: float
+    max_thrust_n: float  # all four motors at full PWM
+
+
+def vehicle_params(cfg: VehicleConfig) -> VehicleParams:
+    mass = cfg.bare_mass_kg + cfg.aideck_mass_kg + cfg.flowdeck_mass_kg
+    ixx, iyy, izz = cfg.bare_inertia_kgm2
+    # each deck as a thin square plate offset along z (parallel-axis theorem)
+    for m, z in ((cfg.aideck_mass_kg, _AIDECK_Z_M), (cfg.flowdeck_mass_kg, _FLOWDECK_Z_M)):
+        plate = m * _DECK_SIDE_M**2 / 12.0
+        ixx += plate + m * z * z
+        iyy += plate + m * z * z
+        izz += 2.0 * plate
+    hover_rpm = math.sqrt(mass * GRAVITY / 4.0 / cfg.kf)
+    hover_pwm = (hover_rpm - cfg.pwm2rpm_const) / cfg.pwm2rpm_scale
+    max_rpm = cfg.pwm2rpm_scale * 65535 + cfg.pwm2rpm_const
+    return VehicleParams(
+        mass=mass,
+        inertia=(ixx, iyy, izz),
+        arm_xy=cfg.arm_length_m / math.sqrt(2.0),
+        hover_rpm=hover_rpm,
+        hover_pwm=hover_pwm,
+        max_thrust_n=4.0 * cfg.kf * max_rpm**2,
+    )
+
+
+class Vehicle:
+    """Motor dynamics and the wrench they produce; owns the PyBullet body."""
+
+    # body-frame motor positions, unit arm: M1 front-right, M2 back-right, M3 back-left, M4 front-left
+    _MOTOR_XY = ((1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
+    # reaction torque sign on the body: M1/M3 spin CCW (torque -z on the body), M2/M4 CW
+    _YAW_SIGN = (-1.0, 1.0, -1.0, 1.0)
+
+    def __init__(self, cfg: VehicleConfig, client: int, dt: float) -> None:
+        self.cfg = cfg
+        self.params = vehicle_params(cfg)
+        self.client = client
+        self.dt = dt
+        self.rpm = [0.0, 0.0, 0.0, 0.0]
+        self._alpha = 1.0 - math.exp(-dt / cfg.motor_time_constant_s)  # exact first-order step
+        half = [s / 2.0 for s in cfg.collision_box_m]
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=client)
+        self.body = p.createMultiBody(
+            baseMass=self.params.mass,
+            baseCollisionShapeIndex=shape,
+            baseVisualShapeIndex=visual,
+            basePosition=[0, 0, half[2]],
+            physicsClientId=client,
+        )
+        # PyBullet damps every body by default (0.04); a drone's damping is its drag model.
+        p.changeDynamics(
+            self.body, -1,
+            localInertiaDiagonal=list(self.params.inertia),
+            linearDamping=0.0, angularDamping=0.0,
+            lateralFriction=0.8, restitution=0.0,
+            physicsClientId=client,
+        )
+        self.half_height = half[2]
+
+    def rest_height(self) -> float:
+        """Centre-of-mass height when sitting on the floor."""
+        return self.half_height
+
+    # ------------------------------------------------------------------ motors
+    def pwm_to_rpm(self, pwm: float) -> float:
+        if pwm <= 0:
+            return 0.0
+        return self.cfg.pwm2rpm_scale * pwm + self.cfg.pwm2rpm_const
+
+    def step_motors(self, pwm: tuple[int, int, int, int]) -> None:
+        a = self._alpha
+        rpm = self.rpm
+        for i in range(4):
+            rpm[i] += a * (self.pwm_to_rpm(pwm[i]) - rpm[i])
+
+    # ------------------------------------------------------------------ effects
+    def thrusts(self, R: tuple, z: float) -> list[float]:
+        kf = self.cfg.kf
+        f = [kf * r * r for r in self.rpm]
+        if self.cfg.ground_effect:
+            self._ground_effect(f, R, z)
+        return f
+
+    def _ground_effect(self, f: list[float], R: tuple, z: float) -> None:
+        """Extra thrust near the floor (BaseAviary._groundEffect, Shi et al. 2019)."""
+        if R[8] < 0.5:  # more than 60 deg tilted: the model does not apply
+            return
+        c = self.cfg
+        arm = self.params.arm_xy
+        for i, (mx, my) in enumerate(self._MOTOR_XY):
+            h = z + R[6] * mx * arm + R[7] * my * arm  # prop height: z + row 3 of R times the offset
+            h = max(h, c.ground_effect_h_clip_m)
+            f[i] *= 1.0 + c.ground_effect_coeff * (c.prop_radius_m / (4.0 * h)) ** 2
+
+    def _drag_body(self, v_body: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Rotor drag, proportional to total prop speed and body velocity (BaseAviary._drag)."""
+        w = _RPM_TO_RAD_S * (self.rpm[0] + self.rpm[1] + self.rpm[2] + self.rpm[3])
+        c = self.cfg
+        return (-c.drag_coeff_xy * w * v_body[0], -c.drag_coeff_xy * w * v_body[1], -c.drag_coeff_z * w * v_body[2])
+
+    def wrench_body(self, R: tuple, z: float, v_body: tuple[float, float, float]):
+        """Total force and torque in the body frame."""
+        f = self.thrusts(R, z)
+        arm = self.params.arm_xy
+        tx = arm * (-f[0] - f[1] + f[2] + f[3])
+        ty = arm * (-f[0] + f[1] + f[2] - f[3])
+        km = self.cfg.km
+        rpm = self.rpm
+        tz = km * (-rpm[0] * rpm[0] + rpm[1] * rpm[1] - rpm[2] * rpm[2] + rpm[3] * rpm[3])
+        fz = f[0] + f[1] + f[2] + f[3]
+        if self.cfg.drag:
+            dx, dy, dz = self._drag_body(v_body)
+        else:
+            dx = dy = dz = 0.0
+        return (dx, dy, fz + dz), (tx, ty, tz)
+
+    def apply(self, pos, R: tuple, v_body) -> None:
+        """Compute the wrench and hand it to PyBullet for the next step."""
+        (fx, fy, fz), (tx, ty, tz) = self.wrench_body(R, pos[2], v_body)
+        force = (
+            R[0] * fx + R[1] * fy + R[2] * fz,
+            R[3] * fx + R[4] * fy + R[5] * fz,
+            R[6] * fx + R[7] * fy + R[8] * fz,
+        )
+        torque = (
+            R[0] * tx + R[1] * ty + R[2] * tz,
+            R[3] * tx + R[4] * ty + R[5] * tz,
+            R[6] * tx + R[7] * ty + R[8] * tz,
+        )
+        c = self.client
+        p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)

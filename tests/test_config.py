@@ -1,0 +1,68 @@
+"""Config loading: defaults, validation errors that name the field, the CLI's exit codes."""
+
+import subprocess
+import sys
+
+import pytest
+
+from gatenav.cli import main
+from gatenav.config import DEFAULT_CONFIG, ConfigError, config_from_dict, load_config
+
+
+def test_default_config_loads_and_picks_sitl():
+    cfg = load_config(DEFAULT_CONFIG)
+    assert cfg.backend == "sitl"
+    assert cfg.mission.takeoff_height_m == 1.0
+    assert cfg.sitl.firmware.roll_rate.kp == 250.0  # platform_defaults_cf2.h
+
+
+@pytest.mark.parametrize(
+    "data, field, hint",
+    [
+        ({"sitl": {"physics": {"rate_hz": "fast"}}}, "sitl.physics.rate_hz", "valid number"),
+        ({"sitl": {"sensorz": {}}}, "sitl.sensorz", "allowed: crash_speed_mps"),
+        ({"sitl": {"sensors": {"tof": {"range": 4}}}}, "sitl.sensors.tof.range", "allowed: max_range_m"),
+        ({"backend": "gazebo"}, "backend", "allowed: sitl"),
+        ({"sitl": {"vehicle": {"bare_mass_kg": -0.01}}}, "sitl.vehicle.bare_mass_kg", "greater than 0"),
+        ({"mission": {"script": [{"name": "x", "duration_s": 1, "vz": 1}]}}, "mission.script.0.vz", "unknown key"),
+    ],
+)
+def test_bad_config_is_one_line_naming_the_field(data, field, hint):
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(data, "bad.yaml")
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert f"{field}:" in msg
+    assert hint in msg
+    assert "bad.yaml" in msg
+
+
+def test_bad_yaml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sitl: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_overrides_use_dotted_keys():
+    cfg = load_config(DEFAULT_CONFIG, {"sitl.world": "empty_room", "seed": 7})
+    assert cfg.sitl.world == "empty_room" and cfg.seed == 7
+
+
+def test_cli_config_check_exit_codes(tmp_path, capsys):
+    assert main(["config", "check", "--config", str(DEFAULT_CONFIG)]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("backend: sitl\nsitl:\n  physics:\n    rate_hz: fast\n")
+    assert main(["config", "check", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "sitl.physics.rate_hz" in err
+
+
+def test_every_subcommand_has_help():
+    for args in (["--help"], ["fly", "--help"], ["config", "--help"], ["config", "check", "--help"],
+                 ["config", "show", "--help"], ["worlds", "--help"]):
+        r = subprocess.run([sys.executable, "-m", "gatenav.cli", *args], capture_output=True, text=True)
+        assert r.returncode == 0, args
+        assert "usage: gatenav" in r.stdout

@@ -133,6 +133,9 @@ class SensorsConfig(_Section):
 
 
 class EstimatorConfig(_Section):
+    # "kalman": attitude errors are EKF states, as the firmware's estimator_kalman.c;
+    # "mahony": attitude from the complementary filter (sensfusion6.c), translation from the EKF
+    attitude: Literal["kalman", "mahony"] = "kalman"
     # sensfusion6.c (the firmware's Mahony filter): twoKp = 2 * 0.4, twoKi = 2 * 0.001
     mahony_kp: float = 0.4
     mahony_ki: float = 0.001

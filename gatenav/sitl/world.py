@@ -75,7 +75,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 TEXTURE_PX = 128  # texture images are TEXTURE_PX square: small, for render speed
-_TEXTURE_VERSION = 1  # bump when the generators change (cache key)
+_TEXTURE_VERSION = 2  # bump when the generators change (cache key)
 WALL_THICKNESS_M = 0.1
 CYLINDER_SEGMENTS = 24
 
@@ -129,7 +129,7 @@ class GateSpec(_M):
     centre_height_m: float = Field(1.0, gt=0)
     bar_m: float = Field(0.05, gt=0)
     legs: bool = True
-    surface: Surface = Surface(color=(1.0, 0.45, 0.05))
+    surface: Surface = Surface(color=(1.0, 0.75, 0.1))
 
     _check_opening = field_validator("opening_m")(_positive)
 
@@ -161,13 +161,6 @@ class WorldSpec(_M):
 
 
 # --------------------------------------------------------------------------- loading
-
-_MODELS: dict[str, type[BaseModel]] = {
-    "room": RoomSpec,
-    "gates": GateSpec,
-    "objects": ObjectSpec,
-}
-
 
 def _section_model(loc: tuple) -> type[BaseModel] | None:
     """The model that holds the last element of ``loc`` (for 'unknown key' errors)."""
@@ -201,6 +194,9 @@ def _format_error(err: ValidationError) -> str:
         allowed = f" (allowed: {', '.join(sorted(model.model_fields))})" if model else ""
         return f"{where}: unknown key{allowed}"
     msg = first["msg"]
+    if first["type"] == "missing" and loc and isinstance(loc[-1], int):  # a tuple that is too short
+        where = ".".join(str(x) for x in loc[:-1])
+        return f"{where}: too few values (item {loc[-1]} is missing)"
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
     if first["type"] not in ("value_error", "missing") and "input" in first:
@@ -351,7 +347,7 @@ def make_texture(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
     elif kind == "noise":
         coarse = _periodic_noise(rng, n, 1, periods * 1.5)
         fine = _periodic_noise(rng, n, periods, n / 3)
-        lum = 0.35 + 0.45 * coarse + 0.2 * fine
+        lum = 0.6 + 0.3 * coarse + 0.1 * fine
     else:
         raise ValueError(f"no texture for {kind!r}")
     rgb = np.clip(lum[..., None] * np.asarray(surface.color)[None, None, :], 0.0, 1.0)
@@ -388,7 +384,6 @@ def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray):
     the UVs so neighbouring boxes' patterns run on continuously.
     """
     verts, uvs, normals, idx = [], [], [], []
-    hx, hy, hz = half
     for axis in range(3):
         for sign in (1.0, -1.0):
             a, b = [i for i in range(3) if i != axis]
@@ -412,7 +407,6 @@ def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray):
                 uvs.append([float(np.dot(w, ea)) / tile_m, float(np.dot(w, eb)) / tile_m])
                 normals.append(n.tolist())
             idx += [base, base + 1, base + 2, base, base + 2, base + 3]
-    del hx, hy, hz
     return verts, idx, uvs, normals
 
 
@@ -466,6 +460,22 @@ class GateInfo:
     def right(self) -> np.ndarray:
         """Unit vector to the right as seen from the front (normal x z)."""
         return np.cross(self.normal, [0.0, 0.0, 1.0])
+
+    def seen_from_front(self, viewpoint) -> bool:
+        """True if ``viewpoint`` (3,) is on the gate's front side."""
+        return float(np.dot(np.asarray(viewpoint, dtype=float) - self.centre, self.normal)) < 0.0
+
+    def corners_seen_from(self, viewpoint, outer: bool = False) -> np.ndarray:
+        """(4, 3) corners in TL, BL, BR, TR order as a viewer at ``viewpoint`` sees them.
+
+        From the front this is ``inner_corners_world``; from the back, left
+        and right swap (TR, BR, BL, TL of the front order), so the order is
+        always the one in that viewer's (upright) image.
+        """
+        corners = self.outer_corners_world if outer else self.inner_corners_world
+        if self.seen_from_front(viewpoint):
+            return corners.copy()
+        return corners[[3, 2, 1, 0]].copy()
 
 
 @dataclass
@@ -612,7 +622,7 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
     for gi, g in enumerate(spec.gates):
         info = gate_geometry(g)
         yaw = math.radians(g.yaw_deg)
-        n, right, c = info.normal, info.right, info.centre
+        right, c = info.right, info.centre
         up = np.array([0.0, 0.0, 1.0])
         w, h = g.opening_m
         bar = g.bar_m
@@ -630,7 +640,6 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
                 foot = c + sgn * (w / 2 + bar / 2) * right
                 parts.append((side, np.array([foot[0], foot[1], frame_bottom / 2]), [bar / 2, bar / 2, frame_bottom / 2]))
         ids = tuple(b.box("gate", f"{g.name}.{part}", g.surface, key, centre, half, yaw) for part, centre, half in parts)
-        del n
         gates.append(
             GateInfo(
                 name=info.name,

@@ -1,0 +1,124 @@
+"""Camera rendering cost: in-process TinyRenderer, and the RenderWorker pipeline.
+
+    python benchmarks/bench_render.py [--world two_gates] [--frames 100] [--busy-ms 6]
+
+Prints the median ms per frame of ``render_raw`` at 160x160 (crop) and
+324x244 (full sensor), with and without shadows, the cost of the
+post-processing, and the throughput of the RenderWorker pipeline: one main
+thread that submits frame i+1, does ``--busy-ms`` of other work (standing in
+for physics and control), then collects frame i, against the same loop
+rendering in-process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import time
+
+import numpy as np
+import pybullet as p
+
+from gatenav.config import CameraConfig
+from gatenav.sitl.camera import HimaxCamera, RenderWorker
+from gatenav.sitl.world import build_world, load_world
+
+
+def poses(n: int, seed: int = 0):
+    """Poses along the two-gate circuit: near the x axis at ~1 m, facing +x or -x, a little tilted."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        x = rng.uniform(-2.0, 1.0)
+        yaw = 0.0 if i % 2 == 0 else math.pi
+        q = p.getQuaternionFromEuler([rng.normal(0, 0.05), rng.normal(0, 0.05), yaw + rng.normal(0, 0.2)])
+        out.append(([x, rng.normal(0, 0.3), 1.0 + rng.normal(0, 0.1)], q))
+    return out
+
+
+def busy(ms: float) -> None:
+    end = time.perf_counter() + ms / 1000.0
+    while time.perf_counter() < end:
+        pass
+
+
+def median_ms(fn, items) -> float:
+    times = []
+    for it in items:
+        t = time.perf_counter()
+        fn(it)
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--world", default="two_gates")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--busy-ms", type=float, default=6.0)
+    args = ap.parse_args()
+
+    spec = load_world(args.world)
+    c = p.connect(p.DIRECT)
+    build_world(c, spec)
+    ps = poses(args.frames)
+    print(f"world {spec.name}, {args.frames} frames, pybullet TinyRenderer, pid {os.getpid()}")
+
+    print("\nin-process render_raw, median ms/frame")
+    for output, size in (("crop", "160x160"), ("full", "324x244")):
+        for shadows in (False, True):
+            cam = HimaxCamera(CameraConfig(output=output, shadows=shadows), np.random.default_rng(0), spec)
+            cam.render_raw(c, *ps[0])  # warm-up
+            ms = median_ms(lambda pq: cam.render_raw(c, *pq), ps)
+            print(f"  {size:8s} shadows={'on ' if shadows else 'off'}  {ms:6.2f} ms")
+
+    for output in ("crop", "full"):
+        cfg = CameraConfig(output=output, motion_blur=True)
+        cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
+        raw = cam.render_raw(c, *ps[0])
+        ms = median_ms(lambda pq: cam.postprocess(raw, pq[1], [0.5, 0.2, 0.0], [0.0, 0.0, 1.5]), ps)
+        print(f"  postprocess {output} (blur, vignetting, noise): {ms:.2f} ms")
+
+    cfg = CameraConfig()
+    cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
+    n = args.frames
+    print(f"\npipeline at 160x160, main loop busy {args.busy_ms:.1f} ms per frame (one main thread)")
+
+    t = time.perf_counter()
+    for pq in ps:
+        busy(args.busy_ms)
+        cam.render_raw(c, *pq)
+    serial = (time.perf_counter() - t) / n * 1e3
+    print(f"  in-process, serial:        {serial:6.2f} ms/frame  ({1000 / serial:6.1f} frames/s)")
+
+    t0 = time.perf_counter()
+    with RenderWorker(cfg, spec) as worker:
+        worker.wait_ready()
+        start = (time.perf_counter() - t0) * 1e3
+        worker.submit(0, *ps[0])
+        worker.collect(0)
+        for busy_ms in (args.busy_ms, 0.0):
+            waits = []
+            t = time.perf_counter()
+            worker.submit(1, *ps[0])
+            for i in range(1, n + 1):
+                if i < n:
+                    worker.submit(i + 1, *ps[i % n])
+                busy(busy_ms)
+                tw = time.perf_counter()
+                worker.collect(i)
+                waits.append((time.perf_counter() - tw) * 1e3)
+            per = (time.perf_counter() - t) / n * 1e3
+            label = f"worker, overlapped, busy {busy_ms:.0f} ms"
+            print(
+                f"  {label:27s} {per:6.2f} ms/frame  ({1000 / per:6.1f} frames/s), "
+                f"median wait in collect {statistics.median(waits):.2f} ms"
+            )
+    print(f"  worker start-up (spawn + world build): {start:.0f} ms")
+    p.disconnect(physicsClientId=c)
+
+
+if __name__ == "__main__":  # required: the worker is started with the "spawn" method
+    main()

@@ -1,0 +1,393 @@
+"""The Himax camera: intrinsics, pose, projection vs. TinyRenderer, post-processing, render worker."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from gatenav.config import CameraConfig
+from gatenav.hal.types import CameraIntrinsics
+from gatenav.sitl.camera import (
+    HimaxCamera,
+    RenderWorker,
+    blur_vector,
+    camera_intrinsics,
+    camera_pose,
+    directional_box_blur,
+    in_image,
+    postprocess,
+    project_points,
+    render_raw,
+    vignetting_gain,
+)
+from gatenav.sitl.world import build_world, load_world
+
+
+@pytest.fixture
+def client():
+    c = p.connect(p.DIRECT)
+    yield c
+    p.disconnect(physicsClientId=c)
+
+
+@pytest.fixture(scope="module")
+def two_gates():
+    spec = load_world("two_gates")
+    c = p.connect(p.DIRECT)
+    world = build_world(c, spec)
+    yield spec, c, world
+    p.disconnect(physicsClientId=c)
+
+
+def quat(roll=0.0, pitch=0.0, yaw=0.0):
+    return p.getQuaternionFromEuler([roll, pitch, yaw])
+
+
+def look_at_pose(eye, target):
+    """A camera pose (cam_pos, R_world_from_cam) at ``eye`` looking at ``target``, image upright."""
+    z = np.asarray(target, float) - np.asarray(eye, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.asarray(eye, float), np.column_stack([x, y, z])
+
+
+# --------------------------------------------------------------------------- intrinsics and pose
+
+
+def test_intrinsics_crop_and_full():
+    crop = camera_intrinsics(CameraConfig())
+    assert (crop.width, crop.height) == (160, 160)
+    assert crop.fx == crop.fy == pytest.approx(166.7)
+    assert (crop.cx, crop.cy) == (79.5, 79.5)
+    full = camera_intrinsics(CameraConfig(output="full"))
+    assert (full.width, full.height, full.cx, full.cy) == (324, 244, 161.5, 121.5)
+    assert full.fx == pytest.approx(166.7)
+    # ~88 deg horizontal FOV on the sensor (edge to edge), ~51 deg on the crop
+    assert math.degrees(2 * math.atan(324 / 2 / full.fx)) == pytest.approx(88.3, abs=0.2)
+    assert math.degrees(2 * math.atan(160 / 2 / crop.fx)) == pytest.approx(51.3, abs=0.2)
+    narrow = camera_intrinsics(CameraConfig(crop_size=(160, 96)))
+    assert (narrow.width, narrow.height, narrow.cx, narrow.cy) == (160, 96, 79.5, 47.5)
+    with pytest.raises(ValueError):
+        camera_intrinsics(CameraConfig(crop_size=(400, 96)))
+
+
+def test_camera_pose_level_yawed_pitched():
+    cfg = CameraConfig()
+    pos, r = camera_pose(cfg, [1.0, 2.0, 1.0], quat())
+    np.testing.assert_allclose(pos, [1.025, 2.0, 1.015])
+    # x right = body -y, y down = body -z, z forward = body +x
+    np.testing.assert_allclose(r, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-12)
+
+    pos, r = camera_pose(cfg, [0, 0, 1], quat(yaw=math.pi / 2))
+    np.testing.assert_allclose(pos, [0, 0.025, 1.015], atol=1e-12)
+    np.testing.assert_allclose(r[:, 2], [0, 1, 0], atol=1e-12)  # looks along +y
+    np.testing.assert_allclose(r[:, 0], [1, 0, 0], atol=1e-12)  # its right is +x
+
+    a = math.radians(20)  # positive pitch: nose down
+    pos, r = camera_pose(cfg, [0, 0, 1], quat(pitch=a))
+    np.testing.assert_allclose(r[:, 2], [math.cos(a), 0, -math.sin(a)], atol=1e-12)
+    np.testing.assert_allclose(pos, [0, 0, 1] + np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]) @ [0.025, 0, 0.015])
+
+    up = CameraConfig(mount_pitch_up_deg=10)
+    _, r = camera_pose(up, [0, 0, 1], quat(yaw=math.pi))
+    b = math.radians(10)
+    np.testing.assert_allclose(r[:, 2], [-math.cos(b), 0, math.sin(b)], atol=1e-12)
+    np.testing.assert_allclose(r[:, 0], [0, 1, 0], atol=1e-12)  # facing -x, right is +y
+    # a 10 deg mount pitch cancels a 10 deg nose-down body pitch
+    _, r = camera_pose(up, [0, 0, 1], quat(pitch=b, yaw=0.4))
+    assert r[2, 2] == pytest.approx(0.0, abs=1e-12)
+    for rr in (r,):
+        np.testing.assert_allclose(rr.T @ rr, np.eye(3), atol=1e-12)
+        assert np.linalg.det(rr) == pytest.approx(1.0)
+
+
+def test_project_points_axes():
+    intr = camera_intrinsics(CameraConfig())
+    pos, r = camera_pose(CameraConfig(), [0, 0, 1], quat())
+    ahead = pos + [2, 0, 0]
+    pts = np.array([ahead, ahead + [0, 0.3, 0], ahead + [0, 0, 0.3], pos - [1, 0, 0]])
+    uv, front = project_points(intr, pos, r, pts)
+    np.testing.assert_allclose(uv[0], [79.5, 79.5])
+    assert uv[1, 0] < 79.5 and uv[1, 1] == pytest.approx(79.5)  # world +y is to the left: small u
+    assert uv[2, 1] < 79.5 and uv[2, 0] == pytest.approx(79.5)  # up is small v
+    assert uv[1, 0] == pytest.approx(79.5 - 166.7 * 0.3 / 2)
+    assert list(front) == [True, True, True, False] and np.isnan(uv[3]).all()
+    assert list(in_image(intr, uv)) == [True, True, True, False]
+
+
+# --------------------------------------------------------------------------- renderer vs projection
+
+
+
+
+
+
+
+
+MARGIN_PX = 0.1  # rasterisation vs. projection, at pixel centres (measured: exact to < 0.02 px)
+
+
+def _cross2(a, b):
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def _convex_hull(pts):
+    pts = sorted(map(tuple, pts))
+    lower, upper = [], []
+    for seq, out in ((pts, lower), (reversed(pts), upper)):
+        for q in seq:
+            while len(out) >= 2 and _cross2(np.subtract(out[-1], out[-2]), np.subtract(q, out[-2])) <= 0:
+                out.pop()
+            out.append(q)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _signed_inside(hull, u, v):
+    """Per pixel, the smallest distance inside the convex polygon (negative outside)."""
+    d = np.full(u.shape, np.inf)
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        n = np.array([-e[1], e[0]]) / np.linalg.norm(e)  # inward for a counter-clockwise hull
+        d = np.minimum(d, (u - a[0]) * n[0] + (v - a[1]) * n[1])
+    return d
+
+
+@pytest.mark.parametrize(
+    "intr",
+    [
+        camera_intrinsics(CameraConfig()),
+        camera_intrinsics(CameraConfig(output="full")),
+        CameraIntrinsics(width=96, height=64, fx=70.0, fy=90.0, cx=40.25, cy=37.0, name="odd"),
+    ],
+    ids=["crop", "full", "off-centre"],
+)
+def test_box_silhouette_matches_projection(client, intr):
+    """Every pixel centre well inside the projected box is the box's, every one well outside is not."""
+    rng = np.random.default_rng(7)
+    half = np.array([0.15, 0.1, 0.08])
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+    body = p.createMultiBody(0, -1, vis, physicsClientId=client)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    vv, uu = np.mgrid[0 : intr.height, 0 : intr.width]
+    for _ in range(6):
+        centre = rng.uniform([-0.3, -0.3, 0.6], [0.3, 0.3, 1.4])
+        q = p.getQuaternionFromEuler(rng.uniform(-np.pi, np.pi, 3).tolist())
+        p.resetBasePositionAndOrientation(body, centre.tolist(), q, physicsClientId=client)
+        eye = centre + rng.uniform([-1.6, -0.4, -0.3], [-1.0, 0.4, 0.3])
+        cam_pos, r = look_at_pose(eye, centre + rng.uniform(-0.1, 0.1, 3))
+        rb = np.array(p.getMatrixFromQuaternion(q)).reshape(3, 3)
+        verts = centre + (signs * half) @ rb.T
+        uv, front = project_points(intr, cam_pos, r, verts)
+        assert front.all()
+        _, seg = render_raw(client, intr, cam_pos, r, segmentation=True)
+        mask = seg == body
+        d = _signed_inside(_convex_hull(uv), uu, vv)
+        assert mask[d > MARGIN_PX].all(), "pixels inside the projected box are not the box"
+        assert not mask[d < -MARGIN_PX].any(), "pixels outside the projected box are the box"
+        assert mask.sum() > 50
+
+
+def test_left_right_up_down(client):
+    """An object to the camera's left appears at small u, one above at small v, in the grey image too."""
+    cfg = CameraConfig()
+    cam = HimaxCamera(cfg, np.random.default_rng(0))
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.05, 0.05, 0.05], rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+    body_pos, body_q = [0, 0, 1], quat(yaw=0.3)
+    cam_pos, r = cam.pose(body_pos, body_q)
+    empty = cam.render_raw(client, body_pos, body_q)
+    for offset, check in (
+        (-0.4 * r[:, 0], lambda u, v: u < 50 and abs(v - 79.5) < 5),  # camera's left
+        (0.4 * r[:, 0], lambda u, v: u > 110 and abs(v - 79.5) < 5),  # right
+        (-0.4 * r[:, 1], lambda u, v: v < 50 and abs(u - 79.5) < 5),  # up
+        (0.4 * r[:, 1], lambda u, v: v > 110 and abs(u - 79.5) < 5),  # down
+    ):
+        b = p.createMultiBody(0, -1, vis, basePosition=(cam_pos + 1.5 * r[:, 2] + offset).tolist(), physicsClientId=client)
+        grey = cam.render_raw(client, body_pos, body_q)
+        vs, us = np.nonzero(grey != empty)
+        assert len(us) > 10
+        assert check(us.mean(), vs.mean()), (offset, us.mean(), vs.mean())
+        (uv,), _ = cam.project(body_pos, body_q, [p.getBasePositionAndOrientation(b, physicsClientId=client)[0]])
+        # the box's centre projects inside the changed region, near its middle (perspective shifts it a little)
+        assert us.min() < uv[0] < us.max() and vs.min() < uv[1] < vs.max()
+        assert abs(us.mean() - uv[0]) < 2.0 and abs(vs.mean() - uv[1]) < 2.0
+        p.removeBody(b, physicsClientId=client)
+    # the world's "left" of a drone facing +x is +y: seen at small u
+    world_left = np.array([0, 1.0, 0])
+    assert np.dot(world_left, cam.pose([0, 0, 1], quat())[1][:, 0]) < 0
+
+
+def test_gate_corners_in_front_of_gate(two_gates):
+    """From the start pose, gate_a's projected inner corners lie on gate_a's pixels (within 1 px)."""
+    spec, c, world = two_gates
+    gate = world.gate("gate_a")
+    ids = np.array(gate.body_ids)
+    for cfg in (CameraConfig(), CameraConfig(output="full")):
+        cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
+        for body_pos, q in (([0, 0, 1.0], quat()), ([0.2, 0.15, 0.95], quat(roll=0.05, pitch=0.03, yaw=-0.15))):
+            cam_pos, _ = cam.pose(body_pos, q)
+            corners = gate.corners_seen_from(cam_pos)
+            uv, front = cam.project(body_pos, q, corners)
+            assert front.all() and in_image(cam.intrinsics, uv).all()
+            # image order: TL, BL, BR, TR
+            tl, bl, br, tr = uv
+            assert tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]
+            _, seg = cam.render_raw(c, body_pos, q, segmentation=True)
+            on_gate = np.isin(seg, ids)
+            for u, v in uv:
+                iu, iv = int(round(u)), int(round(v))
+                assert on_gate[iv - 1 : iv + 2, iu - 1 : iu + 2].any(), (u, v)
+            # the middle of the opening is not the gate
+            (mid,), _ = cam.project(body_pos, q, [gate.centre])
+            assert not on_gate[int(round(mid[1])), int(round(mid[0]))]
+            # just outside the outer corners is not gate_a either (3 px out along the diagonal)
+            ouv, _ = cam.project(body_pos, q, gate.corners_seen_from(cam_pos, outer=True))
+            centre_uv = ouv.mean(axis=0)
+            for pt in ouv:
+                out = pt + 3 * (pt - centre_uv) / np.linalg.norm(pt - centre_uv)
+                iu, iv = int(round(out[0])), int(round(out[1]))
+                if 0 <= iu < cam.intrinsics.width and 0 <= iv < cam.intrinsics.height:
+                    assert not on_gate[iv, iu]
+
+
+# --------------------------------------------------------------------------- post-processing
+
+
+def test_postprocess_deterministic_and_noisy():
+    cfg = CameraConfig()
+    raw = np.full((160, 160), 120, np.uint8)
+    a = HimaxCamera(cfg, np.random.default_rng(5)).postprocess(raw)
+    b = HimaxCamera(cfg, np.random.default_rng(5)).postprocess(raw)
+    c = HimaxCamera(cfg, np.random.default_rng(6)).postprocess(raw)
+    assert a.dtype == np.uint8 and a.shape == (160, 160)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    gain = vignetting_gain(cfg)
+    resid = a.astype(float) - 120 * gain
+    assert resid.std() == pytest.approx(3.0, rel=0.1)
+    # no noise, no vignetting: identity
+    quiet = CameraConfig(noise_std_dn=0, vignetting=0)
+    np.testing.assert_array_equal(postprocess(quiet, raw, np.random.default_rng(0)), raw)
+    # clipping
+    hot = postprocess(CameraConfig(noise_std_dn=50, vignetting=0), np.full((8, 8), 250, np.uint8), np.random.default_rng(0))
+    assert hot.max() == 255
+
+
+def test_vignetting_full_sensor_corners_and_crop():
+    full = CameraConfig(output="full", vignetting=0.35, noise_std_dn=0)
+    g = vignetting_gain(full)
+    assert g.shape == (244, 324)
+    for corner in (g[0, 0], g[0, -1], g[-1, 0], g[-1, -1]):
+        assert corner == pytest.approx(0.65, abs=1e-6)
+    assert g[121:123, 161:163].min() > 0.999
+    img = postprocess(full, np.full((244, 324), 200, np.uint8), np.random.default_rng(0))
+    assert img[0, 0] == 130 and img[122, 162] == 200
+    crop = vignetting_gain(CameraConfig(vignetting=0.35))
+    # the crop is the sensor's centre window: it sees the same gain there, so less darkening
+    np.testing.assert_allclose(crop, g[42 : 42 + 160, 82 : 82 + 160], rtol=1e-6)
+    assert crop[0, 0] > 0.65 + 0.1 and crop[0, 0] < crop[80, 80]
+
+
+def test_motion_blur():
+    cfg = CameraConfig(motion_blur=True, exposure_s=0.01, noise_std_dn=0, vignetting=0)
+    intr = camera_intrinsics(cfg)
+    # turning left (positive yaw rate) sweeps the scene to the right; pitching nose-down sweeps it up
+    du, dv = blur_vector(cfg, intr, body_omega=[0, 0, 2.0])
+    assert du == pytest.approx(166.7 * 2.0 * 0.01) and dv == pytest.approx(0.0, abs=1e-9)
+    du, dv = blur_vector(cfg, intr, body_omega=[0, 1.0, 0])
+    assert dv < 0 and abs(du) < 1e-9
+    # flying left (world +y, drone facing +x) sweeps the scene to the right
+    du, _ = blur_vector(cfg, intr, body_quat=quat(), body_vel=[0, 1.0, 0])
+    assert du == pytest.approx(166.7 * 1.0 / 2.0 * 0.01, rel=1e-6)
+    with pytest.raises(ValueError):
+        blur_vector(cfg, intr, body_vel=[1, 0, 0])
+
+    edge = np.zeros((160, 160), np.uint8)
+    edge[:, 30:] = 200
+    blurred = directional_box_blur(edge, 10.0, 0.0)
+    row = blurred[20]
+    assert row[:24].max() == 0 and row[37:].min() == 200  # only a ~10 px band changes
+    assert 0 < row[30] < 200
+    with pytest.raises(ValueError, match="output size"):
+        postprocess(CameraConfig(), np.zeros((40, 60), np.uint8), np.random.default_rng(0))
+    assert np.array_equal(directional_box_blur(edge, 0.2, 0.1), edge.astype(np.float32))
+    cam = HimaxCamera(cfg, np.random.default_rng(0))
+    out = cam.postprocess(edge, body_quat=quat(), body_omega=[0, 0, 6.0])
+    assert (out[20, 20:40] > 0).sum() > (edge[20, 20:40] > 0).sum()
+    still = HimaxCamera(cfg.model_copy(update={"motion_blur": False}), np.random.default_rng(0))
+    np.testing.assert_array_equal(still.postprocess(edge, body_quat=quat(), body_omega=[0, 0, 6.0]), edge)
+
+
+# --------------------------------------------------------------------------- render worker
+
+
+def test_render_worker_matches_in_process(two_gates):
+    spec, c, _ = two_gates
+    cfg = CameraConfig()
+    cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
+    poses = [([0, 0, 1.0], quat()), ([0.5, -0.2, 1.1], quat(0.05, -0.1, 0.2)), ([2.5, 0.1, 1.0], quat(yaw=math.pi))]
+    with RenderWorker(cfg, spec, timeout_s=30) as worker:
+        assert worker.intrinsics == cam.intrinsics
+        for i, (pos, q) in enumerate(poses):
+            worker.submit(i, pos, q)
+        assert worker.pending == 3
+        # collected out of order
+        for i in (2, 0, 1):
+            img = worker.collect(i)
+            np.testing.assert_array_equal(img, cam.render_raw(c, *poses[i]))
+            assert img.dtype == np.uint8 and img.shape == (160, 160)
+        assert worker.pending == 0
+        with pytest.raises(KeyError):
+            worker.collect(99)
+        with pytest.raises(ValueError):
+            worker.submit(5, *poses[0])
+            worker.submit(5, *poses[0])
+        worker.collect(5)
+        proc = worker._proc
+    assert not proc.is_alive() and proc.exitcode == 0
+    worker.close()  # twice is fine
+    with pytest.raises(RuntimeError, match="closed"):
+        worker.submit(7, *poses[0])
+    with pytest.raises(RuntimeError, match="closed"):
+        worker.collect(7)
+    # noise in the caller, with the caller's rng: deterministic
+    a = HimaxCamera(cfg, np.random.default_rng(3)).postprocess(img)
+    b = HimaxCamera(cfg, np.random.default_rng(3)).postprocess(img)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_render_worker_death_is_an_error_not_a_hang():
+    spec = load_world("empty_room")
+    worker = RenderWorker(CameraConfig(), spec, timeout_s=20)
+    try:
+        worker.wait_ready(timeout=20)
+        os.kill(worker.pid, signal.SIGKILL)
+        worker._proc.join(5)
+        worker.submit(1, [0, 0, 1], quat())
+        t0 = time.monotonic()
+        with pytest.raises(RuntimeError, match="died"):
+            worker.collect(1)
+        assert time.monotonic() - t0 < 5
+    finally:
+        worker.close()
+    assert not worker.alive
+
+
+def test_render_worker_times_out(monkeypatch):
+    spec = load_world("empty_room")
+    with RenderWorker(CameraConfig(), spec) as worker:
+        worker.wait_ready(timeout=20)
+        os.kill(worker.pid, signal.SIGSTOP)  # alive but stuck
+        try:
+            worker.submit(1, [0, 0, 1], quat())
+            with pytest.raises(RuntimeError, match="no frame 1 within 0.5 s"):
+                worker.collect(1, timeout=0.5)
+        finally:
+            os.kill(worker.pid, signal.SIGCONT)

@@ -9,7 +9,7 @@ mission:
   # forward, sideways, up, a yaw turn, with hovers between (body-frame velocities)
   script:
     - {name: hover,    duration_s: 3.0}
-    - {name: forward,  duration_s: 2.0, vx: 0.5}
+    - {name: forward,  duration_s: 4.0, vx: 0.5}   # 2 m: through gate_a of the two_gates world
     - {name: hover,    duration_s: 1.5}
     - {name: sideways, duration_s: 2.0, vy: 0.5}
     - {name: hover,    duration_s: 1.5}

@@ -226,7 +226,7 @@ class ScriptSegment(_Section):
 def _default_script() -> tuple[ScriptSegment, ...]:
     return (
         ScriptSegment(name="hover", duration_s=3.0),
-        ScriptSegment(name="forward", duration_s=2.0, vx=0.5),
+        ScriptSegment(name="forward", duration_s=4.0, vx=0.5),
         ScriptSegment(name="hover", duration_s=1.5),
         ScriptSegment(name="sideways", duration_s=2.0, vy=0.5),
         ScriptSegment(name="hover", duration_s=1.5),

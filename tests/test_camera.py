@@ -391,3 +391,29 @@ def test_render_worker_times_out(monkeypatch):
                 worker.collect(1, timeout=0.5)
         finally:
             os.kill(worker.pid, signal.SIGCONT)
+
+
+def test_textured_meshes_render_from_outside(client):
+    """Textured boxes and cylinders (UV-mapped meshes) are visible and show their pattern."""
+    from gatenav.sitl.world import world_from_dict
+
+    tex = {"color": [0.9, 0.9, 0.9], "texture": "checker", "texture_scale_m": 0.05}
+    spec = world_from_dict(
+        {
+            "room": {"size_m": [6, 6, 3], "floor": {"texture": "none"}},
+            "objects": [
+                {"name": "crate", "shape": "box", "position_m": [1.5, 0.4, 1.0], "size_m": [0.4, 0.4, 0.4], "yaw_deg": 30, "surface": tex},
+                {"name": "drum", "shape": "cylinder", "position_m": [1.5, -0.4, 1.0], "size_m": [0.2, 0.5], "surface": tex},
+            ],
+        }
+    )
+    world = build_world(client, spec)
+    ids = {n: b for b, n in world.body_names.items()}
+    cam = HimaxCamera(CameraConfig(), np.random.default_rng(0), spec)
+    grey, seg = cam.render_raw(client, [0, 0, 1.0], quat(), segmentation=True)
+    for name, side in (("crate", "left"), ("drum", "right")):
+        mask = seg == ids[name]
+        assert mask.sum() > 300, name
+        us = np.nonzero(mask)[1]
+        assert (us.mean() < 79.5) == (side == "left")
+        assert grey[mask].std() > 20, f"{name} shows no texture"

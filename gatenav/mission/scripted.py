@@ -8,6 +8,7 @@ the loop, the clock and the logging.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from gatenav.config import MissionConfig
@@ -18,6 +19,11 @@ from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoi
 # z loop cannot push a resting drone lower and would only heat the motors).
 _LAND_CUT_HEIGHT_M = 0.06
 _PREFLIGHT_TIMEOUT_S = 10.0
+
+
+def _smooth(s: float) -> float:
+    """0 -> 1 with zero slope at both ends (half a cosine)."""
+    return 0.5 - 0.5 * math.cos(math.pi * min(1.0, max(0.0, s)))
 
 
 @dataclass
@@ -36,6 +42,7 @@ class ScriptedFlight:
         self.done = False
         self.outcome = "running"
         self._z_sp = 0.0
+        self._takeoff_z0 = 0.0
         self._seg_index = -1
         self._seg_z0 = 0.0
 
@@ -57,16 +64,21 @@ class ScriptedFlight:
             return StopSetpoint(t)
         if ph.name == "preflight":
             if est.valid:
-                self._z_sp = est.position[2]
+                self._z_sp = self._takeoff_z0 = est.position[2]
                 self._enter("takeoff", t)
             elif t - ph.start > _PREFLIGHT_TIMEOUT_S:
                 return self.abort(t, "estimator never became valid")
             else:
                 return None
         if self.phase.name == "takeoff":
-            self._z_sp = min(c.takeoff_height_m, self._z_sp + c.takeoff_speed_mps * dt)
-            if self._z_sp >= c.takeoff_height_m and t - self.phase.start > c.takeoff_height_m / c.takeoff_speed_mps + c.takeoff_settle_s:
+            # a smooth (cosine) height profile, as the high-level commander's takeoff: a linear ramp
+            # winds up the firmware's z integrators and overshoots by several centimetres
+            ramp_s = 1.5 * (c.takeoff_height_m - self._takeoff_z0) / c.takeoff_speed_mps
+            s = min(1.0, (t - self.phase.start) / ramp_s) if ramp_s > 0 else 1.0
+            self._z_sp = self._takeoff_z0 + (c.takeoff_height_m - self._takeoff_z0) * _smooth(s)
+            if t - self.phase.start >= ramp_s + c.takeoff_settle_s:
                 self._next_segment(t)
+                return self.step(t, est, dt)
             return HoverSetpoint(0.0, 0.0, 0.0, self._z_sp, t)
         if self._seg_index >= 0:
             seg = c.script[self._seg_index]
@@ -75,7 +87,7 @@ class ScriptedFlight:
                 self._z_sp = self._seg_z0 + seg.climb_m
                 self._next_segment(t)
                 return self.step(t, est, dt)
-            self._z_sp = self._seg_z0 + seg.climb_m * elapsed / seg.duration_s
+            self._z_sp = self._seg_z0 + seg.climb_m * _smooth(elapsed / seg.duration_s)
             return HoverSetpoint(seg.vx, seg.vy, seg.yaw_rate_dps, self._z_sp, t)
         if self.phase.name == "land":
             self._z_sp = max(0.0, self._z_sp - c.land_speed_mps * dt)

@@ -433,6 +433,10 @@ class RenderWorker:
     Frames may be submitted ahead and collected in any order. If the worker
     dies or stalls, ``collect`` raises RuntimeError (after at most
     ``timeout_s``). ``close()`` is idempotent; also a context manager.
+
+    The "spawn" start method re-imports the parent's ``__main__`` module in
+    the child, so a script that starts a worker needs the usual
+    ``if __name__ == "__main__":`` guard.
     """
 
     def __init__(

@@ -180,6 +180,7 @@ class Simulation:
         self._v_prev = vel
 
         if tick % self.est_every == 0 and tick > 0:
+            est.set_flying(self.cascade.thrust > 0.0)
             est.predict(t)
         flow_due = tick % self.flow_every == 0 and tick > 0
         tof_due = t + 1e-12 >= self.next_tof

@@ -443,7 +443,7 @@ def _cylinder_mesh(radius: float, height: float, tile_m: float, segments: int = 
 # --------------------------------------------------------------------------- built world
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GateInfo:
     """A gate as built. See the module docstring for the conventions."""
 

@@ -88,6 +88,9 @@ class Vehicle:
             localInertiaDiagonal=list(self.params.inertia),
             linearDamping=0.0, angularDamping=0.0,
             lateralFriction=0.8, restitution=0.0,
+            # without friction anchors a box resting on the floor creeps and turns (~0.06 deg/s),
+            # which the start-up gyro calibration would then learn as a bias
+            frictionAnchor=1,
             physicsClientId=client,
         )
         self.half_height = half[2]

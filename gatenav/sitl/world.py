@@ -376,9 +376,16 @@ def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
 
 # --------------------------------------------------------------------------- meshes
 
+ROOM_TILE_M = 1.0
 
-def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray):
+
+def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray, only_face: tuple[int, float] | None = None):
     """Vertices/indices/uvs/normals of a box with UVs in metres / tile_m.
+
+    ``only_face = (axis, sign)`` keeps the one face whose normal is
+    ``sign`` along ``axis``: a room's walls are only ever seen from inside,
+    and TinyRenderer's cost is dominated by big triangles it rasterises
+    for nothing (4 wall boxes took ~3.8 of ~6 ms per 160x160 frame).
 
     ``origin`` (world position of the box centre, in the box's axes) offsets
     the UVs so neighbouring boxes' patterns run on continuously.
@@ -386,6 +393,8 @@ def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray):
     verts, uvs, normals, idx = [], [], [], []
     for axis in range(3):
         for sign in (1.0, -1.0):
+            if only_face is not None and (axis, sign) != only_face:
+                continue
             a, b = [i for i in range(3) if i != axis]
             # ordered so (ea x eb) points along +axis*sign: counter-clockwise seen from outside
             ea = np.zeros(3)
@@ -399,14 +408,22 @@ def _box_mesh(half: np.ndarray, tile_m: float, origin: np.ndarray):
             centre = n * half
             ha = half[int(np.argmax(np.abs(ea)))]
             hb = half[int(np.argmax(np.abs(eb)))]
-            base = len(verts)
-            for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                v = centre + sa * ha * ea + sb * hb * eb
-                verts.append(v.tolist())
-                w = v + origin
-                uvs.append([float(np.dot(w, ea)) / tile_m, float(np.dot(w, eb)) / tile_m])
-                normals.append(n.tolist())
-            idx += [base, base + 1, base + 2, base, base + 2, base + 3]
+            # a room face is cut into ~1 m tiles: TinyRenderer is faster on many small
+            # triangles than on a few that reach behind the camera (~0.4 ms per wall)
+            na = max(1, math.ceil(2 * ha / ROOM_TILE_M)) if only_face is not None else 1
+            nb = max(1, math.ceil(2 * hb / ROOM_TILE_M)) if only_face is not None else 1
+            for ia in range(na):
+                for ib in range(nb):
+                    base = len(verts)
+                    for ka, kb in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                        sa = -1.0 + 2.0 * (ia + ka) / na
+                        sb = -1.0 + 2.0 * (ib + kb) / nb
+                        v = centre + sa * ha * ea + sb * hb * eb
+                        verts.append(v.tolist())
+                        w = v + origin
+                        uvs.append([float(np.dot(w, ea)) / tile_m, float(np.dot(w, eb)) / tile_m])
+                        normals.append(n.tolist())
+                    idx += [base, base + 1, base + 2, base, base + 2, base + 3]
     return verts, idx, uvs, normals
 
 
@@ -558,22 +575,24 @@ class _Builder:
         self.names[body] = name
         return body
 
-    def box(self, kind: str, name: str, surface: Surface, key: str, centre, half, yaw: float = 0.0) -> int:
+    def box(self, kind: str, name: str, surface: Surface, key: str, centre, half, yaw: float = 0.0,
+            only_face: tuple[int, float] | None = None) -> int:
         c = self.client
         half = np.asarray(half, dtype=float)
         centre = np.asarray(centre, dtype=float)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
-        if surface.texture == "none":
+        if surface.texture == "none" and only_face is None:
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[*surface.color, 1.0], physicsClientId=c)
             return self._body(kind, name, vis, col, centre, yaw)
         cy, sy = math.cos(yaw), math.sin(yaw)
         local_origin = np.array([cy * centre[0] + sy * centre[1], -sy * centre[0] + cy * centre[1], centre[2]])
-        v, i, uv, nr = _box_mesh(half, texture_tile_m(surface), local_origin)
-        vis = p.createVisualShape(
-            p.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=nr, rgbaColor=[1, 1, 1, 1], physicsClientId=c
-        )
+        tile = texture_tile_m(surface) if surface.texture != "none" else 1.0
+        v, i, uv, nr = _box_mesh(half, tile, local_origin, only_face)
+        rgba = [1, 1, 1, 1] if surface.texture != "none" else [*surface.color, 1.0]
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=nr, rgbaColor=rgba, physicsClientId=c)
         body = self._body(kind, name, vis, col, centre, yaw)
-        p.changeVisualShape(body, -1, textureUniqueId=self._texture_id(surface, key), physicsClientId=c)
+        if surface.texture != "none":
+            p.changeVisualShape(body, -1, textureUniqueId=self._texture_id(surface, key), physicsClientId=c)
         return body
 
     def cylinder(self, kind: str, name: str, surface: Surface, key: str, centre, radius: float, height: float, yaw: float) -> int:
@@ -606,17 +625,19 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
     ox, oy = room.origin_m
     t = WALL_THICKNESS_M
     # floor: top face at z = 0, under the walls too
-    b.box("floor", "floor", room.floor, "floor", [ox, oy, -t / 2], [lx / 2 + t, ly / 2 + t, t / 2])
+    b.box("floor", "floor", room.floor, "floor", [ox, oy, -t / 2], [lx / 2 + t, ly / 2 + t, t / 2], only_face=(2, 1.0))
     # walls: inner faces on the room's boundary, full height
+    # (the last item: the inner face, the only one drawn)
     walls = [
-        ("wall_px", [ox + lx / 2 + t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2]),
-        ("wall_nx", [ox - lx / 2 - t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2]),
-        ("wall_py", [ox, oy + ly / 2 + t / 2, lz / 2], [lx / 2, t / 2, lz / 2]),
-        ("wall_ny", [ox, oy - ly / 2 - t / 2, lz / 2], [lx / 2, t / 2, lz / 2]),
+        ("wall_px", [ox + lx / 2 + t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, -1.0)),
+        ("wall_nx", [ox - lx / 2 - t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, 1.0)),
+        ("wall_py", [ox, oy + ly / 2 + t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, -1.0)),
+        ("wall_ny", [ox, oy - ly / 2 - t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, 1.0)),
     ]
-    for name, centre, half in walls:
-        b.box("wall", name, room.walls, "walls", centre, half)
-    b.box("ceiling", "ceiling", room.ceiling, "ceiling", [ox, oy, lz + t / 2], [lx / 2 + t, ly / 2 + t, t / 2])
+    for name, centre, half, face in walls:
+        b.box("wall", name, room.walls, "walls", centre, half, only_face=face)
+    b.box("ceiling", "ceiling", room.ceiling, "ceiling", [ox, oy, lz + t / 2], [lx / 2 + t, ly / 2 + t, t / 2],
+          only_face=(2, -1.0))
 
     gates: list[GateInfo] = []
     for gi, g in enumerate(spec.gates):

@@ -17,6 +17,7 @@ import argparse
 import cProfile
 import os
 import pstats
+import statistics
 import sys
 import time
 from collections import defaultdict
@@ -27,14 +28,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from sitl_helpers import hold, sitl_hal, takeoff  # noqa: E402
 
 
-def fly(seconds: float, **overrides) -> tuple[float, float]:
+def fly(seconds: float, **overrides) -> tuple[float, float, dict]:
     with sitl_hal(**overrides) as hal:
         takeoff(hal, 1.0, settle_s=0.5)  # warm-up, not timed
         t0, w0 = hal.clock.now(), time.perf_counter()
         while hal.clock.now() - t0 < seconds:
             hold(hal, 1.0, vx=0.4)
             hold(hal, 1.0, vx=-0.4, yaw_rate=20.0)
-        return hal.clock.now() - t0, time.perf_counter() - w0
+        sim, wall = hal.clock.now() - t0, time.perf_counter() - w0
+        return sim, wall, hal.report().get("camera", {})
 
 
 def profile(seconds: float) -> None:
@@ -66,18 +68,31 @@ def profile(seconds: float) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per case")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per case; the median is printed")
     ap.add_argument("--profile", action="store_true", help="also print where the time goes")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores; SITL loop single-threaded; {args.seconds:.0f} s simulated per case")
+    print(
+        f"machine: {os.cpu_count()} cores; SITL loop single-threaded; world two_gates; "
+        f"{args.seconds:.0f} s simulated per run, median of {args.repeat} runs"
+    )
+    cam = {"world": "two_gates", "camera": True}
     cases = [
-        ("no camera (physics, IMU, ToF, flow, EKF, firmware)", dict(camera=False)),
-        ("camera 160x160 @30 Hz, rendered in-process", {"camera": True, "sitl.sensors.camera.render_workers": 0}),
-        ("camera 160x160 @30 Hz, 1 render worker", {"camera": True, "sitl.sensors.camera.render_workers": 1}),
-        ("camera 160x160 @30 Hz, 2 render workers", {"camera": True, "sitl.sensors.camera.render_workers": 2}),
+        ("no camera (physics, IMU, ToF, flow, EKF, firmware)", {"world": "two_gates", "camera": False}),
+        ("camera 160x160 @30 Hz, rendered in-process", {**cam, "sitl.sensors.camera.render_workers": 0}),
+        ("camera 160x160 @30 Hz, 1 render worker", {**cam, "sitl.sensors.camera.render_workers": 1}),
+        ("camera 160x160 @30 Hz, 2 render workers (half each)", {**cam, "sitl.sensors.camera.render_workers": 2}),
     ]
     for name, ov in cases:
-        sim, wall = fly(args.seconds, **ov)
-        print(f"  {name:<55} real-time factor {sim / wall:6.1f}x  ({sim:.1f} s in {wall:.2f} s)")
+        runs = [fly(args.seconds, **ov) for _ in range(max(1, args.repeat))]
+        rtfs = sorted(sim / wall for sim, wall, _ in runs)
+        rtf = statistics.median(rtfs)
+        rep = runs[0][2]
+        extra = ""
+        if rep.get("render_ms_per_frame") is not None:
+            extra = f"  render {rep['render_ms_per_frame']:.2f} ms/frame"
+        elif rep.get("wait_ms_per_frame") is not None:
+            extra = f"  loop waits {rep['wait_ms_per_frame']:.2f} ms/frame"
+        print(f"  {name:<55} real-time factor {rtf:6.1f}x  (runs {' '.join(f'{r:.1f}' for r in rtfs)}){extra}")
     if args.profile:
         profile(args.seconds)
 

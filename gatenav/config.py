@@ -118,7 +118,8 @@ class CameraConfig(_Section):
     shadows: bool = False
     # frames reach the flight side this long after capture (HM01B0 readout + CPX transfer; our estimate)
     latency_s: float = Field(0.02, ge=0)
-    # processes that render in parallel to the physics (0: render in this process)
+    # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
+    # gatenav/sitl/camera_pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
     render_workers: int = Field(1, ge=0, le=8)
 
 

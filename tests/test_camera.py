@@ -16,6 +16,7 @@ from gatenav.hal.types import CameraIntrinsics
 from gatenav.sitl.camera import (
     HimaxCamera,
     RenderWorker,
+    band_intrinsics,
     blur_vector,
     camera_intrinsics,
     camera_pose,
@@ -24,6 +25,7 @@ from gatenav.sitl.camera import (
     postprocess,
     project_points,
     render_raw,
+    split_rows,
     vignetting_gain,
 )
 from gatenav.sitl.world import build_world, load_world
@@ -363,6 +365,49 @@ def test_render_worker_matches_in_process(two_gates):
     np.testing.assert_array_equal(a, b)
 
 
+def test_split_rows_cover_the_image():
+    for h in (1, 7, 160, 244):
+        for n in (1, 2, 3, 8):
+            bands = split_rows(h, n)
+            assert bands[0][0] == 0 and bands[-1][1] == h
+            assert all(b[0] < b[1] for b in bands)
+            assert all(a[1] == b[0] for a, b in zip(bands, bands[1:]))
+            assert max(b[1] - b[0] for b in bands) - min(b[1] - b[0] for b in bands) <= 1
+    with pytest.raises(ValueError):
+        band_intrinsics(camera_intrinsics(CameraConfig()), (100, 200))
+
+
+def test_bands_stack_to_the_whole_frame(two_gates):
+    """Rendering in bands (how the pipeline shares a frame between processes) draws the same image."""
+    spec, c, _ = two_gates
+    cfg = CameraConfig()
+    intr = camera_intrinsics(cfg)
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        q = quat(rng.normal(0, 0.1), rng.normal(0, 0.1), rng.uniform(-math.pi, math.pi))
+        cam_pos, r = camera_pose(cfg, [rng.uniform(-3, 3), rng.uniform(-1.5, 1.5), rng.uniform(0.3, 2)], q)
+        whole = render_raw(c, intr, cam_pos, r).astype(int)
+        for n in (2, 3):
+            parts = [render_raw(c, band_intrinsics(intr, rows), cam_pos, r) for rows in split_rows(intr.height, n)]
+            diff = np.abs(np.vstack(parts).astype(int) - whole)
+            assert whole.std() > 5  # a real scene, not a blank frame
+            assert (diff > 0).mean() < 1e-3 and diff.max() <= 16
+
+
+def test_render_worker_draws_its_band(two_gates):
+    spec, c, _ = two_gates
+    cfg = CameraConfig()
+    intr = camera_intrinsics(cfg)
+    pos, q = [0.2, 0.1, 1.0], quat(0.03, -0.05, 0.1)
+    with RenderWorker(cfg, spec, rows=(60, 160)) as worker:
+        assert worker.intrinsics.height == 100
+        worker.submit(0, pos, q)
+        band = worker.collect(0)
+    cam_pos, r = camera_pose(cfg, pos, q)
+    np.testing.assert_array_equal(band, render_raw(c, band_intrinsics(intr, (60, 160)), cam_pos, r))
+    assert band.shape == (100, 160)
+
+
 def test_render_worker_death_is_an_error_not_a_hang():
     spec = load_world("empty_room")
     worker = RenderWorker(CameraConfig(), spec, timeout_s=20)
@@ -370,9 +415,9 @@ def test_render_worker_death_is_an_error_not_a_hang():
         worker.wait_ready(timeout=20)
         os.kill(worker.pid, signal.SIGKILL)
         worker._proc.join(5)
-        worker.submit(1, [0, 0, 1], quat())
         t0 = time.monotonic()
-        with pytest.raises(RuntimeError, match="died"):
+        with pytest.raises(RuntimeError, match="died"):  # from submit (broken pipe) or collect
+            worker.submit(1, [0, 0, 1], quat())
             worker.collect(1)
         assert time.monotonic() - t0 < 5
     finally:

@@ -85,20 +85,25 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
         mission = ScriptedFlight(config.mission)
         if out is not None:
             print(f"gatenav: backend={config.backend} world={getattr(config.sitl, 'world', '?')} seed={config.seed}", file=out)
+        sim0, wall1 = hal.clock.now(), time.perf_counter()
         log = fly(hal, mission, config.mission.control_rate_hz, out, config.mission.progress_every_s)
         sim_time = hal.clock.now()
+        wall = time.perf_counter() - wall1
         report = hal.report()
-    wall = time.perf_counter() - wall0
+    setup = wall1 - wall0
+    # the real-time factor is over the flight loop: building the world and starting render workers
+    # (setup_time_s) is a fixed cost, not a speed
     summary = {
         "backend": config.backend,
         "outcome": mission.outcome,
         "sim_time_s": round(sim_time, 4),
         "wall_time_s": round(wall, 3),
-        "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
+        "setup_time_s": round(setup, 3),
+        "real_time_factor": round((sim_time - sim0) / wall, 2) if wall > 0 else None,
         "crashed": bool(report.get("crashed", False)) or mission.outcome.startswith("aborted: crash"),
     }
     summary.update({k: (round(v, 4) if isinstance(v, float) else v) for k, v in log.summary().items()})
-    summary["phases"] = [p.name for p in mission.history[1:]] + [mission.phase.name]
+    summary["phases"] = [p.name for p in mission.history] + [mission.phase.name]
     summary["backend_report"] = report
     if log_csv is not None:
         log.write_csv(log_csv)

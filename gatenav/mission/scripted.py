@@ -12,13 +12,14 @@ import math
 from dataclasses import dataclass
 
 from gatenav.config import MissionConfig
-from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
+from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint, VelocityWorldSetpoint
 
 # Below this estimated height the landing is finished and the motors stop; the Crazyflie's own
 # landing examples cut the motors a few centimetres above the floor for the same reason (the
 # z loop cannot push a resting drone lower and would only heat the motors).
 _LAND_CUT_HEIGHT_M = 0.06
 _PREFLIGHT_TIMEOUT_S = 10.0
+_TAKEOFF_KP = 2.0  # 1/s, the firmware's posCtlPid zKp (platform_defaults_cf2.h)
 
 
 def _smooth(s: float) -> float:
@@ -73,12 +74,22 @@ class ScriptedFlight:
         if self.phase.name == "takeoff":
             # a smooth (cosine) height profile, as the high-level commander's takeoff: a linear ramp
             # winds up the firmware's z integrators and overshoots by several centimetres
-            ramp_s = 1.5 * (c.takeoff_height_m - self._takeoff_z0) / c.takeoff_speed_mps
-            s = min(1.0, (t - self.phase.start) / ramp_s) if ramp_s > 0 else 1.0
-            self._z_sp = self._takeoff_z0 + (c.takeoff_height_m - self._takeoff_z0) * _smooth(s)
-            if t - self.phase.start >= ramp_s + c.takeoff_settle_s:
+            rise = c.takeoff_height_m - self._takeoff_z0
+            ramp_s = 1.5 * rise / c.takeoff_speed_mps
+            el = t - self.phase.start
+            s = min(1.0, el / ramp_s) if ramp_s > 0 else 1.0
+            self._z_sp = self._takeoff_z0 + rise * _smooth(s)
+            if el >= ramp_s + c.takeoff_settle_s:
                 self._next_segment(t)
                 return self.step(t, est, dt)
+            if el < ramp_s:
+                # Follow the profile in velocity mode (its slope plus a P term on the estimate): in
+                # position mode the firmware's z integrator (posCtlPid zKi) winds up on the lag while
+                # the drone still sits on the floor, and the drone then overshoots by ~7 cm and takes
+                # seconds to come back (measured on the SITL). Position mode takes over at the top.
+                slope = rise * 0.5 * math.pi * math.sin(math.pi * s) / ramp_s if ramp_s > 0 else 0.0
+                vz = slope + _TAKEOFF_KP * (self._z_sp - est.position[2])
+                return VelocityWorldSetpoint(0.0, 0.0, vz, 0.0, t)
             return HoverSetpoint(0.0, 0.0, 0.0, self._z_sp, t)
         if self._seg_index >= 0:
             seg = c.script[self._seg_index]

@@ -31,7 +31,11 @@ vignetting (a cos^4 falloff scaled so the *full sensor's* corners lose
 
 ``RenderWorker`` renders in a second process (its own PyBullet DIRECT client
 with the same world), so rendering overlaps with physics; it returns the
-raw greyscale image, bit-identical to ``render_raw`` in-process.
+raw greyscale image, bit-identical to ``render_raw`` in-process. A worker
+can render one horizontal band of the image (``band_intrinsics``), so that
+several share a frame: TinyRenderer's cost is per covered pixel (~3.5 ms per
+full 160 x 160 layer on this machine), so two half-frames on two cores take
+half the wall time of one frame.
 """
 
 from __future__ import annotations
@@ -39,10 +43,9 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
-import queue
 import time
 import traceback
-from dataclasses import astuple, dataclass
+from dataclasses import astuple, dataclass, replace
 
 import numpy as np
 import pybullet as p
@@ -372,16 +375,33 @@ class HimaxCamera:
         raw = self.render_raw(client, body_pos, body_quat)
         return self.postprocess(raw, body_quat, body_vel, body_omega)
 
-    def make_worker(self, timeout_s: float = WORKER_TIMEOUT_S) -> "RenderWorker":
+    def make_worker(self, timeout_s: float = WORKER_TIMEOUT_S, rows: tuple[int, int] | None = None) -> "RenderWorker":
         if self.world_spec is None:
             raise ValueError("HimaxCamera.make_worker needs the world_spec")
-        return RenderWorker(self.cfg, self.world_spec, lighting=self.lighting, timeout_s=timeout_s)
+        return RenderWorker(self.cfg, self.world_spec, lighting=self.lighting, timeout_s=timeout_s, rows=rows)
 
 
 # --------------------------------------------------------------------------- render worker
 
 
-def _worker_main(req_q, res_q, cfg_data: dict, spec_data: dict, lighting: tuple) -> None:
+def band_intrinsics(intrinsics: CameraIntrinsics, rows: tuple[int, int]) -> CameraIntrinsics:
+    """Intrinsics of the horizontal band ``rows = (r0, r1)`` of an image: rendering every band and
+    stacking them gives the whole image (measured: at most 1 pixel in 25,600 differs, by a few DN, where
+    TinyRenderer's edge rule meets the band boundary)."""
+    r0, r1 = int(rows[0]), int(rows[1])
+    if not 0 <= r0 < r1 <= intrinsics.height:
+        raise ValueError(f"band rows {rows} outside the image's 0..{intrinsics.height}")
+    return replace(intrinsics, height=r1 - r0, cy=intrinsics.cy - r0)
+
+
+def split_rows(height: int, n: int) -> list[tuple[int, int]]:
+    """``n`` contiguous bands of nearly equal height covering rows 0..height."""
+    n = max(1, min(int(n), int(height)))
+    edges = [round(i * height / n) for i in range(n + 1)]
+    return [(edges[i], edges[i + 1]) for i in range(n)]
+
+
+def _worker_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rows) -> None:
     """Body of the render process: its own DIRECT client, the same world, render on request."""
     import signal
 
@@ -395,29 +415,31 @@ def _worker_main(req_q, res_q, cfg_data: dict, spec_data: dict, lighting: tuple)
         client = p.connect(p.DIRECT)
         build_world(client, spec)
         intr = camera_intrinsics(cfg)
+        if rows is not None:
+            intr = band_intrinsics(intr, rows)
     except BaseException:
-        res_q.put(("fatal", -1, traceback.format_exc()))
+        conn.send(("fatal", -1, traceback.format_exc()))
         return
-    res_q.put(("ready", os.getpid(), None))
+    conn.send(("ready", os.getpid(), None))
     try:
         while True:
-            try:
-                msg = req_q.get(timeout=1.0)
-            except queue.Empty:
+            if not conn.poll(1.0):
                 if os.getppid() != parent:  # orphaned: the parent died without closing us
                     break
                 continue
+            msg = conn.recv()
             if msg is None:
                 break
             seq, pos, quat = msg
             try:
                 cam_pos, r = camera_pose(cfg, pos, quat)
                 img = render_raw(client, intr, cam_pos, r, shadows=cfg.shadows, lighting=light)
-                res_q.put(("frame", seq, img))
+                conn.send(("frame", seq, img))
             except Exception:
-                res_q.put(("error", seq, traceback.format_exc()))
+                conn.send(("error", seq, traceback.format_exc()))
+    except (EOFError, OSError, BrokenPipeError):
+        pass  # the parent went away
     finally:
-        res_q.cancel_join_thread()  # do not hang at exit on frames nobody will collect
         try:
             p.disconnect(physicsClientId=client)
         except Exception:
@@ -434,6 +456,14 @@ class RenderWorker:
     dies or stalls, ``collect`` raises RuntimeError (after at most
     ``timeout_s``). ``close()`` is idempotent; also a context manager.
 
+    ``rows = (r0, r1)`` makes it render only that band of the image
+    (``band_intrinsics``): several workers can then share one frame.
+
+    Requests and results travel over one ``multiprocessing.Pipe``, sent from
+    the calling thread: a ``multiprocessing.Queue`` hands them to a feeder
+    thread, which waits for the GIL while the simulation loop holds it (up to
+    the 5 ms switch interval per frame, measured in bench_render.py).
+
     The "spawn" start method re-imports the parent's ``__main__`` module in
     the child, so a script that starts a worker needs the usual
     ``if __name__ == "__main__":`` guard.
@@ -446,21 +476,26 @@ class RenderWorker:
         *,
         lighting: Lighting = DEFAULT_LIGHTING,
         timeout_s: float = WORKER_TIMEOUT_S,
+        rows: tuple[int, int] | None = None,
     ) -> None:
         self.cfg = cfg
         self.intrinsics = camera_intrinsics(cfg)
+        if rows is not None:
+            self.intrinsics = band_intrinsics(self.intrinsics, rows)
+            rows = (int(rows[0]), int(rows[1]))
+        self.rows = rows
         self.timeout_s = float(timeout_s)
         self._closed = True  # until started, so __del__ of a half-built worker is harmless
         ctx = mp.get_context("spawn")
-        self._req = ctx.Queue()
-        self._res = ctx.Queue()
+        self._conn, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(
             target=_worker_main,
-            args=(self._req, self._res, cfg.model_dump(), world_spec.model_dump(), astuple(lighting)),
+            args=(child, cfg.model_dump(), world_spec.model_dump(), astuple(lighting), rows),
             name="gatenav-render",
             daemon=True,
         )
         self._proc.start()
+        child.close()  # the parent keeps only its end: EOF when the worker dies
         self._closed = False
         self._ready = False
         self._pending: set[int] = set()
@@ -503,7 +538,7 @@ class RenderWorker:
         try:
             if self._proc.is_alive():
                 try:
-                    self._req.put(None)
+                    self._conn.send(None)
                 except Exception:
                     pass
             deadline = time.monotonic() + 5.0
@@ -517,12 +552,10 @@ class RenderWorker:
                 self._proc.kill()
                 self._proc.join(timeout=2.0)
         finally:
-            for q in (self._req, self._res):
-                try:
-                    q.cancel_join_thread()
-                    q.close()
-                except Exception:
-                    pass
+            try:
+                self._conn.close()
+            except Exception:
+                pass
             self._pending.clear()
             self._done.clear()
 
@@ -534,7 +567,14 @@ class RenderWorker:
         if seq in self._pending or seq in self._done:
             raise ValueError(f"render worker: frame {seq} is already pending")
         self._pending.add(seq)
-        self._req.put((seq, tuple(map(float, body_pos)), tuple(map(float, body_quat))))
+        try:
+            self._conn.send((seq, tuple(map(float, body_pos)), tuple(map(float, body_quat))))
+        except (OSError, ValueError) as err:
+            self._pending.discard(seq)
+            self._proc.join(timeout=1.0)
+            raise RuntimeError(
+                f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) ({err})"
+            ) from None
 
     def collect(self, seq: int, timeout: float | None = None) -> np.ndarray:
         seq = int(seq)
@@ -565,9 +605,9 @@ class RenderWorker:
 
     def _drain(self) -> None:
         try:
-            while True:
-                self._res.get_nowait()
-        except (queue.Empty, OSError, ValueError, EOFError):
+            while self._conn.poll(0):
+                self._conn.recv()
+        except (OSError, ValueError, EOFError):
             pass
 
     def _pump(self, done, timeout: float | None, what: str) -> None:
@@ -576,16 +616,21 @@ class RenderWorker:
         while not done():
             remaining = deadline - time.monotonic()
             try:
-                msg = self._res.get(timeout=max(0.001, min(0.25, remaining)))
-            except queue.Empty:
+                ready = self._conn.poll(max(0.001, min(0.25, remaining)))
+                msg = self._conn.recv() if ready else None
+            except (EOFError, OSError, ValueError):
+                self._proc.join(timeout=1.0)
+                raise RuntimeError(
+                    f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
+                    f"while waiting for {what}"
+                ) from None
+            if msg is None:
                 if not self._proc.is_alive():
                     raise RuntimeError(
                         f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
                         f"while waiting for {what}"
-                    ) from None
+                    )
                 if remaining <= 0:
-                    raise RuntimeError(f"render worker: no {what} within {limit:.1f} s") from None
+                    raise RuntimeError(f"render worker: no {what} within {limit:.1f} s")
                 continue
-            except (OSError, EOFError, ValueError) as err:
-                raise RuntimeError(f"render worker: result queue broken ({err})") from None
             self._handle(msg)

@@ -1,13 +1,22 @@
 """Frames on the simulated clock: capture at the camera rate, deliver after the latency.
 
-At each capture time the camera pose is sent to a renderer: worker
-processes (``render_workers`` > 0, round-robin, so rendering overlaps with
-the physics on other cores) or a render-only PyBullet client in this process
-(the drone's own body is not in it, so the camera never sees the inside of
-its own frame). A frame becomes visible to the flight side ``latency_s``
+At each capture time the frame is cut into ``render_workers + 1``
+horizontal bands: this process draws the first in a render-only PyBullet
+client (the drone's own body is not in it, so the camera never sees the
+inside of its own frame) while worker processes draw the others in theirs,
+so the frame's wall time is divided among the cores (equal bands: giving
+this process, which also runs the loop, a shorter one made no difference
+beyond the benchmark's noise). A frame becomes visible to the flight side ``latency_s``
 after capture; only then does the loop wait for it. Noise is added here, in
 capture order, with this pipeline's rng: the frames are bit-identical
-whichever renderer drew them and however long it took.
+whichever renderer drew them and however long it took (the bands of a
+split frame match the whole frame to a pixel in ~25,000; see
+``camera.band_intrinsics``).
+
+Why bands and not whole frames round-robin: a frame is due ``latency_s``
+(20 ms) of simulated time after its capture, which at 25x real time is under
+a millisecond of wall time, so a frame cannot be drawn ahead of need and a
+second worker rendering the *next* frame would sit idle.
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ import pybullet as p
 from gatenav.config import CameraConfig
 from gatenav.hal.types import Frame
 
-from .camera import HimaxCamera
+from .camera import HimaxCamera, band_intrinsics, render_raw, split_rows
 from .world import WorldSpec, build_world
 
 
@@ -36,14 +45,16 @@ class CameraPipeline:
         self.seq = 0
         self._latest: Frame | None = None
         self._in_flight: deque = deque()
-        self._workers = [self.camera.make_worker() for _ in range(cfg.render_workers)]
-        self._client = None
-        if not self._workers:
-            self._client = p.connect(p.DIRECT)
-            build_world(self._client, world_spec)
+        # band 0 is drawn here, bands 1.. by the workers (render_workers: 0 draws the whole frame here)
+        bands = split_rows(self.intrinsics.height, cfg.render_workers + 1)
+        self._bands = bands
+        self._local_intr = band_intrinsics(self.intrinsics, bands[0]) if len(bands) > 1 else self.intrinsics
+        self._workers = [self.camera.make_worker(rows=rows) for rows in bands[1:]]
+        self._client = p.connect(p.DIRECT)
+        build_world(self._client, world_spec)
         self.frames = 0
-        self.render_s = 0.0  # in-process render time
-        self.wait_s = 0.0  # time the loop spent waiting for a worker's frame
+        self.render_s = 0.0  # time this process spent drawing its band
+        self.wait_s = 0.0  # time the loop spent waiting for the workers' bands
 
     def on_tick(self, t: float, pos, quat, vel, omega_world) -> None:
         q = self._in_flight
@@ -55,20 +66,21 @@ class CameraPipeline:
             self.seq += 1
             R = p.getMatrixFromQuaternion(quat)
             w_body = tuple(R[i] * omega_world[0] + R[i + 3] * omega_world[1] + R[i + 6] * omega_world[2] for i in range(3))
-            if self._workers:
-                self._workers[seq % len(self._workers)].submit(seq, pos, quat)
-                payload = None
-            else:
-                w0 = time.perf_counter()
-                payload = self.camera.render_raw(self._client, pos, quat)
-                self.render_s += time.perf_counter() - w0
-            q.append((seq, t + self.cfg.latency_s, t, quat, vel, w_body, payload))
+            for w in self._workers:  # first, so they draw while this process does
+                w.submit(seq, pos, quat)
+            w0 = time.perf_counter()
+            cam_pos, r = self.camera.pose(pos, quat)
+            band = render_raw(
+                self._client, self._local_intr, cam_pos, r, shadows=self.cfg.shadows, lighting=self.camera.lighting
+            )
+            self.render_s += time.perf_counter() - w0
+            q.append((seq, t + self.cfg.latency_s, t, quat, vel, w_body, band))
 
     def _deliver(self, item) -> None:
         seq, _due, t_capture, quat, vel, w_body, raw = item
-        if raw is None:
+        if self._workers:
             w0 = time.perf_counter()
-            raw = self._workers[seq % len(self._workers)].collect(seq)
+            raw = np.vstack([raw] + [w.collect(seq) for w in self._workers])
             self.wait_s += time.perf_counter() - w0
         img = self.camera.postprocess(raw, quat, vel, w_body)
         self._latest = Frame(img, t_capture, self.intrinsics, seq)
@@ -82,7 +94,8 @@ class CameraPipeline:
             "frames": self.frames,
             "resolution": [self.intrinsics.width, self.intrinsics.height],
             "render_workers": len(self._workers),
-            "render_ms_per_frame": round(1e3 * self.render_s / self.frames, 2) if self.frames and not self._workers else None,
+            "bands": [list(b) for b in self._bands],
+            "render_ms_per_frame": round(1e3 * self.render_s / self.frames, 2) if self.frames else None,
             "wait_ms_per_frame": round(1e3 * self.wait_s / self.frames, 2) if self.frames and self._workers else None,
         }
 

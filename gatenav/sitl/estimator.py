@@ -107,6 +107,8 @@ TOF_GATE_SIGMA = 5.0
 TOF_GATE_MAX_REJECTS = 10
 
 _NAN = float("nan")
+# Linear rotor drag in the flying prediction (a_body_xy = -k v_body_xy), 1/s. 0 as in kalman_core.c,
+# which leaves it to the process noise; ~0.19 would match this vehicle model (see docstring above).
 ROTOR_DRAG_PER_S = 0.0
 # kalman_core.c state indices
 KC_X, KC_Y, KC_Z, KC_PX, KC_PY, KC_PZ, KC_D0, KC_D1, KC_D2 = range(9)
@@ -178,7 +180,8 @@ class OnboardEstimator:
 
         self.dropped: dict[str, int] = {"imu": 0, "predict": 0, "range": 0, "flow": 0}
         # invalid or too tilted (not counted as drops); "range_gate": ToF readings the innovation gate refused
-        self.rejected: dict[str, int] = {"range": 0, "flow": 0, "range_gate": 0}
+        # "flow_gate": flow samples refused while the ToF gate was refusing readings
+        self.rejected: dict[str, int] = {"range": 0, "flow": 0, "range_gate": 0, "flow_gate": 0}
         self.updates: dict[str, int] = {"predict": 0, "range": 0, "flow": 0, "zupt": 0, "no_flow": 0}
 
         # gyro calibration
@@ -723,6 +726,13 @@ class OnboardEstimator:
             self.rejected["flow"] += 1
             return
         if not self.calibrated:
+            return
+        if self._kalman and self._tof_rejects > 0:
+            # The flow deck's ToF and flow sensor look at the same spot: while the ToF gate refuses
+            # readings (something under the drone, e.g. a gate's bottom bar), the flow is scaled by
+            # that nearer surface, not the floor, and would read the speed 2x too high over a bar at
+            # half the height.
+            self.rejected["flow_gate"] += 1
             return
         ekf = self._ekf
         x = ekf.x

@@ -73,6 +73,8 @@ import pybullet as p
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from gatenav.config import ConfigError
+
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 TEXTURE_PX = 128  # texture images are TEXTURE_PX square: small, for render speed
 _TEXTURE_VERSION = 2  # bump when the generators change (cache key)
@@ -80,7 +82,7 @@ WALL_THICKNESS_M = 0.1
 CYLINDER_SEGMENTS = 24
 
 
-class WorldError(ValueError):
+class WorldError(ConfigError):
     """A world file that cannot be used; the message is one line naming the file and field."""
 
 

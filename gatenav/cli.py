@@ -77,6 +77,50 @@ def cmd_worlds(args) -> int:
     return EXIT_OK
 
 
+def _uart_announce(msg: str) -> None:
+    print(f"gatenav: {msg}", file=sys.stderr, flush=True)
+
+
+def _print_counters(stats: dict) -> None:
+    print("counters: " + "  ".join(f"{k}={v}" for k, v in stats.items()), file=sys.stderr)
+
+
+def cmd_uart_sniff(args) -> int:
+    from gatenav.hal.uart_tools import sniff
+
+    try:
+        stats = sniff(args.url, args.baud, sys.stdout, raw=args.raw, duration_s=args.duration, count=args.count,
+                      announce=_uart_announce)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    _print_counters(stats)
+    return EXIT_OK
+
+
+def cmd_uart_record(args) -> int:
+    from gatenav.hal.uart_tools import record
+
+    try:
+        stats = record(args.url, args.file, args.baud, duration_s=args.duration, announce=_uart_announce)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    print(f"recorded {stats['bytes']} bytes in {stats['chunks']} chunks ({stats['messages']} messages) to {args.file}")
+    _print_counters(stats)
+    return EXIT_OK
+
+
+def cmd_uart_replay(args) -> int:
+    from gatenav.hal.uart_tools import replay
+
+    try:
+        stats = replay(args.file, args.url, args.baud, speed=args.speed, announce=_uart_announce,
+                       wait_for_peer_s=args.wait)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    print(f"replayed {stats['bytes']} bytes in {stats['chunks']} chunks over {stats['duration_s']:.2f} s to {args.url}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gatenav", description="Gate-to-gate navigation for nano-drones.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -107,6 +151,40 @@ def build_parser() -> argparse.ArgumentParser:
                               description="Print the full config, defaults included.")
     common(show, with_seed=False)
     show.set_defaults(func=cmd_config_show)
+
+    uart = sub.add_parser("uart", help="sniff, record or replay an AI-deck UART link",
+                          description="Tools for the GAP8 -> STM32 detection link. URL: a device path "
+                          "(/dev/ttyUSB0), socket://host:port, loop://, 'pty' (make a pty and print its path) "
+                          "or tcp-listen://host:port (serve the peer).")
+    uart_sub = uart.add_subparsers(dest="uart_command", required=True, metavar="ACTION")
+
+    def baud(p):
+        p.add_argument("--baud", type=int, default=576000, help="baud rate for device paths (default 576000, CPX)")
+
+    sn = uart_sub.add_parser("sniff", help="decode a live link and print detections and counters",
+                             description="Decode a live link; print every message, then the decoder's counters.")
+    sn.add_argument("url")
+    baud(sn)
+    sn.add_argument("--raw", action="store_true", help="also print every chunk of bytes in hex")
+    sn.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    sn.add_argument("--count", type=int, metavar="N", help="stop after N messages")
+    sn.set_defaults(func=cmd_uart_sniff)
+    rec = uart_sub.add_parser("record", help="capture a link to a file",
+                              description="Capture a link to a JSON-lines file with the arrival time of every chunk.")
+    rec.add_argument("url")
+    rec.add_argument("file")
+    baud(rec)
+    rec.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    rec.set_defaults(func=cmd_uart_record)
+    rep = uart_sub.add_parser("replay", help="play a capture back with its original timing",
+                              description="Write a capture's bytes to URL with their original timing.")
+    rep.add_argument("file")
+    rep.add_argument("url")
+    baud(rep)
+    rep.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    rep.add_argument("--wait", type=float, default=10.0, metavar="S",
+                     help="with tcp-listen://, wait up to S seconds for a client before starting (default 10)")
+    rep.set_defaults(func=cmd_uart_replay)
 
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")
     worlds.set_defaults(func=cmd_worlds)

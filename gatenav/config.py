@@ -193,6 +193,51 @@ class PhysicsConfig(_Section):
     rate_hz: float = Field(500.0, gt=0)  # lockstep with the firmware's attitude loop
 
 
+class BatteryConfig(_Section):
+    """One 250 mAh LiPo cell, drained in proportion to the rotors' mechanical power (sum of rpm^3)."""
+
+    enabled: bool = True
+    # hover time from full to the low-battery flag: the paper's Crazyflie with AI-deck flew ~4 min
+    hover_endurance_s: float = Field(240.0, gt=0)
+    low_voltage: float = Field(3.3, gt=0)  # sag-free cell voltage where the low flag is raised (~5 % left)
+
+
+class OracleConfig(_Section):
+    """The oracle gate detector: true corners projected through the camera model, made imperfect."""
+
+    noise_px: float = Field(1.0, ge=0)  # std per visible corner; the paper's int8 CNN: 1.45 px RMSE (Table II)
+    miss_rate: float = Field(0.0, ge=0, le=1)  # share of frames with no detection at all
+    corner_dropout: float = Field(0.0, ge=0, le=1)  # a visible corner reported not visible
+    max_range_m: float = Field(8.0, gt=0)  # a gate farther away is not detected
+    min_visible_corners: int = Field(1, ge=1, le=4)  # fewer corners in the image: no detection
+
+
+class Gap8Config(_Section):
+    """The simulated GAP8: frames in at the camera rate, detections out on the UART."""
+
+    enabled: bool = True  # needs the camera
+    detector: Literal["oracle"] = "oracle"
+    # frame-to-result time of one inference. The paper's CNN kept up with the 30 fps camera (30 Hz
+    # closed loop), so an inference is under the 33.3 ms frame period; 30 ms also keeps up when frames
+    # land on the 2 ms physics ticks 32 ms apart
+    inference_latency_s: float = Field(0.030, ge=0)
+    status_rate_hz: float = Field(1.0, ge=0)  # heartbeat; 0: none
+    oracle: OracleConfig = OracleConfig()
+
+
+class UartConfig(_Section):
+    """How the simulated GAP8 and the flight side are joined."""
+
+    # pipe: in memory, lockstep, deterministic. pty: a real tty pair, the flight side reads the slave
+    # through pyserial. socket: the GAP8 serves TCP on host:port (0 = any free port), the flight side
+    # connects with pyserial's socket:// and so can `gatenav uart sniff`. pty and socket deliver
+    # bytes in wall-clock time, so they are not bit-for-bit deterministic.
+    transport: Literal["pipe", "pty", "socket"] = "pipe"
+    host: str = "127.0.0.1"
+    port: int = Field(0, ge=0, le=65535)
+    baud: int = Field(576000, gt=0)  # CPX UART (aideck firmware); IDSIA's GAP8 links: 115200
+
+
 class StartConfig(_Section):
     position_m: tuple[float, float] = (0.0, 0.0)
     yaw_deg: float = 0.0
@@ -208,6 +253,9 @@ class SitlConfig(_Section):
     estimator: EstimatorConfig = EstimatorConfig()
     firmware: FirmwareConfig = FirmwareConfig()
     start: StartConfig = StartConfig()
+    gap8: Gap8Config = Gap8Config()
+    uart: UartConfig = UartConfig()
+    battery: BatteryConfig = BatteryConfig()
     # a contact with a wall or gate, or touching the floor faster than this, is a crash
     crash_speed_mps: float = Field(1.0, gt=0)
 
@@ -237,24 +285,84 @@ def _default_script() -> tuple[ScriptSegment, ...]:
     )
 
 
+class GateMissionConfig(_Section):
+    """The paper's gate-to-gate state machine (Sec. IV-B), plus search, failsafes and a time limit."""
+
+    duration_s: float = Field(600.0, gt=0)  # land after this long in the air (the battery usually ends it first)
+    ibvs_done_px: float = Field(8.0, gt=0)  # paper: servo until the IBVS error is under 8 px
+    # open-loop "move forward, then turn" (paper: 1.0 m from its 0.5 m standoff, i.e. 0.5 m past the
+    # gate; from our 1.1 m standoff the same 0.5 m past the gate is 1.6 m)
+    traverse_distance_m: float = Field(1.6, gt=0)
+    traverse_speed_mps: float = Field(0.5, gt=0)
+    turn_deg: float = 180.0  # paper
+    turn_rate_dps: float = Field(90.0, gt=0)
+    min_confidence: float = Field(0.5, ge=0, le=1)  # a detection below this is "no gate"
+    detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
+    search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one
+    search_yaw_rate_dps: float = Field(30.0, gt=0)
+    link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
+    min_height_m: float = Field(0.4, gt=0)  # IBVS height commands are kept within these
+    max_height_m: float = Field(1.8, gt=0)
+
+
 class MissionConfig(_Section):
-    kind: Literal["scripted"] = "scripted"
+    kind: Literal["scripted", "gates"] = "scripted"
     control_rate_hz: float = Field(100.0, gt=0)
     takeoff_height_m: float = Field(1.0, gt=0)
     takeoff_speed_mps: float = Field(0.5, gt=0)
     takeoff_settle_s: float = Field(1.0, ge=0)
     land_speed_mps: float = Field(0.3, gt=0)
     script: tuple[ScriptSegment, ...] = Field(default_factory=_default_script)
+    gates: GateMissionConfig = GateMissionConfig()
     progress_every_s: float = Field(1.0, gt=0)
 
 
 # --------------------------------------------------------------------------- top level
 
 
+# --------------------------------------------------------------------------- control
+
+
+class FlightCameraConfig(_Section):
+    """What the flight side knows of the camera (its calibration), to interpret corner pixels.
+
+    Defaults equal the SITL's HM01B0 model (sitl.sensors.camera, the 160 x 160 crop); on a real
+    drone put your calibration here."""
+
+    image_size: tuple[int, int] = (160, 160)
+    focal_px: float = Field(166.7, gt=0)
+    principal_point_px: tuple[float, float] = (79.5, 79.5)
+    mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)  # body FLU
+    mount_pitch_up_deg: float = 0.0
+
+
+class IbvsConfig(_Section):
+    """Image-based visual servoing, the paper's law v = lambda pinv(L) (p* - p)."""
+
+    gain: float = Field(0.5, gt=0)  # lambda; the paper flew with 0.5
+    depth_m: float = Field(0.5, gt=0)  # constant feature depth in L (paper: 0.5 m)
+    # p*: the gate's corners seen from this far in front of its centre, level, centred. The paper says
+    # 0.5 m; with our 160 x 160 crop (~51 deg) an 0.8 m opening only fits from ~0.9 m (see docs/ibvs.md)
+    desired_distance_m: float = Field(1.1, gt=0)
+    gate_opening_m: tuple[float, float] = (0.8, 0.8)  # inner width, height of the gates flown
+    max_speed_mps: float = Field(1.0, gt=0)  # firmware PID_POS_VEL_*_MAX; per axis
+    max_vz_mps: float = Field(0.5, gt=0)
+    max_yaw_rate_dps: float = Field(90.0, gt=0)
+    min_corners: int = Field(2, ge=1, le=4)  # fewer visible corners: no command (4 unknowns need 2 points)
+    smoothing: float = Field(0.0, ge=0, lt=1)  # exponential feature smoothing factor (0: off)
+    max_jump_px: float = Field(60.0, gt=0)  # a corner moving farther than this between detections is an outlier
+
+
+class ControlConfig(_Section):
+    camera: FlightCameraConfig = FlightCameraConfig()
+    ibvs: IbvsConfig = IbvsConfig()
+
+
 class GatenavConfig(_Section):
     backend: str = "sitl"
     seed: int = 0
     mission: MissionConfig = MissionConfig()
+    control: ControlConfig = ControlConfig()
     sitl: SitlConfig = SitlConfig()
 
     @model_validator(mode="after")

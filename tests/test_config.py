@@ -20,7 +20,7 @@ def test_default_config_loads_and_picks_sitl():
     "data, field, hint",
     [
         ({"sitl": {"physics": {"rate_hz": "fast"}}}, "sitl.physics.rate_hz", "valid number"),
-        ({"sitl": {"sensorz": {}}}, "sitl.sensorz", "allowed: crash_speed_mps"),
+        ({"sitl": {"sensorz": {}}}, "sitl.sensorz", "allowed: battery, crash_speed_mps"),
         ({"sitl": {"sensors": {"tof": {"range": 4}}}}, "sitl.sensors.tof.range", "allowed: max_range_m"),
         ({"backend": "gazebo"}, "backend", "allowed: sitl"),
         ({"sitl": {"vehicle": {"bare_mass_kg": -0.01}}}, "sitl.vehicle.bare_mass_kg", "greater than 0"),
@@ -60,9 +60,28 @@ def test_cli_config_check_exit_codes(tmp_path, capsys):
     assert err.count("\n") == 0 and "sitl.physics.rate_hz" in err
 
 
-def test_every_subcommand_has_help():
-    for args in (["--help"], ["fly", "--help"], ["config", "--help"], ["config", "check", "--help"],
-                 ["config", "show", "--help"], ["worlds", "--help"]):
-        r = subprocess.run([sys.executable, "-m", "gatenav.cli", *args], capture_output=True, text=True)
-        assert r.returncode == 0, args
-        assert "usage: gatenav" in r.stdout
+def _command_paths(parser, prefix=()):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield prefix + (name,)
+                yield from _command_paths(sub, prefix + (name,))
+
+
+def test_every_subcommand_has_help(capsys):
+    """Walks the real parser, so a new subcommand without help fails here."""
+    from gatenav.cli import build_parser, main
+
+    paths = [()] + list(_command_paths(build_parser()))
+    assert ("uart", "sniff") in paths and ("fly",) in paths
+    for path in paths:
+        with pytest.raises(SystemExit) as ex:
+            main([*path, "--help"])
+        assert ex.value.code == 0, path
+        out = capsys.readouterr().out
+        assert out.startswith("usage: gatenav"), path
+        assert len(out.splitlines()) > 3, path
+    r = subprocess.run([sys.executable, "-m", "gatenav.cli", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "usage: gatenav" in r.stdout

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .types import (
+    BatteryState,
     FlowDeckSample,
     Frame,
     HoverSetpoint,
@@ -106,6 +107,11 @@ class StateEstimator(abc.ABC):
         """The vehicle's own onboard estimate (never ground truth)."""
 
 
+class Battery(abc.ABC):
+    @abc.abstractmethod
+    def read(self) -> BatteryState: ...
+
+
 class TruthSource(abc.ABC):
     """Where the vehicle really is: physics in the SITL, a mocap on hardware.
 
@@ -129,6 +135,7 @@ class Hal:
     motors: Motors
     camera: Camera | None = None
     aideck_uart: ByteStream | None = None
+    battery: Battery | None = None
     truth: TruthSource | None = None
     _events: list[VehicleEvent] = field(default_factory=list)
     _closers: list[Any] = field(default_factory=list)

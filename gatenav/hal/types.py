@@ -153,6 +153,14 @@ class TruthState:
 
 
 @dataclass(frozen=True, slots=True)
+class BatteryState:
+    timestamp: float
+    voltage: float  # V, one LiPo cell
+    remaining: float  # 0..1 of the usable charge
+    low: bool  # the firmware's low-battery flag: time to land
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleEvent:
     """Something the mission must hear about: a crash, a link loss, a watchdog."""
 

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Callable, TextIO
 
-from gatenav.config import GatenavConfig
+from gatenav.config import ConfigError, GatenavConfig
 from gatenav.hal.interfaces import Hal
 from gatenav.hal.registry import build_hal
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
@@ -77,12 +77,32 @@ def fly(hal: Hal, mission: ScriptedFlight, control_rate_hz: float, out: TextIO |
     return log
 
 
+def build_mission(config: GatenavConfig, hal: Hal):
+    """The mission of ``config.mission.kind``, wired to the HAL."""
+    if config.mission.kind == "scripted":
+        return ScriptedFlight(config.mission)
+    from gatenav.control.ibvs import Ibvs
+    from gatenav.hal.gate_link import GateLinkReader
+
+    from .gate_mission import GateMission
+
+    if hal.aideck_uart is None:
+        raise ConfigError(f"mission.kind: gates needs the AI-deck UART, which backend {config.backend!r} does not have")
+    try:
+        ibvs = Ibvs(config.control.ibvs, config.control.camera)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    battery = getattr(hal, "battery", None)
+    low = (lambda: battery.read().low) if battery is not None else None
+    return GateMission(config.mission, ibvs, GateLinkReader(hal.aideck_uart, hal.clock.now), battery_low=low)
+
+
 def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv: str | Path | None = None,
                 hal_factory: Callable[[GatenavConfig], Hal] = build_hal) -> dict:
     """Build the backend from ``config``, fly the configured mission, return the summary."""
     wall0 = time.perf_counter()
     with hal_factory(config) as hal:
-        mission = ScriptedFlight(config.mission)
+        mission = build_mission(config, hal)
         if out is not None:
             print(f"gatenav: backend={config.backend} world={getattr(config.sitl, 'world', '?')} seed={config.seed}", file=out)
         sim0, wall1 = hal.clock.now(), time.perf_counter()
@@ -103,7 +123,22 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
         "crashed": bool(report.get("crashed", False)) or mission.outcome.startswith("aborted: crash"),
     }
     summary.update({k: (round(v, 4) if isinstance(v, float) else v) for k, v in log.summary().items()})
-    summary["phases"] = [p.name for p in mission.history] + [mission.phase.name]
+    phases = [p.name for p in mission.history] + [mission.phase.name]
+    # consecutive repeats collapsed: a gate mission cycles navigate/traverse/turn hundreds of times
+    summary["phases"] = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]][:200]
+    judge = report.get("judge")
+    if judge is not None:
+        summary["gates_passed"] = judge["gates_passed"]
+        summary["time_per_gate_s"] = judge["time_per_gate_s"]
+    summary["collisions"] = len(report.get("collisions", []))
+    if config.mission.kind == "gates":
+        gap8 = report.get("gap8") or {}
+        summary["detector"] = gap8.get("detector")
+        summary["land_reason"] = mission.land_reason
+        summary["traversals"] = mission.traversals
+        summary["mission_success"] = bool(
+            mission.outcome == "landed" and not summary["crashed"] and summary.get("gates_passed", 0) > 0
+        )
     summary["backend_report"] = report
     if log_csv is not None:
         log.write_csv(log_csv)

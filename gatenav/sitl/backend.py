@@ -10,10 +10,12 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from gatenav.config import GatenavConfig
+from gatenav.config import GatenavConfig, UartConfig
 from gatenav.hal.bytepipe import pipe_pair
-from gatenav.hal.interfaces import Camera, Clock, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator, TruthSource
+from gatenav.hal.serial_link import PtyPair, TcpFanout, open_stream
+from gatenav.hal.interfaces import Battery, Camera, Clock, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator, TruthSource
 from gatenav.hal.types import (
+    BatteryState,
     FlowDeckSample,
     Frame,
     HoverSetpoint,
@@ -101,6 +103,14 @@ class SitlMotors(Motors):
         self._sim.motor_override = pwm
 
 
+class SitlBattery(Battery):
+    def __init__(self, sim: Simulation) -> None:
+        self._sim = sim
+
+    def read(self) -> BatteryState:
+        return self._sim.battery.read()
+
+
 class SitlCamera(Camera):
     def __init__(self, sim: Simulation) -> None:
         self._sim = sim
@@ -115,10 +125,11 @@ class SitlCamera(Camera):
 
 
 class _SitlLifetime:
-    """Closes the simulation and reports its figures for the summary."""
+    """Closes the simulation and the UART transport, and reports their figures for the summary."""
 
-    def __init__(self, sim: Simulation) -> None:
+    def __init__(self, sim: Simulation, link: "_UartLink") -> None:
         self.sim = sim
+        self.link = link
         self.wall_start = time.perf_counter()
 
     def report(self) -> dict[str, Any]:
@@ -133,17 +144,68 @@ class _SitlLifetime:
         }
         if sim.camera is not None:
             rep["camera"] = sim.camera.report()
+        if sim.gap8 is not None:
+            rep["gap8"] = sim.gap8.report()
+        rep["judge"] = sim.judge.report()
+        if sim.battery is not None:
+            bs = sim.battery.read()
+            rep["battery"] = {"voltage": round(bs.voltage, 3), "remaining": round(bs.remaining, 4), "low": bs.low}
+        rep["uart"] = self.link.describe()
         return rep
 
     def close(self) -> None:
-        self.sim.close()
+        try:
+            self.sim.close()
+        finally:
+            self.link.close()
+
+
+class _UartLink:
+    """The two ends of the simulated AI-deck UART, per ``sitl.uart.transport``."""
+
+    def __init__(self, cfg: UartConfig) -> None:
+        self.cfg = cfg
+        self._closers: list[Any] = []
+        self.url: str | None = None
+        if cfg.transport == "pipe":
+            self.flight_side, self.gap8_side = pipe_pair()
+        elif cfg.transport == "pty":
+            pty = PtyPair()
+            self._closers.append(pty)
+            self.gap8_side = pty.master
+            self.flight_side = pty.open_slave(cfg.baud)
+            self._closers.insert(0, self.flight_side)
+            self.url = pty.slave_path
+        else:  # socket
+            server = TcpFanout(cfg.host, cfg.port)
+            self._closers.append(server)
+            self.gap8_side = server
+            self.flight_side = open_stream(server.url, cfg.baud)
+            self._closers.insert(0, self.flight_side)
+            self.url = server.url
+
+    def describe(self) -> dict[str, Any]:
+        return {"transport": self.cfg.transport, "url": self.url, "baud": self.cfg.baud}
+
+    def close(self) -> None:
+        for c in self._closers:
+            try:
+                c.close()
+            except OSError:
+                pass
+        self._closers = []
 
 
 def build_sitl_hal(config: GatenavConfig) -> Hal:
     hal_ref: list[Hal] = []
-    sim = Simulation(config, on_event=lambda e: hal_ref[0].post_event(e) if hal_ref else None)
-    flight_side, gap8_side = pipe_pair()
-    sim.gap8_uart = gap8_side  # the simulated GAP8 (AI-deck UART issue) writes here
+    link = _UartLink(config.sitl.uart)
+    try:
+        sim = Simulation(
+            config, on_event=lambda e: hal_ref[0].post_event(e) if hal_ref else None, gap8_uart=link.gap8_side
+        )
+    except BaseException:
+        link.close()
+        raise
     hal = Hal(
         backend="sitl",
         clock=SitlClock(sim),
@@ -153,10 +215,11 @@ def build_sitl_hal(config: GatenavConfig) -> Hal:
         flow_deck=SitlFlowDeck(sim),
         motors=SitlMotors(sim),
         camera=SitlCamera(sim) if sim.camera is not None else None,
-        aideck_uart=flight_side,
+        aideck_uart=link.flight_side,
         truth=SitlTruth(sim),
+        battery=SitlBattery(sim) if sim.battery is not None else None,
     )
-    hal._closers.append(_SitlLifetime(sim))
+    hal._closers.append(_SitlLifetime(sim, link))
     hal.sim = sim  # for tests and tools; flight code must not use it
     hal_ref.append(hal)
     return hal

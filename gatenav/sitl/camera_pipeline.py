@@ -44,6 +44,7 @@ class CameraPipeline:
         self.next_capture = 0.0
         self.seq = 0
         self._latest: Frame | None = None
+        self.latest_pose: tuple | None = None
         self._in_flight: deque = deque()
         # band 0 is drawn here, bands 1.. by the workers (render_workers: 0 draws the whole frame here)
         bands = split_rows(self.intrinsics.height, cfg.render_workers + 1)
@@ -74,16 +75,17 @@ class CameraPipeline:
                 self._client, self._local_intr, cam_pos, r, shadows=self.cfg.shadows, lighting=self.camera.lighting
             )
             self.render_s += time.perf_counter() - w0
-            q.append((seq, t + self.cfg.latency_s, t, quat, vel, w_body, band))
+            q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, band))
 
     def _deliver(self, item) -> None:
-        seq, _due, t_capture, quat, vel, w_body, raw = item
+        seq, _due, t_capture, pos, quat, vel, w_body, raw = item
         if self._workers:
             w0 = time.perf_counter()
             raw = np.vstack([raw] + [w.collect(seq) for w in self._workers])
             self.wait_s += time.perf_counter() - w0
         img = self.camera.postprocess(raw, quat, vel, w_body)
         self._latest = Frame(img, t_capture, self.intrinsics, seq)
+        self.latest_pose = (pos, quat)  # the body pose at capture: ground truth, for the oracle and judges
         self.frames += 1
 
     def latest(self) -> Frame | None:

@@ -26,6 +26,7 @@ import numpy as np
 import pybullet as p
 
 from gatenav.config import GatenavConfig
+from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
 from .estimator import OnboardEstimator
@@ -38,7 +39,7 @@ from .vehicle import GRAVITY, Vehicle
 from .world import build_world, load_world
 
 # independent random streams, so adding a consumer never shifts another one's noise
-_STREAMS = ("imu", "tof", "flow", "camera")
+_STREAMS = ("imu", "tof", "flow", "camera", "gap8")
 
 
 def _tick_period(rate_hz: float, physics_hz: float, what: str) -> int:
@@ -49,7 +50,12 @@ def _tick_period(rate_hz: float, physics_hz: float, what: str) -> int:
 
 
 class Simulation:
-    def __init__(self, config: GatenavConfig, on_event: Callable[[VehicleEvent], None] | None = None) -> None:
+    def __init__(
+        self,
+        config: GatenavConfig,
+        on_event: Callable[[VehicleEvent], None] | None = None,
+        gap8_uart: ByteStream | None = None,
+    ) -> None:
         sc = config.sitl
         self.config = config
         self.sc = sc
@@ -100,7 +106,16 @@ class Simulation:
             from .camera_pipeline import CameraPipeline
 
             self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec)
+        self.gap8 = None
+        if self.camera is not None and sc.gap8.enabled and gap8_uart is not None:
+            self.gap8 = self._build_gap8(sc, gap8_uart, rngs["gap8"])
 
+        from .battery import BatteryModel
+        from .judge import GateJudge
+
+        self.battery = BatteryModel(sc.battery, self.vehicle.params.hover_rpm) if sc.battery.enabled else None
+
+        self.judge = GateJudge(self.world.gates)
         self.tick = 0
         self.t = 0.0
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
@@ -116,6 +131,19 @@ class Simulation:
         self._in_contact: set[int] = set()
         self._state = None
         self._read_state()
+
+    def _build_gap8(self, sc, uart: ByteStream, rng: np.random.Generator):
+        from .gap8 import SimulatedGap8
+        from .oracle import OracleDetector
+
+        cam = self.camera
+
+        def pose_of(frame: Frame):
+            latest = cam.latest()
+            return cam.latest_pose if latest is not None and latest.seq == frame.seq else None
+
+        detector = OracleDetector(sc.gap8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng)
+        return SimulatedGap8(sc.gap8, detector, uart, sc.uart.baud)
 
     # ------------------------------------------------------------------ state
     def _read_state(self):
@@ -206,14 +234,25 @@ class Simulation:
 
         if self.camera is not None:
             self.camera.on_tick(t, pos, quat, vel, omega)
+            if self.gap8 is not None:
+                self.gap8.on_tick(t, self.camera.latest())
 
         self.vehicle.step_motors(self.pwm)
+        if self.battery is not None:
+            self.battery.step(t, self.dt, self.vehicle.rpm)
         self.vehicle.apply(pos, R, v_body)
         p.stepSimulation(physicsClientId=self.client)
         self.tick = tick + 1
         self.t = self.tick * self.dt
         self._read_state()
         self._judge_contacts()
+        if self.world.gates:
+            passage = self.judge.update(self.t, self._state[0])
+            if passage is not None:
+                self.on_event(
+                    VehicleEvent(self.t, "gate_passed", f"{passage.gate} {passage.direction}",
+                                 {"gate": passage.gate, "direction": passage.direction})
+                )
 
     def _range_down(self, pos, R) -> tuple[float | None, bool]:
         """Ray-cast along body -z from just outside the body; range is from the centre of mass."""

@@ -26,8 +26,16 @@ A world file (``gatenav/sitl/worlds/<name>.yaml``) holds::
         surface: SURFACE
     seed: 0                       # texture seed
 
-    SURFACE = {color: [r, g, b] (0..1), texture: none|checker|noise|stripes|tiles,
-               texture_scale_m: size of one pattern feature (checker square, stripe, tile, noise blob)}
+    SURFACE = {color: [r, g, b] (0..1),
+               texture: none|checker|noise|stripes|tiles|bricks|gradient|planks|cells,
+               texture_scale_m: size of one pattern feature (checker square, stripe, tile, noise blob,
+                                brick height, gradient period, plank width, cell),
+               contrast: pattern contrast around its mean (default 1 = the generator's own)}
+
+The families ``bricks``, ``gradient``, ``planks`` and ``cells`` were added
+for the randomized gate datasets (``gatenav/perception/datasets``); the
+first four families and their cache names are unchanged by them (a
+``contrast`` of 1 leaves every texture byte-identical).
 
 Gate convention
 ---------------
@@ -107,8 +115,10 @@ def _positive(v: tuple[float, ...]) -> tuple[float, ...]:
 
 class Surface(_M):
     color: tuple[float, float, float] = (0.7, 0.7, 0.7)
-    texture: Literal["none", "checker", "noise", "stripes", "tiles"] = "none"
+    texture: Literal["none", "checker", "noise", "stripes", "tiles", "bricks", "gradient", "planks", "cells"] = "none"
     texture_scale_m: float = Field(0.25, gt=0)
+    # luminance contrast about the pattern's mean; 1 keeps the generator's pattern as it is
+    contrast: float = Field(1.0, gt=0, le=4)
 
     _check_color = field_validator("color")(_unit_interval)
 
@@ -307,7 +317,7 @@ def texture_cache_dir() -> Path:
 
 def _texture_periods(kind: str) -> int:
     """How many pattern features one texture image holds along each side."""
-    return {"checker": 4, "stripes": 8, "tiles": 4, "noise": 8}[kind]
+    return {"checker": 4, "stripes": 8, "tiles": 4, "noise": 8, "bricks": 8, "gradient": 1, "planks": 8, "cells": 4}[kind]
 
 
 def texture_tile_m(surface: Surface) -> float:
@@ -350,8 +360,59 @@ def make_texture(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
         coarse = _periodic_noise(rng, n, 1, periods * 1.5)
         fine = _periodic_noise(rng, n, periods, n / 3)
         lum = 0.6 + 0.3 * coarse + 0.1 * fine
+    elif kind == "bricks":
+        # running bond: rows of bricks twice as long as high, every other row shifted by half a brick
+        row = yy // cell
+        shift = np.where(row % 2 == 1, cell, 0)
+        col = ((xx + shift) % n) // (2 * cell)
+        shade = rng.uniform(0.7, 1.0, size=(periods, periods // 2))
+        lum = shade[row, col]
+        mortar = max(1, cell // 8)
+        edge = ((yy % cell) < mortar) | (((xx + shift) % (2 * cell)) < mortar)
+        lum = np.where(edge, 0.55, lum * (0.92 + 0.08 * _periodic_noise(rng, n, 8, n / 3)))
+    elif kind == "gradient":
+        # one smooth light-to-dark ramp per tile, mirrored so it tiles (a triangle wave), random direction
+        a = rng.uniform(0.0, 2.0 * math.pi)
+        kx, ky = (int(round(math.cos(a) * 2)), int(round(math.sin(a) * 2))) if rng.random() < 0.5 else (1, 0)
+        if kx == 0 and ky == 0:
+            kx = 1
+        phase = (kx * xx + ky * yy) / n  # an integer number of periods across the tile: tileable
+        tri = 1.0 - 2.0 * np.abs(phase % 1.0 - 0.5)
+        lum = 0.45 + 0.55 * tri
+        lum = lum * (0.97 + 0.03 * _periodic_noise(rng, n, 4, n / 4))
+    elif kind == "planks":
+        # floorboards: long vertical strips of random shade with wood-like streaks along them
+        strip = xx // cell
+        shade = rng.uniform(0.6, 1.0, size=periods)
+        streak = _periodic_noise(rng, n, 2, n / 3)
+        streak = 0.5 * (streak + np.roll(streak, n // 2, axis=0))  # smear along the board
+        lum = shade[strip] * (0.85 + 0.15 * streak)
+        lum = np.where((xx % cell) < max(1, cell // 12), 0.3, lum)
+        # board ends, staggered per strip
+        ends = rng.integers(0, n, size=periods)
+        lum = np.where(((yy - ends[strip]) % n) < max(1, cell // 12), 0.3, lum)
+    elif kind == "cells":
+        # Voronoi cells of random shade (periodic distance, so it tiles), dark borders
+        k = periods * periods
+        seeds = rng.uniform(0, n, size=(k, 2))
+        shade = rng.uniform(0.55, 1.0, size=k)
+        d = np.full((n, n), np.inf)
+        d2 = np.full((n, n), np.inf)
+        owner = np.zeros((n, n), dtype=int)
+        for i, (sx, sy) in enumerate(seeds):
+            dx = np.abs(xx - sx)
+            dy = np.abs(yy - sy)
+            dist = np.hypot(np.minimum(dx, n - dx), np.minimum(dy, n - dy))
+            closer = dist < d
+            d2 = np.where(closer, d, np.minimum(d2, dist))
+            owner = np.where(closer, i, owner)
+            d = np.where(closer, dist, d)
+        lum = np.where(d2 - d < 1.5, 0.3, shade[owner])
     else:
         raise ValueError(f"no texture for {kind!r}")
+    if surface.contrast != 1.0:
+        mean = float(lum.mean())
+        lum = mean + surface.contrast * (lum - mean)
     rgb = np.clip(lum[..., None] * np.asarray(surface.color)[None, None, :], 0.0, 1.0)
     return np.round(rgb * 255).astype(np.uint8)
 
@@ -360,7 +421,10 @@ def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
     """Generate (or reuse from the cache) the PNG of a surface's texture."""
     from PIL import Image
 
-    ident = repr((_TEXTURE_VERSION, surface.texture, tuple(surface.color), key, seed, px)).encode()
+    parts = (_TEXTURE_VERSION, surface.texture, tuple(surface.color), key, seed, px)
+    if surface.contrast != 1.0:  # only then: the names of the original textures stay as they were
+        parts = parts + (float(surface.contrast),)
+    ident = repr(parts).encode()
     digest = hashlib.sha1(ident).hexdigest()[:16]
     path = texture_cache_dir() / f"{surface.texture}_{digest}.png"
     if not path.exists():

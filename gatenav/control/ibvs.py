@@ -1,0 +1,190 @@
+"""Image-based visual servoing of the gate's four corners (the paper's law).
+
+    u = lambda * pinv(L) * (p* - p)
+
+``p`` stacks the visible corners (pixels, TL, BL, BR, TR), ``p*`` their
+positions with the drone ``desired_distance_m`` in front of the gate's
+centre, level and centred. ``L`` is the point-feature interaction matrix in
+pixels (Chaumette and Hutchinson 2006) at the constant depth ``depth_m``,
+for a camera twist (v, omega) in the camera frame::
+
+    [du]   [fx  0] [-1/Z   0   x/Z   x y    -(1+x^2)   y] [v    ]
+    [dv] = [ 0 fy] [  0  -1/Z  y/Z  1+y^2    -x y     -x] [omega]
+
+with x = (u - cx)/fx, y = (v - cy)/fy. The drone commands a body twist
+(FLU): three linear velocities and the yaw rate, so ``L`` is mapped through
+the camera's mount (``camera_twist_from_body``: v_c = R^T (v_b + w_b x t),
+w_c = R^T w_b) and only the columns of vx, vy, vz and the yaw rate are kept;
+roll and pitch rates are left out because the drone cannot command them
+independently (it tilts to accelerate). Corners flagged not visible, NaN or
+jumping by more than ``max_jump_px`` since the last detection leave the law
+(their rows of ``L`` go); with fewer than ``min_corners`` there is no
+command. The output is saturated to the firmware's velocity limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gatenav.config import FlightCameraConfig, IbvsConfig
+
+# camera axes (x right, y down, z forward) as columns in the body frame FLU, before the mount pitch;
+# the same convention as gatenav/sitl/camera.py (kept separate: control does not import the SITL)
+_R_BODY_FROM_CAM0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+_COMMAND_COLUMNS = (0, 1, 2, 5)  # vx, vy, vz, yaw rate of the body twist (vx, vy, vz, p, q, r)
+
+
+def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(R_body_from_cam, camera position in the body frame)."""
+    a = math.radians(cam.mount_pitch_up_deg)
+    ry = np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0], [math.sin(a), 0.0, math.cos(a)]])
+    return ry @ _R_BODY_FROM_CAM0, np.asarray(cam.mount_position_m, dtype=float)
+
+
+def _skew(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def camera_twist_from_body(R_body_from_cam: np.ndarray, t_cam_body: np.ndarray) -> np.ndarray:
+    """W (6, 6) with [v_c; w_c] = W [v_b; w_b] for a camera rigidly mounted at t with orientation R."""
+    Rt = R_body_from_cam.T
+    W = np.zeros((6, 6))
+    W[:3, :3] = Rt
+    W[:3, 3:] = -Rt @ _skew(t_cam_body)
+    W[3:, 3:] = Rt
+    return W
+
+
+def interaction_matrix(uv: np.ndarray, depth_m: float, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """(2N, 6) pixel-velocity Jacobian of N points w.r.t. the camera twist (v, omega), camera frame."""
+    uv = np.atleast_2d(np.asarray(uv, dtype=float))
+    x = (uv[:, 0] - cx) / fx
+    y = (uv[:, 1] - cy) / fy
+    iz = 1.0 / depth_m
+    n = len(uv)
+    L = np.zeros((2 * n, 6))
+    L[0::2, 0] = -iz * fx
+    L[0::2, 2] = x * iz * fx
+    L[0::2, 3] = x * y * fx
+    L[0::2, 4] = -(1.0 + x * x) * fx
+    L[0::2, 5] = y * fx
+    L[1::2, 1] = -iz * fy
+    L[1::2, 2] = y * iz * fy
+    L[1::2, 3] = (1.0 + y * y) * fy
+    L[1::2, 4] = -x * y * fy
+    L[1::2, 5] = -x * fy
+    return L
+
+
+def project_body_points(cam: FlightCameraConfig, points_body: np.ndarray) -> np.ndarray:
+    """Pinhole projection (pixels) of points given in the body frame."""
+    R, t = body_from_camera(cam)
+    pc = (np.atleast_2d(points_body) - t) @ R  # rows: R^T (p - t)
+    f = cam.focal_px
+    cx, cy = cam.principal_point_px
+    return np.column_stack([f * pc[:, 0] / pc[:, 2] + cx, f * pc[:, 1] / pc[:, 2] + cy])
+
+
+def gate_corners_body(distance_m: float, opening_m: tuple[float, float], height_offset_m: float = 0.0) -> np.ndarray:
+    """(4, 3) inner corners TL, BL, BR, TR of a gate ``distance_m`` ahead, centred, in the body frame."""
+    w, h = opening_m
+    d = float(distance_m)
+    z0 = float(height_offset_m)
+    return np.array(
+        [[d, w / 2, z0 + h / 2], [d, w / 2, z0 - h / 2], [d, -w / 2, z0 - h / 2], [d, -w / 2, z0 + h / 2]]
+    )
+
+
+def desired_features(cam: FlightCameraConfig, ibvs: IbvsConfig) -> np.ndarray:
+    """p* (4, 2): the corners with the drone ``desired_distance_m`` in front of the gate centre."""
+    return project_body_points(cam, gate_corners_body(ibvs.desired_distance_m, ibvs.gate_opening_m))
+
+
+@dataclass(frozen=True)
+class IbvsCommand:
+    vx: float  # m/s, body (yaw-aligned) frame, forward
+    vy: float  # m/s, left
+    vz: float  # m/s, up
+    yaw_rate_dps: float  # deg/s, counter-clockwise seen from above
+    error_px: float  # mean distance of the corners used to their desired positions
+    n_corners: int
+    saturated: bool
+
+
+class Ibvs:
+    def __init__(self, cfg: IbvsConfig, cam: FlightCameraConfig) -> None:
+        self.cfg = cfg
+        self.cam = cam
+        R, t = body_from_camera(cam)
+        self.W = camera_twist_from_body(R, t)
+        self.p_star = desired_features(cam, cfg)
+        w, h = cam.image_size
+        self.image_size = (w, h)
+        if not np.all((self.p_star >= -0.5) & (self.p_star <= np.array([w, h]) - 0.5)):
+            raise ValueError(
+                f"control.ibvs: the desired corners {np.round(self.p_star, 1).tolist()} fall outside the "
+                f"{w}x{h} image; raise desired_distance_m or use a smaller gate_opening_m"
+            )
+        self._filtered: np.ndarray | None = None
+        self.outliers = 0
+        self.rejected_nan = 0
+
+    def reset(self) -> None:
+        """Forget the feature history (a new gate is the target)."""
+        self._filtered = None
+
+    def jacobian(self, uv: np.ndarray) -> np.ndarray:
+        """(2N, 4): pixel velocities per (vx, vy, vz, yaw rate in rad/s) of the body."""
+        f = self.cam.focal_px
+        cx, cy = self.cam.principal_point_px
+        L = interaction_matrix(uv, self.cfg.depth_m, f, f, cx, cy) @ self.W
+        return L[:, _COMMAND_COLUMNS]
+
+    def features(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray]:
+        """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law."""
+        c = np.asarray(corners_px, dtype=float).reshape(4, 2)
+        mask = np.asarray(visible, dtype=bool).reshape(4).copy()
+        finite = np.isfinite(c).all(axis=1)
+        self.rejected_nan += int(np.count_nonzero(mask & ~finite))
+        mask &= finite
+        prev = self._filtered
+        if prev is not None and mask.any():
+            jump = np.linalg.norm(np.where(mask[:, None], c, 0.0) - np.nan_to_num(prev), axis=1)
+            jumped = mask & np.isfinite(prev).all(axis=1) & (jump > self.cfg.max_jump_px)
+            if np.count_nonzero(jumped) * 2 > np.count_nonzero(mask):
+                prev = None  # most corners moved at once: a new gate, not outliers
+            else:
+                self.outliers += int(np.count_nonzero(jumped))
+                mask &= ~jumped
+        a = self.cfg.smoothing
+        out = c.copy()
+        if prev is not None and a > 0:
+            ok = mask & np.isfinite(prev).all(axis=1)
+            out[ok] = a * prev[ok] + (1.0 - a) * c[ok]
+        store = np.where(mask[:, None], out, prev if prev is not None else np.nan)
+        self._filtered = store
+        return out, mask
+
+    def command(self, corners_px, visible) -> IbvsCommand | None:
+        p, mask = self.features(corners_px, visible)
+        n = int(np.count_nonzero(mask))
+        if n < self.cfg.min_corners:
+            return None
+        uv = p[mask]
+        e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
+        J = self.jacobian(uv)
+        u = self.cfg.gain * (np.linalg.pinv(J) @ e)
+        vx, vy, vz, r = (float(x) for x in u)
+        yaw_dps = math.degrees(r)
+        c = self.cfg
+        sat = abs(vx) > c.max_speed_mps or abs(vy) > c.max_speed_mps or abs(vz) > c.max_vz_mps or abs(yaw_dps) > c.max_yaw_rate_dps
+        vx = max(-c.max_speed_mps, min(c.max_speed_mps, vx))
+        vy = max(-c.max_speed_mps, min(c.max_speed_mps, vy))
+        vz = max(-c.max_vz_mps, min(c.max_vz_mps, vz))
+        yaw_dps = max(-c.max_yaw_rate_dps, min(c.max_yaw_rate_dps, yaw_dps))
+        err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
+        return IbvsCommand(vx, vy, vz, yaw_dps, err, n, sat)

@@ -1,0 +1,255 @@
+"""The gate-to-gate mission: the paper's state machine, with search and failsafes.
+
+Written against the HAL only: it reads the estimate and the AI-deck UART
+(detections decoded by ``GateLinkReader``), and sends hover setpoints. The
+states and what moves between them (checked in this order every tick):
+
+================  ==========================================  ============
+state             leaves when                                 to
+================  ==========================================  ============
+any airborne      estimate invalid                            land
+any airborne      no bytes from the GAP8 for link_lost_s      land
+any airborne      airborne for duration_s, or battery low     land
+preflight         the estimate is valid                       takeoff
+takeoff           at takeoff_height_m and settled             navigate
+navigate          IBVS error < ibvs_done_px                   traverse
+navigate          no fresh detection for detection_stale_s    hold
+hold              a fresh detection of a gate                 navigate
+hold              no gate for search_after_s                  search
+search            a fresh detection of a gate                 navigate
+traverse          traverse_distance_m flown (estimate)        turn
+turn              turn_deg turned (estimate)                  navigate
+land              below the cut height                        landed
+================  ==========================================  ============
+
+navigate: the IBVS body velocities and yaw rate, its vertical speed
+integrated into the absolute height setpoint. hold: zero velocity at the
+current height. search: turn in place. traverse and turn are the paper's
+open-loop "move forward 1.0 m, then turn 180 deg", measured on the estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gatenav.config import MissionConfig
+from gatenav.control.ibvs import Ibvs, IbvsCommand
+from gatenav.hal.gate_link import GateLinkReader
+from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
+
+from .scripted import _LAND_CUT_HEIGHT_M, _PREFLIGHT_TIMEOUT_S, _TAKEOFF_KP, Phase, _smooth
+
+TRANSITIONS = (
+    ("*", "estimate invalid", "land"),
+    ("*", "link lost", "land"),
+    ("*", "mission time or battery low", "land"),
+    ("preflight", "estimate valid", "takeoff"),
+    ("takeoff", "at height", "navigate"),
+    ("navigate", "ibvs error < ibvs_done_px", "traverse"),
+    ("navigate", "detection stale", "hold"),
+    ("hold", "fresh gate", "navigate"),
+    ("hold", "no gate for search_after_s", "search"),
+    ("search", "fresh gate", "navigate"),
+    ("traverse", "distance flown", "turn"),
+    ("turn", "angle turned", "navigate"),
+    ("land", "below cut height", "landed"),
+)
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+@dataclass
+class GateTick:
+    """What the mission saw and decided in one tick (for the flight log)."""
+
+    ibvs: IbvsCommand | None = None
+    detection_age_s: float = math.inf
+    n_visible: int = 0
+
+
+class GateMission:
+    def __init__(self, cfg: MissionConfig, ibvs: Ibvs, link: GateLinkReader, battery_low=None) -> None:
+        self.cfg = cfg
+        self.g = cfg.gates
+        self.ibvs = ibvs
+        self.link = link
+        self.battery_low = battery_low or (lambda: False)
+        self.phase = Phase("preflight", 0.0)
+        self.history: list[Phase] = []
+        self.done = False
+        self.outcome = "running"
+        self.traversals = 0  # open-loop passes started (the judge counts real gate passages)
+        self.tick = GateTick()
+        self._z_sp = 0.0
+        self._takeoff_z0 = 0.0
+        self._airborne_since: float | None = None
+        self._last_gate_t = -math.inf
+        self._seen_seq: int | None = None
+        self._start_xy = (0.0, 0.0)
+        self._turned = 0.0
+        self._yaw_prev = 0.0
+        self._link_bytes = 0
+        self._link_heard_t = 0.0
+        self.land_reason: str | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _enter(self, name: str, t: float) -> None:
+        self.history.append(self.phase)
+        self.phase = Phase(name, t)
+
+    def abort(self, t: float, why: str) -> Setpoint:
+        self._enter("aborted", t)
+        self.done = True
+        self.outcome = f"aborted: {why}"
+        return StopSetpoint(t)
+
+    def _land(self, t: float, why: str) -> None:
+        self.land_reason = why
+        self._enter("land", t)
+
+    def _fresh_gate(self, t: float):
+        """The latest detection if it is new this tick... or recent, with a gate in it."""
+        d = self.link.latest
+        if d is None:
+            return None
+        age = self.link.age_s()
+        self.tick.detection_age_s = age
+        if age > self.g.detection_stale_s:
+            return None
+        if d.confidence < self.g.min_confidence or not any(d.visible):
+            return None
+        return d
+
+    def _hover(self, t: float, vx=0.0, vy=0.0, yaw_rate=0.0) -> HoverSetpoint:
+        return HoverSetpoint(vx, vy, yaw_rate, self._z_sp, t)
+
+    # ------------------------------------------------------------------ the machine
+    def step(self, t: float, est: StateEstimate, dt: float) -> Setpoint | None:
+        c, g = self.cfg, self.g
+        self.tick = GateTick()
+        if self.done:
+            return StopSetpoint(t)
+        self.link.poll()
+        if self.link.bytes_read != self._link_bytes:
+            self._link_bytes = self.link.bytes_read
+            self._link_heard_t = t
+        ph = self.phase.name
+        airborne = ph not in ("preflight", "land")
+
+        if ph == "preflight":
+            if est.valid:
+                self._z_sp = self._takeoff_z0 = est.position[2]
+                self._link_heard_t = t
+                self._enter("takeoff", t)
+                ph = "takeoff"
+            elif t - self.phase.start > _PREFLIGHT_TIMEOUT_S:
+                return self.abort(t, "estimator never became valid")
+            else:
+                return None
+
+        if airborne:
+            if not est.valid:
+                self._land(t, "estimate invalid")
+            elif t - self._link_heard_t > g.link_lost_s:
+                self._land(t, "link lost")
+            elif self._airborne_since is not None and t - self._airborne_since > g.duration_s:
+                self._land(t, "mission time")
+            elif self.battery_low():
+                self._land(t, "battery low")
+            ph = self.phase.name
+
+        d = self._fresh_gate(t)
+        if d is not None:
+            self._last_gate_t = t
+            self.tick.n_visible = sum(d.visible)
+
+        if ph == "takeoff":
+            rise = c.takeoff_height_m - self._takeoff_z0
+            ramp_s = 1.5 * rise / c.takeoff_speed_mps
+            el = t - self.phase.start
+            s = min(1.0, el / ramp_s) if ramp_s > 0 else 1.0
+            self._z_sp = self._takeoff_z0 + rise * _smooth(s)
+            if el >= ramp_s + c.takeoff_settle_s:
+                self._airborne_since = self.phase.start
+                self._enter("navigate", t)
+                ph = "navigate"
+            elif el < ramp_s:
+                from gatenav.hal.types import VelocityWorldSetpoint
+
+                slope = rise * 0.5 * math.pi * math.sin(math.pi * s) / ramp_s if ramp_s > 0 else 0.0
+                return VelocityWorldSetpoint(0.0, 0.0, slope + _TAKEOFF_KP * (self._z_sp - est.position[2]), 0.0, t)
+            else:
+                return self._hover(t)
+
+        if ph == "navigate":
+            if d is None:
+                self._enter("hold", t)
+                return self._hover(t)
+            if d.seq != self._seen_seq:  # one IBVS update per detection, held between them
+                self._seen_seq = d.seq
+                self._cmd = self.ibvs.command(d.corners_px, d.visible)
+            cmd = getattr(self, "_cmd", None)
+            self.tick.ibvs = cmd
+            if cmd is None:
+                return self._hover(t)
+            if cmd.error_px < g.ibvs_done_px:
+                self._start_xy = (est.position[0], est.position[1])
+                self.traversals += 1
+                self._enter("traverse", t)
+                return self._hover(t, vx=g.traverse_speed_mps)
+            self._z_sp = min(g.max_height_m, max(g.min_height_m, self._z_sp + cmd.vz * dt))
+            return self._hover(t, cmd.vx, cmd.vy, cmd.yaw_rate_dps)
+
+        if ph == "hold":
+            if d is not None:
+                self.ibvs.reset()
+                self._enter("navigate", t)
+                return self._hover(t)
+            if t - max(self._last_gate_t, self.phase.start) > g.search_after_s:
+                self._enter("search", t)
+            return self._hover(t)
+
+        if ph == "search":
+            if d is not None:
+                self.ibvs.reset()
+                self._enter("navigate", t)
+                return self._hover(t)
+            return self._hover(t, yaw_rate=g.search_yaw_rate_dps)
+
+        if ph == "traverse":
+            dx = est.position[0] - self._start_xy[0]
+            dy = est.position[1] - self._start_xy[1]
+            if math.hypot(dx, dy) >= g.traverse_distance_m:
+                self._turned = 0.0
+                self._yaw_prev = math.degrees(est.attitude[2])
+                self._enter("turn", t)
+                return self._hover(t)
+            return self._hover(t, vx=g.traverse_speed_mps)
+
+        if ph == "turn":
+            yaw = math.degrees(est.attitude[2])
+            self._turned += _wrap_deg(yaw - self._yaw_prev)
+            self._yaw_prev = yaw
+            remaining = abs(g.turn_deg) - abs(self._turned)
+            if remaining <= 0.5:
+                self.ibvs.reset()
+                self._seen_seq = None
+                self._cmd = None
+                self._enter("navigate", t)
+                return self._hover(t)
+            # slow down over the last 15 deg, so the turn ends on its angle
+            rate = min(g.turn_rate_dps, max(10.0, remaining * 6.0))
+            return self._hover(t, yaw_rate=math.copysign(rate, g.turn_deg))
+
+        if ph == "land":
+            self._z_sp = max(0.0, self._z_sp - c.land_speed_mps * dt)
+            if est.position[2] < _LAND_CUT_HEIGHT_M or (self._z_sp <= 0.0 and t - self.phase.start > 10.0):
+                self._enter("landed", t)
+                self.done = True
+                self.outcome = "landed"
+                return StopSetpoint(t)
+            return self._hover(t)
+        return StopSetpoint(t)  # pragma: no cover

@@ -1,0 +1,138 @@
+"""The simulated GAP8: camera frames in, framed gate detections out on the AI-deck UART.
+
+On the real AI-deck the GAP8 takes a Himax frame, runs the network (the
+paper's CNN closes the loop at 30 Hz) and sends the corners over UART to the
+STM32, where the IBVS runs. Here, on the simulated clock:
+
+1. a frame becomes available (capture time + camera latency);
+2. if the GAP8 is idle it starts an inference, else the frame is dropped
+   (one inference at a time, as on the 8-core cluster running one network);
+3. ``inference_latency_s`` later the result is encoded (CPX frame with the
+   gate-detection payload, ``gatenav.hal.gate_protocol``);
+4. the bytes go out on the UART once their time on the wire at ``baud`` has
+   passed, so the flight side sees them ``latency + inference + wire`` after
+   capture.
+
+A status heartbeat goes out at ``status_rate_hz``. The detector runs in this
+process at step 2; its output is only *released* at step 3, so the latency
+the flight side sees is the configured one whatever the host's speed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from gatenav.config import Gap8Config
+from gatenav.hal.gate_protocol import Gap8Status, GateDetection, encode_message
+from gatenav.hal.interfaces import ByteStream
+from gatenav.hal.serial_link import BITS_PER_BYTE_8N1
+from gatenav.hal.types import Frame
+from gatenav.perception.detector import GateDetector
+
+
+
+class SimulatedGap8:
+    def __init__(self, cfg: Gap8Config, detector: GateDetector, uart: ByteStream, baud: int) -> None:
+        self.cfg = cfg
+        self.detector = detector
+        self.uart = uart
+        self.byte_time_s = BITS_PER_BYTE_8N1 / float(baud)
+        self._last_frame_seq = -1
+        self._busy_until = -math.inf
+        self._results: deque = deque()  # (release time, message)
+        self._wire: deque = deque()  # (time the last byte is out, bytes)
+        self._wire_free_at = 0.0
+        self._det_seq = 0
+        self._status_seq = 0
+        self._next_status = 0.0
+        self._t_prev = None
+        self._inference_times: deque = deque(maxlen=64)
+        self.frames_seen = 0
+        self.frames_dropped = 0
+        self.inferences = 0
+        self.detections_sent = 0
+        self.gates_seen = 0
+        self.status_sent = 0
+        self.bytes_sent = 0
+        self.write_shortfall = 0  # bytes the transport did not take (nobody reading a pty)
+
+    def on_tick(self, t: float, frame: Frame | None) -> None:
+        if frame is not None and frame.seq != self._last_frame_seq:
+            self._last_frame_seq = frame.seq
+            self.frames_seen += 1
+            if t + 1e-12 >= self._busy_until:
+                self._infer(t, frame)
+            else:
+                self.frames_dropped += 1
+        while self._results and self._results[0][0] <= t + 1e-12:
+            self._send(self._results.popleft()[1], t)
+        if self.cfg.status_rate_hz > 0 and t + 1e-12 >= self._next_status:
+            self._next_status = t + 1.0 / self.cfg.status_rate_hz
+            self._send(self._status(t), t)
+        while self._wire and self._wire[0][0] <= t + 1e-12:
+            data = self._wire.popleft()[1]
+            n = self.uart.write(data)
+            self.bytes_sent += n
+            self.write_shortfall += len(data) - n
+
+    def _infer(self, t: float, frame: Frame) -> None:
+        est = self.detector.detect(frame)
+        lat = self.cfg.inference_latency_s
+        self._busy_until = t + lat
+        self.inferences += 1
+        self._inference_times.append(t)
+        corners = tuple((float(u), float(v)) for u, v in est.corners_px)
+        msg = GateDetection(
+            seq=self._det_seq & 0xFFFFFFFF,
+            capture_time_s=frame.timestamp,
+            corners_px=corners,  # type: ignore[arg-type]
+            visible=tuple(bool(b) for b in est.visible),  # type: ignore[arg-type]
+            confidence=float(est.confidence),
+            model_id=int(self.detector.model_id),
+            image_size=tuple(self.detector.image_size),  # type: ignore[arg-type]
+        )
+        self._det_seq += 1
+        if est.n_visible:
+            self.gates_seen += 1
+        self._results.append((t + lat, msg))
+
+    def _status(self, t: float) -> Gap8Status:
+        ts = self._inference_times
+        fps = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
+        msg = Gap8Status(
+            seq=self._status_seq & 0xFFFFFFFF,
+            time_s=t,
+            model_id=int(self.detector.model_id),
+            fps=float(fps),
+            inference_ms=1e3 * self.cfg.inference_latency_s,
+            frames_dropped=self.frames_dropped & 0xFFFFFFFF,
+            flags=0,
+        )
+        self._status_seq += 1
+        return msg
+
+    def _send(self, msg, t: float) -> None:
+        data = encode_message(msg)
+        start = max(t, self._wire_free_at)
+        done = start + len(data) * self.byte_time_s
+        self._wire_free_at = done
+        self._wire.append((done, data))
+        if isinstance(msg, GateDetection):
+            self.detections_sent += 1
+        else:
+            self.status_sent += 1
+
+    def report(self) -> dict:
+        return {
+            "detector": self.detector.name,
+            "frames_seen": self.frames_seen,
+            "frames_dropped_busy": self.frames_dropped,
+            "inferences": self.inferences,
+            "detections_sent": self.detections_sent,
+            "detections_with_gate": self.gates_seen,
+            "status_sent": self.status_sent,
+            "bytes_sent": self.bytes_sent,
+            "bytes_not_taken": self.write_shortfall,
+            "inference_latency_s": self.cfg.inference_latency_s,
+        }

@@ -1,0 +1,70 @@
+"""The ground-truth judge: gate passages, outside the flight software.
+
+A passage is the drone's centre of mass crossing a gate's mid-plane inside
+its inner opening (the crossing point, interpolated between two physics
+ticks, within half the opening's width and height of the centre). Crossing
+along the gate's normal is "forward", against it "backward"; both count as
+passages. Collisions are judged by the simulation's contact handling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .world import GateInfo
+
+
+@dataclass(frozen=True)
+class GatePassage:
+    t: float
+    gate: str
+    direction: str  # forward | backward
+    offset_m: tuple[float, float]  # (right, up) of the crossing point from the opening's centre
+
+
+class GateJudge:
+    def __init__(self, gates: list[GateInfo]) -> None:
+        self.gates = [
+            (g.name, g.centre.copy(), g.normal.copy(), g.right.copy(), g.opening[0] / 2.0, g.opening[1] / 2.0)
+            for g in gates
+        ]
+        self._prev: list[float] | None = None
+        self._prev_pos: np.ndarray | None = None
+        self.passages: list[GatePassage] = []
+        self.misses = 0  # plane crossings outside an opening (beside or over a gate)
+
+    def update(self, t: float, pos) -> GatePassage | None:
+        p = np.asarray(pos, dtype=float)
+        side = [float(np.dot(p - c, n)) for _, c, n, _, _, _ in self.gates]
+        out = None
+        if self._prev is not None:
+            for k, (name, c, n, r, hw, hh) in enumerate(self.gates):
+                s0, s1 = self._prev[k], side[k]
+                if (s0 < 0.0) == (s1 < 0.0) or s0 == s1:
+                    continue
+                a = s0 / (s0 - s1)
+                x = self._prev_pos + a * (p - self._prev_pos)
+                right = float(np.dot(x - c, r))
+                up = float(x[2] - c[2])
+                if abs(right) <= hw and abs(up) <= hh:
+                    out = GatePassage(t, name, "forward" if s1 > s0 else "backward", (round(right, 3), round(up, 3)))
+                    self.passages.append(out)
+                elif abs(right) <= hw + 1.0 and abs(up) <= hh + 1.0:
+                    self.misses += 1
+        self._prev = side
+        self._prev_pos = p
+        return out
+
+    def report(self) -> dict:
+        times = [q.t for q in self.passages]
+        return {
+            "gates_passed": len(self.passages),
+            "passages": [
+                {"t": round(q.t, 3), "gate": q.gate, "direction": q.direction, "offset_m": list(q.offset_m)}
+                for q in self.passages
+            ],
+            "time_per_gate_s": round(float(np.mean(np.diff(times))), 3) if len(times) > 1 else None,
+            "plane_crossings_outside": self.misses,
+        }

@@ -1,0 +1,99 @@
+"""The oracle gate detector: the true corners of the nearest gate in view, made imperfect.
+
+It projects the inner corners of every gate through the camera model at the
+frame's capture pose (ground truth the real drone never has), picks the
+nearest gate whose front or back faces the camera with at least
+``min_visible_corners`` corners inside the image, and reports them in the
+order the camera sees them (``GateInfo.corners_seen_from``: TL, BL, BR, TR
+in the image, from either side). Imperfections, each from its own seeded
+stream: Gaussian pixel noise on visible corners, whole-frame misses, and
+visible corners reported as not visible. Occlusion by other objects is not
+modelled (a gate behind a gate is seen through its opening anyway).
+
+It is the baseline that separates perception errors from control errors:
+a mission that fails with the oracle fails in control.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from gatenav.config import CameraConfig, OracleConfig
+from gatenav.hal.types import Frame
+from gatenav.perception.detector import GateDetector, GateEstimate
+
+from .camera import camera_intrinsics, camera_pose, in_image, project_points
+from .world import GateInfo
+
+ORACLE_MODEL_ID = 0
+
+
+class OracleDetector(GateDetector):
+    name = "oracle"
+    model_id = ORACLE_MODEL_ID
+
+    def __init__(
+        self,
+        cfg: OracleConfig,
+        camera_cfg: CameraConfig,
+        gates: list[GateInfo],
+        pose_of: Callable[[Frame], tuple | None],
+        rng: np.random.Generator,
+    ) -> None:
+        self.cfg = cfg
+        self.camera_cfg = camera_cfg
+        self.intrinsics = camera_intrinsics(camera_cfg)
+        self.image_size = (self.intrinsics.width, self.intrinsics.height)
+        self.gates = list(gates)
+        self.pose_of = pose_of
+        self.rng = rng
+        self.last_gate: str | None = None  # which gate the last detection was of (for logs and judges)
+
+    def truth(self, cam_pos, R) -> tuple[GateInfo | None, np.ndarray, np.ndarray]:
+        """(gate, (4, 2) uv, (4,) in-image) of the nearest gate in view, noise-free."""
+        best = (None, np.zeros((4, 2)), np.zeros(4, dtype=bool))
+        best_d = np.inf
+        cam_pos = np.asarray(cam_pos, dtype=float)
+        for g in self.gates:
+            d = float(np.linalg.norm(g.centre - cam_pos))
+            if d > self.cfg.max_range_m or d >= best_d:
+                continue
+            corners = g.corners_seen_from(cam_pos)
+            uv, front = project_points(self.intrinsics, cam_pos, R, corners)
+            if not front.all():  # a corner behind the camera: too close or beside the gate
+                continue
+            inside = in_image(self.intrinsics, uv)
+            if int(inside.sum()) < self.cfg.min_visible_corners:
+                continue
+            best, best_d = (g, uv, inside), d
+        return best
+
+    def detect(self, frame: Frame) -> GateEstimate:
+        pose = self.pose_of(frame)
+        if pose is None:
+            return GateEstimate.none()
+        pos, quat = pose
+        cam_pos, R = camera_pose(self.camera_cfg, pos, quat)
+        gate, uv, inside = self.truth(cam_pos, R)
+        rng = self.rng
+        # draw every random number every frame, so the streams do not shift with what is in view
+        miss = rng.random() < self.cfg.miss_rate
+        drop = rng.random(4) < self.cfg.corner_dropout
+        noise = rng.normal(0.0, self.cfg.noise_px, (4, 2)) if self.cfg.noise_px > 0 else np.zeros((4, 2))
+        if gate is None or miss:
+            self.last_gate = None
+            return GateEstimate.none()
+        visible = inside & ~drop
+        if not visible.any():
+            self.last_gate = None
+            return GateEstimate.none()
+        w, h = self.image_size
+        corners = uv + noise * visible[:, None]
+        # a network regresses all four; a corner far outside the image is reported clipped to the
+        # protocol's range, flagged not visible
+        corners[:, 0] = np.clip(corners[:, 0], -w, 2 * w)
+        corners[:, 1] = np.clip(corners[:, 1], -h, 2 * h)
+        self.last_gate = gate.name
+        return GateEstimate(corners, visible, 1.0)

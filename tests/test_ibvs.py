@@ -1,0 +1,210 @@
+"""IBVS: the interaction matrix against finite differences, the body mapping, convergence, signs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gatenav.config import FlightCameraConfig, IbvsConfig, load_config
+from gatenav.control.ibvs import (
+    Ibvs,
+    body_from_camera,
+    desired_features,
+    gate_corners_body,
+    interaction_matrix,
+    project_body_points,
+)
+
+F, CX, CY = 166.7, 79.5, 79.5
+
+
+def _rot(axis: str, a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return {
+        "x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+        "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+        "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    }[axis]
+
+
+def _exp(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    if th < 1e-15:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
+def _project_cam(P: np.ndarray) -> np.ndarray:
+    return np.column_stack([F * P[:, 0] / P[:, 2] + CX, F * P[:, 1] / P[:, 2] + CY])
+
+
+def test_interaction_matrix_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    Z = 0.5
+    uv = rng.uniform(10, 150, (5, 2))
+    P = np.column_stack([(uv[:, 0] - CX) / F * Z, (uv[:, 1] - CY) / F * Z, np.full(5, Z)])
+    L = interaction_matrix(uv, Z, F, F, CX, CY)
+    h = 1e-6
+    for k in range(6):
+        tw = np.zeros(6)
+        tw[k] = 1.0
+        # the camera moves by (v h, w h): points in the new camera frame are R^T (P - v h)
+        R = _exp(tw[3:] * h)
+        P2 = (P - tw[:3] * h) @ R
+        num = (_project_cam(P2) - uv) / h
+        np.testing.assert_allclose(L[:, k], num.reshape(-1), rtol=1e-4, atol=1e-3)
+
+
+def test_camera_frame_is_body_forward_right_down():
+    cam = FlightCameraConfig()
+    R, t = body_from_camera(cam)
+    # camera z = body forward, camera x = body right (-y), camera y = body down (-z)
+    np.testing.assert_allclose(R[:, 2], [1, 0, 0])
+    np.testing.assert_allclose(R[:, 0], [0, -1, 0])
+    np.testing.assert_allclose(R[:, 1], [0, 0, -1])
+    # a point straight ahead of the camera projects to the principal point; left is left, up is up
+    ahead = t + np.array([2.0, 0.0, 0.0])
+    left_up = ahead + np.array([0.0, 0.3, 0.2])
+    uv = project_body_points(cam, np.array([ahead, left_up]))
+    np.testing.assert_allclose(uv[0], [CX, CY], atol=1e-9)
+    assert uv[1, 0] < CX and uv[1, 1] < CY
+    # a pitched-up mount moves a level point down in the image
+    up = FlightCameraConfig(mount_pitch_up_deg=10.0)
+    assert project_body_points(up, np.array([ahead]))[0, 1] > CY + 20
+
+
+def test_body_jacobian_matches_moving_the_drone():
+    """jacobian() (through the mount offset) against finite differences of a moved and yawed body."""
+    cam = FlightCameraConfig(mount_pitch_up_deg=5.0)
+    ib = Ibvs(IbvsConfig(depth_m=0.5, desired_distance_m=1.5), cam)
+    R, t = body_from_camera(cam)
+    uv = np.array([[30.0, 40.0], [60.0, 120.0], [130.0, 110.0], [100.0, 25.0]])
+    # points with camera depth exactly depth_m, so the constant-depth L is the true one
+    Pc = np.column_stack([(uv[:, 0] - CX) / F * 0.5, (uv[:, 1] - CY) / F * 0.5, np.full(4, 0.5)])
+    Pb = Pc @ R.T + t
+    J = ib.jacobian(uv)
+    h = 1e-6
+    for k, (v, w) in enumerate([((1, 0, 0), 0), ((0, 1, 0), 0), ((0, 0, 1), 0), ((0, 0, 0), 1)]):
+        # the body moves by v h and yaws by w h: points in the new body frame are Rz^T (P - v h)
+        Pb2 = (Pb - np.array(v, float) * h) @ _rot("z", w * h)
+        num = (project_body_points(cam, Pb2) - uv) / h
+        np.testing.assert_allclose(J[:, k], num.reshape(-1), rtol=1e-4, atol=1e-3)
+
+
+def test_desired_features_are_computed_from_the_gate_and_camera():
+    cfg, cam = IbvsConfig(), FlightCameraConfig()
+    p = desired_features(cam, cfg)
+    # TL, BL, BR, TR; symmetric about the vertical axis through the principal point
+    assert p[0, 0] < CX < p[3, 0] and p[0, 1] < p[1, 1]
+    np.testing.assert_allclose(p[0, 0] + p[3, 0], 2 * CX, atol=1e-9)
+    # by hand: half the opening (0.4 m) at the camera's depth (1.1 - 0.025 m) times f
+    np.testing.assert_allclose(p[3, 0] - CX, F * 0.4 / (1.1 - 0.025), rtol=1e-9)
+    # the mount is 1.5 cm above the centre of mass: the gate centre is 1.5 cm below the camera axis
+    np.testing.assert_allclose((p[0, 1] + p[1, 1]) / 2 - CY, F * 0.015 / (1.1 - 0.025), rtol=1e-9)
+    with pytest.raises(ValueError, match="desired_distance_m"):
+        Ibvs(IbvsConfig(desired_distance_m=0.5), cam)  # the paper's 0.5 m: the 0.8 m gate overflows the crop
+
+
+def test_flight_camera_defaults_match_the_sitl_camera():
+    c = load_config(None)
+    sim, fl = c.sitl.sensors.camera, c.control.camera
+    assert tuple(sim.crop_size) == fl.image_size
+    assert sim.focal_px == fl.focal_px
+    assert tuple(sim.mount_position_m) == fl.mount_position_m and sim.mount_pitch_up_deg == fl.mount_pitch_up_deg
+    from gatenav.sitl.camera import camera_intrinsics
+
+    intr = camera_intrinsics(sim)
+    assert (intr.cx, intr.cy) == fl.principal_point_px
+
+
+def _features(cam, pose, opening=(0.8, 0.8)):
+    """Corners of a gate at the world origin plane x = 0 (normal +x) seen by a drone at pose (x, y, z, yaw)."""
+    x, y, z, yaw = pose
+    gate_world = gate_corners_body(0.0, opening)  # corners on the plane x = 0, centred at the origin
+    Rz = _rot("z", yaw)
+    body = (gate_world - np.array([x, y, z])) @ Rz
+    return project_body_points(cam, body)
+
+
+@pytest.mark.parametrize("start", [(-2.5, 0.3, 0.2, 0.2), (-1.6, -0.4, -0.15, -0.3), (-3.0, 0.0, 0.0, 0.0)])
+def test_ibvs_drives_the_features_to_the_desired_ones(start):
+    """Kinematic loop: integrate the commanded body twist; the corners converge to p*."""
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    x, y, z, yaw = start
+    dt = 1 / 30
+    err = None
+    for _ in range(30 * 40):  # 40 s: the constant 0.5 m depth under-estimates 1-3 m, so it is slow
+        uv = _features(cam, (x, y, z, yaw))
+        vis = (uv[:, 0] > -0.5) & (uv[:, 0] < 159.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < 159.5)
+        cmd = ib.command(uv, vis)
+        assert cmd is not None
+        err = cmd.error_px
+        c, s = math.cos(yaw), math.sin(yaw)
+        x += (c * cmd.vx - s * cmd.vy) * dt
+        y += (s * cmd.vx + c * cmd.vy) * dt
+        z += cmd.vz * dt
+        yaw += math.radians(cmd.yaw_rate_dps) * dt
+    assert err < 0.5
+    # and the drone ends where p* was defined: 1.1 m in front of the gate, centred, facing it
+    assert x == pytest.approx(-1.1, abs=0.02) and abs(y) < 0.02 and abs(z) < 0.02 and abs(yaw) < 0.01
+
+
+def test_command_signs_on_hand_made_cases():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    vis = np.ones(4, bool)
+    p = ib.p_star
+    # gate too small (far): forward
+    far = _features(cam, (-2.0, 0.0, 0.0, 0.0))
+    assert ib.command(far, vis).vx > 0.1
+    ib.reset()
+    # gate shifted left in the image: go left and/or yaw left
+    left = p - np.array([25.0, 0.0])
+    c = ib.command(left, vis)
+    assert c.vy > 0 or c.yaw_rate_dps > 0
+    assert c.vy >= -1e-9 and c.yaw_rate_dps >= -1e-9
+    ib.reset()
+    # gate higher in the image: climb
+    assert ib.command(p - np.array([0.0, 20.0]), vis).vz > 0.01
+    ib.reset()
+    # gate lower: descend; right: go right / yaw right
+    assert ib.command(p + np.array([0.0, 20.0]), vis).vz < -0.01
+    ib.reset()
+    c = ib.command(p + np.array([25.0, 0.0]), vis)
+    assert c.vy <= 1e-9 and c.yaw_rate_dps <= 1e-9 and (c.vy < -0.01 or c.yaw_rate_dps < -0.5)
+    ib.reset()
+    # at the goal: nothing
+    c = ib.command(p, vis)
+    assert max(abs(c.vx), abs(c.vy), abs(c.vz), abs(c.yaw_rate_dps)) < 1e-9 and c.error_px < 1e-9
+
+
+def test_hidden_nan_and_jumping_corners_leave_the_law():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    far = _features(cam, (-2.0, 0.1, 0.0, 0.0))
+    assert ib.command(far, np.ones(4, bool)).n_corners == 4
+    bad = far.copy()
+    bad[2] = (np.nan, np.nan)
+    c = ib.command(bad, np.ones(4, bool))
+    assert c.n_corners == 3 and ib.rejected_nan == 1
+    jump = far.copy()
+    jump[1] += 100.0
+    c = ib.command(jump, np.ones(4, bool))
+    assert c.n_corners == 3 and ib.outliers == 1
+    assert ib.command(far, np.array([True, False, False, False])) is None  # 1 corner < min_corners
+    # every corner moving at once is a new gate, not an outlier
+    c = ib.command(far + 80.0, np.ones(4, bool))
+    assert c.n_corners == 4
+
+
+def test_commands_are_saturated_to_the_firmware_limits():
+    cam, cfg = FlightCameraConfig(), IbvsConfig(gain=50.0)
+    c = Ibvs(cfg, cam).command(_features(cam, (-3.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
+    assert c.saturated
+    assert abs(c.vx) <= cfg.max_speed_mps and abs(c.vy) <= cfg.max_speed_mps
+    assert abs(c.vz) <= cfg.max_vz_mps and abs(c.yaw_rate_dps) <= cfg.max_yaw_rate_dps

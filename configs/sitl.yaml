@@ -1,21 +1,21 @@
-# gatenav default config: headless SITL, the two-gate lab world, the scripted flight.
+# gatenav default config: headless SITL, the two-gate lab world, the gate-to-gate mission.
 # Every field has a default in gatenav/config.py; `gatenav config show` prints them all.
 backend: sitl          # sitl (crazyflie and mavlink backends follow)
 seed: 0
 
 mission:
-  kind: scripted
+  kind: gates          # the paper's state machine: take off, IBVS to the gate, through, turn, repeat
   takeoff_height_m: 1.0
-  # forward, sideways, up, a yaw turn, with hovers between (body-frame velocities)
-  script:
-    - {name: hover,    duration_s: 3.0}
-    - {name: forward,  duration_s: 4.0, vx: 0.5}   # 2 m: through gate_a of the two_gates world
-    - {name: hover,    duration_s: 1.5}
-    - {name: sideways, duration_s: 2.0, vy: 0.5}
-    - {name: hover,    duration_s: 1.5}
-    - {name: up,       duration_s: 2.0, climb_m: 0.3}
-    - {name: yaw,      duration_s: 1.0, yaw_rate_dps: 90.0}
-    - {name: hover,    duration_s: 2.0}
+  gates:
+    ibvs_done_px: 8.0          # paper
+    traverse_distance_m: 1.6   # 0.5 m past the gate from the 1.1 m standoff (paper: 1.0 m from 0.5 m)
+    turn_deg: 180.0            # paper
+
+control:
+  ibvs:
+    gain: 1.0                  # lambda (paper: 0.5; see docs/ibvs.md)
+    depth_m: 0.5               # paper
+    desired_distance_m: 1.1
 
 sitl:
   world: two_gates     # a name in gatenav/sitl/worlds/ or a path
@@ -26,3 +26,10 @@ sitl:
       enabled: true
       rate_hz: 30.0
       output: crop     # the network's 160x160 centre crop
+  gap8:
+    detector: oracle   # true corners + noise, until the trained models land
+    inference_latency_s: 0.030
+  uart:
+    transport: pipe    # pipe | pty | socket (then `gatenav uart sniff <url>` can listen in)
+  battery:
+    hover_endurance_s: 240.0   # ~4 min, as the paper's Crazyflie

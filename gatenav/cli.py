@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -36,6 +37,12 @@ def _load(args) -> "GatenavConfig":  # noqa: F821
     if getattr(args, "gui", False):
         overrides["sitl.gui"] = True
         overrides["sitl.realtime"] = True
+    if getattr(args, "duration", None) is not None:
+        overrides["mission.gates.duration_s"] = args.duration
+    if getattr(args, "world", None) is not None:
+        overrides["sitl.world"] = args.world
+    if getattr(args, "detector", None) is not None:
+        overrides["sitl.gap8.detector"] = args.detector
     return load_config(args.config, overrides)
 
 
@@ -44,14 +51,19 @@ def cmd_fly(args) -> int:
 
     cfg = _load(args)
     out = None if args.quiet else sys.stdout
-    summary = run_mission(cfg, out=out, log_csv=args.log)
+    run_dir = None
+    if not args.no_outputs:
+        run_dir = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    summary = run_mission(cfg, out=out, log_csv=args.log, run_dir=run_dir)
     if args.json:
         write_summary(summary, args.json)
     keys = ("outcome", "sim_time_s", "wall_time_s", "real_time_factor", "crashed", "distance_m", "peak_speed_mps",
-            "estimator_rms_error_m", "hover_height_rms_error_m")
+            "estimator_rms_error_m", "hover_height_rms_error_m", "gates_passed", "collisions", "mission_success",
+            "time_per_gate_s", "detector", "land_reason", "run_dir")
     print("summary:")
     for k in keys:
-        print(f"  {k}: {summary.get(k)}")
+        if k in summary:
+            print(f"  {k}: {summary.get(k)}")
     return EXIT_FLIGHT_FAILED if summary["crashed"] or summary["outcome"] != "landed" else EXIT_OK
 
 
@@ -140,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--log", metavar="CSV", help="write the per-tick flight log as CSV")
     fly.add_argument("--gui", action="store_true", help="open the PyBullet window and run in real time")
     fly.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    fly.add_argument("--out", metavar="DIR", help="run folder for summary.json, flightlog.csv, trajectory.png, "
+                     "onboard.gif (default: runs/<date-time>)")
+    fly.add_argument("--no-outputs", action="store_true", help="write no run folder")
+    fly.add_argument("--duration", type=float, metavar="S", help="gate mission: land after S seconds airborne")
+    fly.add_argument("--world", metavar="NAME", help="SITL world (a name in gatenav/sitl/worlds/ or a path)")
+    fly.add_argument("--detector", metavar="NAME", help="the simulated GAP8's detector (oracle)")
     fly.set_defaults(func=cmd_fly)
 
     cfg = sub.add_parser("config", help="check or show a config", description="Validate or print a config file.")

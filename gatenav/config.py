@@ -121,6 +121,9 @@ class CameraConfig(_Section):
     # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
     # gatenav/sitl/camera_pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
     render_workers: int = Field(1, ge=0, le=8)
+    # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
+    # runs whose detector does not look at pixels (the oracle), ~5x faster
+    render: bool = True
 
 
 class SensorsConfig(_Section):
@@ -339,7 +342,9 @@ class FlightCameraConfig(_Section):
 class IbvsConfig(_Section):
     """Image-based visual servoing, the paper's law v = lambda pinv(L) (p* - p)."""
 
-    gain: float = Field(0.5, gt=0)  # lambda; the paper flew with 0.5
+    # lambda. The paper flew with 0.5; with our narrower crop and 1.1 m standoff 0.5 converges in ~10 s
+    # per gate, 1.0 in ~6 s with no collision (two_gates, oracle, 90 s runs; docs/ibvs.md)
+    gain: float = Field(1.0, gt=0)
     depth_m: float = Field(0.5, gt=0)  # constant feature depth in L (paper: 0.5 m)
     # p*: the gate's corners seen from this far in front of its centre, level, centred. The paper says
     # 0.5 m; with our 160 x 160 crop (~51 deg) an 0.8 m opening only fits from ~0.9 m (see docs/ibvs.md)

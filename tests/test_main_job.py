@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 REQUIRED = (
     "sim_time_s",
@@ -23,7 +26,8 @@ REQUIRED = (
 def _fly(tmp_path, *args):
     out = tmp_path / "summary.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "gatenav.cli", "fly", "--json", str(out), *args],
+        [sys.executable, "-m", "gatenav.cli", "fly", "--json", str(out), "--out", str(tmp_path / "run"), *args],
+        cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=300,
@@ -31,8 +35,31 @@ def _fly(tmp_path, *args):
     return proc, (json.loads(out.read_text()) if out.exists() else None)
 
 
-def test_gatenav_fly_default_config_lands_and_reports(tmp_path):
-    proc, s = _fly(tmp_path)
+def test_gatenav_fly_default_config_flies_gates_and_reports(tmp_path):
+    """The README's main job, shortened to 25 s of mission: the gate mission with the camera rendering."""
+    proc, s = _fly(tmp_path, "--set", "mission.gates.duration_s=25")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "phase: navigate" in proc.stdout and "summary:" in proc.stdout and "gates 1" in proc.stdout
+    for key in REQUIRED + ("gates_passed", "collisions", "mission_success", "time_per_gate_s", "detector"):
+        assert key in s, key
+    assert s["outcome"] == "landed" and s["crashed"] is False and s["collisions"] == 0
+    assert s["gates_passed"] >= 2 and s["mission_success"] is True and s["detector"] == "oracle"
+    assert s["hover_height_rms_error_m"] < 0.05 and s["estimator_rms_error_m"] < 0.08
+    cam = s["backend_report"]["camera"]
+    assert cam["rendered"] is True and cam["resolution"] == [160, 160]
+    assert abs(cam["frames"] - 30.0 * s["sim_time_s"]) <= 2
+    gap8 = s["backend_report"]["gap8"]
+    assert gap8["detections_sent"] >= 0.95 * cam["frames"] - 5  # the GAP8 keeps up with the camera
+    run = tmp_path / "run"
+    for name in ("summary.json", "flightlog.csv", "trajectory.png", "onboard.gif", "config.json"):
+        assert (run / name).stat().st_size > 100, name
+    assert (run / "onboard.gif").stat().st_size < 6_000_000
+    header = (run / "flightlog.csv").read_text().splitlines()[0]
+    assert "ibvs_error_px" in header and "det_visible" in header
+
+
+def test_gatenav_fly_scripted_flight_lands_and_reports(tmp_path):
+    proc, s = _fly(tmp_path, "-c", "configs/scripted.yaml")
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "phase: takeoff" in proc.stdout and "summary:" in proc.stdout  # progress while it runs
     for key in REQUIRED:
@@ -48,6 +75,7 @@ def test_gatenav_fly_default_config_lands_and_reports(tmp_path):
     assert cam["resolution"] == [160, 160]
     assert abs(cam["frames"] - 30.0 * s["sim_time_s"]) <= 2  # the camera rendered at 30 Hz throughout
     assert s["phases"][:3] == ["preflight", "takeoff", "hover"] and s["phases"][-1] == "landed"
+    assert s["gates_passed"] == 1  # the script's forward leg goes through gate_a
 
 
 @pytest.mark.parametrize(
@@ -69,6 +97,7 @@ def test_gatenav_fly_into_a_wall_exits_1(tmp_path):
     proc, s = _fly(
         tmp_path,
         "--quiet",
+        "-c", "configs/scripted.yaml",
         "--set", "sitl.sensors.camera.enabled=false",
         "--set", "sitl.start.position_m=[2.5,0.0]",
         "--set", "mission.script=[{name: ram, duration_s: 4.0, vx: 0.8}]",

@@ -20,7 +20,12 @@ COLUMNS = (
     "est_x", "est_y", "est_z", "est_vx", "est_vy", "est_vz", "est_roll", "est_pitch", "est_yaw",
     "true_x", "true_y", "true_z", "true_vx", "true_vy", "true_vz", "true_roll", "true_pitch", "true_yaw",
     "sp_kind", "sp_vx", "sp_vy", "sp_z", "sp_yaw_rate_dps",
+    # what a vision mission saw and decided (NaN otherwise)
+    "det_age_s", "det_visible", "ibvs_error_px", "ibvs_vx", "ibvs_vy", "ibvs_vz", "ibvs_yaw_rate_dps",
 )
+_NO_EXTRA = (math.nan,) * 7
+# phases whose commanded height is meant to be held (the height figure is taken over these)
+LEVEL_PHASES = ("hover", "hold", "navigate", "traverse", "turn", "search")
 
 # hover figures skip this long after entering a hover segment (the transient of the manoeuvre before)
 HOVER_SETTLE_S = 1.0
@@ -30,7 +35,8 @@ HOVER_SETTLE_S = 1.0
 class FlightLog:
     rows: list[tuple] = field(default_factory=list)
 
-    def append(self, t: float, phase: str, est: StateEstimate, truth: TruthState | None, sp: Setpoint | None) -> None:
+    def append(self, t: float, phase: str, est: StateEstimate, truth: TruthState | None, sp: Setpoint | None,
+               extra: tuple = _NO_EXTRA) -> None:
         nan3 = (math.nan, math.nan, math.nan)
         tp, tv, ta = (truth.position, truth.velocity, truth.attitude) if truth is not None else (nan3, nan3, nan3)
         kind = type(sp).__name__ if sp is not None else ""
@@ -38,7 +44,7 @@ class FlightLog:
             getattr(sp, "vx", math.nan), getattr(sp, "vy", math.nan), getattr(sp, "z", math.nan),
             getattr(sp, "yaw_rate_dps", math.nan),
         ) if sp is not None else (math.nan,) * 4
-        self.rows.append((t, phase, *est.position, *est.velocity, *est.attitude, *tp, *tv, *ta, kind, *spv))
+        self.rows.append((t, phase, *est.position, *est.velocity, *est.attitude, *tp, *tv, *ta, kind, *spv, *extra))
 
     def column(self, name: str) -> np.ndarray:
         i = COLUMNS.index(name)
@@ -72,9 +78,9 @@ class FlightLog:
             out["estimator_max_error_m"] = float(err.max())
         else:
             out["estimator_rms_error_m"] = None
-        # hover height: true height against the commanded one, in settled hover segments
+        # hover height: true height against the commanded one, settled in the level-flight phases
         sp_z = self.column("sp_z")
-        hover = phase == "hover"
+        hover = np.isin(phase, LEVEL_PHASES)
         settled = np.zeros_like(hover)
         entered = None
         for i in range(len(phase)):

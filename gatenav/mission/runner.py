@@ -9,6 +9,7 @@ use ``time.perf_counter``; they describe the run, they never steer it.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -35,19 +36,37 @@ def _send(hal: Hal, sp) -> None:
         hal.commander.send_stop()
 
 
-def fly(hal: Hal, mission: ScriptedFlight, control_rate_hz: float, out: TextIO | None = None,
-        progress_every_s: float = 1.0, log: FlightLog | None = None) -> FlightLog:
-    """Run ``mission`` on ``hal`` until it is done; returns the flight log."""
+def _extra(mission) -> tuple:
+    tick = getattr(mission, "tick", None)
+    if tick is None:
+        return (math.nan,) * 7
+    c = tick.ibvs
+    cmd = (c.error_px, c.vx, c.vy, c.vz, c.yaw_rate_dps) if c is not None else (math.nan,) * 5
+    return (tick.detection_age_s, float(tick.n_visible), *cmd)
+
+
+# the onboard-camera animation: one frame in GIF_EVERY (5 fps), at most GIF_MAX_FRAMES (the first 30 s)
+GIF_EVERY = 6
+GIF_MAX_FRAMES = 150
+
+
+def fly(hal: Hal, mission, control_rate_hz: float, out: TextIO | None = None,
+        progress_every_s: float = 1.0, log: FlightLog | None = None, frames: list | None = None) -> FlightLog:
+    """Run ``mission`` on ``hal`` until it is done; returns the flight log. With ``frames`` (a list),
+    camera frames are appended to it (with the mission's latest detection) for the onboard GIF."""
     log = log if log is not None else FlightLog()
     dt = 1.0 / control_rate_hz
     clock = hal.clock
     next_progress = 0.0
     last_phase = None
     t0 = clock.now()
+    passed = 0 if hasattr(mission, "traversals") else None
     while not mission.done:
         t = clock.now()
         est = hal.estimator.read()
         for ev in hal.poll_events():
+            if ev.kind == "gate_passed":
+                passed = (passed or 0) + 1
             if out is not None and ev.kind != "touchdown":
                 print(f"[{ev.timestamp:7.2f}s] event: {ev.kind} {ev.detail}", file=out)
             if ev.kind == "crash" and not mission.done:
@@ -58,10 +77,15 @@ def fly(hal: Hal, mission: ScriptedFlight, control_rate_hz: float, out: TextIO |
             _send(hal, mission.abort(t, "mission timeout"))
             break
         sp = mission.step(t, est, dt)
+        if frames is not None and hal.camera is not None and len(frames) < GIF_MAX_FRAMES:
+            f = hal.camera.read()
+            if f is not None and f.seq % GIF_EVERY == 0:
+                d = getattr(getattr(mission, "link", None), "latest", None)
+                frames.append((f.image.copy(), None if d is None else d.corners_px, None if d is None else d.visible))
         if sp is not None:
             _send(hal, sp)
         truth = hal.truth.read() if hal.truth is not None else None
-        log.append(t, mission.phase.name, est, truth, sp)
+        log.append(t, mission.phase.name, est, truth, sp, _extra(mission))
         if out is not None:
             if mission.phase.name != last_phase:
                 print(f"[{t:7.2f}s] phase: {mission.phase.name}", file=out)
@@ -69,7 +93,9 @@ def fly(hal: Hal, mission: ScriptedFlight, control_rate_hz: float, out: TextIO |
             if t >= next_progress:
                 x, y, z = est.position
                 v = sum(c * c for c in est.velocity) ** 0.5
-                print(f"[{t:7.2f}s] {mission.phase.name:<10} est x={x:+.2f} y={y:+.2f} z={z:.2f} m  |v|={v:.2f} m/s", file=out)
+                gates = f"  gates {passed}" if passed is not None else ""
+                print(f"[{t:7.2f}s] {mission.phase.name:<10} est x={x:+.2f} y={y:+.2f} z={z:.2f} m  |v|={v:.2f} m/s{gates}",
+                      file=out)
                 next_progress = t + progress_every_s
         clock.sleep(dt)
     # let the vehicle settle after the motors stop, so the log ends at rest
@@ -98,15 +124,19 @@ def build_mission(config: GatenavConfig, hal: Hal):
 
 
 def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv: str | Path | None = None,
-                hal_factory: Callable[[GatenavConfig], Hal] = build_hal) -> dict:
-    """Build the backend from ``config``, fly the configured mission, return the summary."""
+                hal_factory: Callable[[GatenavConfig], Hal] = build_hal, run_dir: str | Path | None = None) -> dict:
+    """Build the backend from ``config``, fly the configured mission, return the summary.
+
+    With ``run_dir``: write summary.json, flightlog.csv, trajectory.png and (with a rendering camera)
+    onboard.gif there."""
+    frames: list | None = [] if run_dir is not None else None
     wall0 = time.perf_counter()
     with hal_factory(config) as hal:
         mission = build_mission(config, hal)
         if out is not None:
             print(f"gatenav: backend={config.backend} world={getattr(config.sitl, 'world', '?')} seed={config.seed}", file=out)
         sim0, wall1 = hal.clock.now(), time.perf_counter()
-        log = fly(hal, mission, config.mission.control_rate_hz, out, config.mission.progress_every_s)
+        log = fly(hal, mission, config.mission.control_rate_hz, out, config.mission.progress_every_s, frames=frames)
         sim_time = hal.clock.now()
         wall = time.perf_counter() - wall1
         report = hal.report()
@@ -142,7 +172,23 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
     summary["backend_report"] = report
     if log_csv is not None:
         log.write_csv(log_csv)
+    if run_dir is not None:
+        write_run(Path(run_dir), summary, log, frames or [], report, config)
     return summary
+
+
+def write_run(run_dir: Path, summary: dict, log: FlightLog, frames: list, report: dict, config: GatenavConfig) -> None:
+    from .outputs import plot_trajectory, write_camera_gif
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    summary["run_dir"] = str(run_dir)
+    write_summary(summary, run_dir / "summary.json")
+    log.write_csv(run_dir / "flightlog.csv")
+    (run_dir / "config.json").write_text(config.model_dump_json(indent=2) + "\n")
+    title = f"{config.mission.kind} mission, {summary.get('gates_passed', 0)} gates, {summary['sim_time_s']:.0f} s"
+    plot_trajectory(log, run_dir / "trajectory.png", report.get("gates"), report.get("room"), title)
+    if frames and frames[0][0].any():  # blank frames (render: false) are not worth a GIF
+        write_camera_gif(frames, run_dir / "onboard.gif")
 
 
 def write_summary(summary: dict, path: str | Path) -> None:

@@ -140,6 +140,12 @@ class _SitlLifetime:
                 {"t": round(e.timestamp, 3), "what": e.detail, "speed_mps": e.data.get("speed_mps")} for e in sim.collisions
             ],
             "world": sim.sc.world,
+            "gates": [
+                {"name": g.name, "centre": [round(float(v), 4) for v in g.centre],
+                 "normal": [round(float(v), 4) for v in g.normal], "opening_m": list(g.opening), "bar_m": g.bar_m}
+                for g in sim.world.gates
+            ],
+            "room": {"min": [float(v) for v in sim.world.room_min], "max": [float(v) for v in sim.world.room_max]},
             "estimator_dropped": dict(getattr(sim.estimator, "dropped", {}) or {}),
         }
         if sim.camera is not None:

@@ -47,12 +47,16 @@ class CameraPipeline:
         self.latest_pose: tuple | None = None
         self._in_flight: deque = deque()
         # band 0 is drawn here, bands 1.. by the workers (render_workers: 0 draws the whole frame here)
-        bands = split_rows(self.intrinsics.height, cfg.render_workers + 1)
+        self._render = cfg.render
+        bands = split_rows(self.intrinsics.height, cfg.render_workers + 1) if cfg.render else [(0, self.intrinsics.height)]
         self._bands = bands
         self._local_intr = band_intrinsics(self.intrinsics, bands[0]) if len(bands) > 1 else self.intrinsics
         self._workers = [self.camera.make_worker(rows=rows) for rows in bands[1:]]
-        self._client = p.connect(p.DIRECT)
-        build_world(self._client, world_spec)
+        self._client = None
+        if cfg.render:
+            self._client = p.connect(p.DIRECT)
+            build_world(self._client, world_spec)
+        self._blank = np.zeros((self.intrinsics.height, self.intrinsics.width), dtype=np.uint8)
         self.frames = 0
         self.render_s = 0.0  # time this process spent drawing its band
         self.wait_s = 0.0  # time the loop spent waiting for the workers' bands
@@ -67,6 +71,9 @@ class CameraPipeline:
             self.seq += 1
             R = p.getMatrixFromQuaternion(quat)
             w_body = tuple(R[i] * omega_world[0] + R[i + 3] * omega_world[1] + R[i + 6] * omega_world[2] for i in range(3))
+            if not self._render:
+                q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
+                return
             for w in self._workers:  # first, so they draw while this process does
                 w.submit(seq, pos, quat)
             w0 = time.perf_counter()
@@ -79,6 +86,11 @@ class CameraPipeline:
 
     def _deliver(self, item) -> None:
         seq, _due, t_capture, pos, quat, vel, w_body, raw = item
+        if raw is None:
+            self._latest = Frame(self._blank, t_capture, self.intrinsics, seq)
+            self.latest_pose = (pos, quat)
+            self.frames += 1
+            return
         if self._workers:
             w0 = time.perf_counter()
             raw = np.vstack([raw] + [w.collect(seq) for w in self._workers])
@@ -95,6 +107,7 @@ class CameraPipeline:
         return {
             "frames": self.frames,
             "resolution": [self.intrinsics.width, self.intrinsics.height],
+            "rendered": self._render,
             "render_workers": len(self._workers),
             "bands": [list(b) for b in self._bands],
             "render_ms_per_frame": round(1e3 * self.render_s / self.frames, 2) if self.frames else None,

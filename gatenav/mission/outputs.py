@@ -1,0 +1,85 @@
+"""What a run leaves behind: the trajectory plot and the onboard-camera animation.
+
+Both are made from logs (the flight log rows, frames recorded during the
+flight), never from live state, so they can be regenerated from a run folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .flightlog import FlightLog
+
+
+def plot_trajectory(log: FlightLog, path: str | Path, gates: list[dict] | None = None, room: dict | None = None,
+                    title: str = "") -> Path:
+    """Top (x-y) and side (x-z) views of the true path (the estimate dashed), with the gates, as the
+    paper's Fig. 4."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    true = np.stack([log.column(c) for c in ("true_x", "true_y", "true_z")], axis=1)
+    est = np.stack([log.column(c) for c in ("est_x", "est_y", "est_z")], axis=1)
+    fig, (top, side) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [1.6, 1]})
+    for ax, (i, j), lab in ((top, (0, 1), "y [m]"), (side, (0, 2), "z [m]")):
+        if np.isfinite(true).all():
+            ax.plot(true[:, i], true[:, j], lw=1.2, label="true")
+        ax.plot(est[:, i], est[:, j], "--", lw=0.8, alpha=0.8, label="estimate")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    for g in gates or []:
+        c, n = np.array(g["centre"]), np.array(g["normal"])
+        w, h = g["opening_m"]
+        r = np.cross(n, [0.0, 0.0, 1.0])
+        a, b = c - r * w / 2, c + r * w / 2
+        top.plot([a[0], b[0]], [a[1], b[1]], color="orange", lw=4)
+        top.annotate(g["name"], (c[0], c[1]), textcoords="offset points", xytext=(4, 8), fontsize=8)
+        top.arrow(c[0], c[1], 0.3 * n[0], 0.3 * n[1], head_width=0.06, color="orange")
+        side.plot([c[0], c[0]], [c[2] - h / 2, c[2] + h / 2], color="orange", lw=4)
+    if room:
+        lo, hi = room["min"], room["max"]
+        top.set_xlim(lo[0], hi[0])
+        top.set_ylim(lo[1], hi[1])
+        side.set_xlim(lo[0], hi[0])
+        side.set_ylim(0, hi[2])
+    top.set_aspect("equal")
+    top.legend(loc="upper right", fontsize=8)
+    if title:
+        top.set_title(title)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_camera_gif(frames: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]], path: str | Path,
+                     fps: float = 5.0, scale: int = 2) -> Path:
+    """An animated GIF of (grey image, corners (4, 2) or None, visible (4,) or None) with the corners drawn
+    (TL red, BL green, BR blue, TR yellow; hollow when reported not visible)."""
+    from PIL import Image, ImageDraw
+
+    colours = [(255, 60, 60), (60, 220, 60), (80, 120, 255), (255, 220, 0)]
+    images = []
+    for img, corners, visible in frames:
+        # 16 grey levels: the sensor noise (a few DN) would otherwise defeat GIF's compression (~4x bigger)
+        im = Image.fromarray((img // 16) * 16 + 8).convert("RGB").resize((img.shape[1] * scale, img.shape[0] * scale), Image.NEAREST)
+        if corners is not None:
+            d = ImageDraw.Draw(im)
+            pts = [((u + 0.5) * scale, (v + 0.5) * scale) for u, v in corners]
+            vis = visible if visible is not None else [True] * 4
+            if all(vis):
+                d.line(pts + [pts[0]], fill=(255, 255, 255), width=1)
+            for (x, y), col, v in zip(pts, colours, vis):
+                r = 3 * scale
+                d.ellipse([x - r, y - r, x + r, y + r], outline=col, fill=col if v else None, width=2)
+        images.append(im.convert("P", palette=Image.ADAPTIVE, colors=32))
+    path = Path(path)
+    if images:
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    return path

@@ -1,0 +1,74 @@
+"""The gate-to-gate mission end to end in the SITL (oracle detector), and its failsafes."""
+
+from __future__ import annotations
+
+import pytest
+
+from gatenav.config import load_config
+from gatenav.mission.gate_mission import TRANSITIONS, GateMission
+from gatenav.mission.runner import run_mission
+
+FAST = {
+    "mission.kind": "gates",
+    "sitl.world": "two_gates",
+    "sitl.sensors.camera.enabled": True,
+    "sitl.sensors.camera.render": False,  # the oracle does not look at pixels
+}
+
+
+def _run(**overrides):
+    cfg = load_config(None, {**FAST, **overrides})
+    return run_mission(cfg, out=None)
+
+
+def test_oracle_mission_passes_at_least_three_gates_without_collision():
+    s = _run(**{"mission.gates.duration_s": 40.0})
+    assert s["outcome"] == "landed" and s["land_reason"] == "mission time"
+    assert s["collisions"] == 0 and not s["crashed"]
+    assert s["gates_passed"] >= 3, s["backend_report"]["judge"]
+    passages = s["backend_report"]["judge"]["passages"]
+    # through the middle of the openings, and both gates, not one gate back and forth
+    assert all(abs(p["offset_m"][0]) < 0.3 and abs(p["offset_m"][1]) < 0.3 for p in passages)
+    assert {p["gate"] for p in passages} == {"gate_a", "gate_b"}
+    assert s["mission_success"] is True and s["detector"] == "oracle"
+    assert {"navigate", "traverse", "turn"} <= set(s["phases"])
+
+
+def test_battery_low_lands_the_mission():
+    s = _run(**{"sitl.battery.hover_endurance_s": 15.0})
+    assert s["outcome"] == "landed" and s["land_reason"] == "battery low"
+    assert s["backend_report"]["battery"]["low"] is True
+    assert s["sim_time_s"] < 30.0
+
+
+def test_link_lost_lands():
+    # no GAP8: not a byte on the UART, so the mission lands after link_lost_s once airborne
+    s = _run(**{"sitl.gap8.enabled": False})
+    assert s["outcome"] == "landed" and s["land_reason"] == "link lost"
+    assert s["collisions"] == 0
+    assert s["gates_passed"] == 0
+
+
+def test_no_gate_in_view_holds_then_searches():
+    # every detection says "no gate": the drone holds, then turns in place looking for one
+    s = _run(**{"sitl.gap8.oracle.miss_rate": 1.0, "mission.gates.duration_s": 12.0})
+    assert "hold" in s["phases"] and "search" in s["phases"]
+    assert "traverse" not in s["phases"]
+    assert s["collisions"] == 0 and s["outcome"] == "landed"
+
+
+def test_the_state_table_names_only_real_states():
+    states = {"preflight", "takeoff", "navigate", "hold", "search", "traverse", "turn", "land", "landed"}
+    for src, _why, dst in TRANSITIONS:
+        assert src in states | {"*"} and dst in states
+    import gatenav.mission.gate_mission as gm
+
+    for _src, _why, dst in TRANSITIONS:
+        assert dst in gm.__doc__  # the docstring's table and the code's table agree
+
+
+def test_gate_mission_needs_a_reachable_desired_view():
+    from gatenav.config import ConfigError
+
+    with pytest.raises(ConfigError, match="desired_distance_m"):
+        _run(**{"control.ibvs.desired_distance_m": 0.5})

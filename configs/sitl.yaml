@@ -13,8 +13,9 @@ mission:
 
 control:
   ibvs:
-    gain: 1.0                  # lambda (paper: 0.5; see docs/ibvs.md)
-    depth_m: 0.5               # paper
+    gain: 0.5                  # lambda (paper)
+    depth_mode: gate_size      # corner depths from the gate's size (paper: constant depth_m 0.5; docs/ibvs.md)
+    min_corners: 3
     desired_distance_m: 1.1
 
 sitl:

@@ -204,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with tcp-listen://, wait up to S seconds for a client before starting (default 10)")
     rep.set_defaults(func=cmd_uart_replay)
 
+    from gatenav.perception.datasets.cli import register as register_dataset
+
+    register_dataset(sub)
+
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")
     worlds.set_defaults(func=cmd_worlds)
     return parser

@@ -303,6 +303,8 @@ class GateMissionConfig(_Section):
     detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
     search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one
     search_yaw_rate_dps: float = Field(30.0, gt=0)
+    # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
+    recentre_gain_dps_per_px: float = Field(0.5, gt=0)
     link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
     min_height_m: float = Field(0.4, gt=0)  # IBVS height commands are kept within these
     max_height_m: float = Field(1.8, gt=0)
@@ -342,10 +344,11 @@ class FlightCameraConfig(_Section):
 class IbvsConfig(_Section):
     """Image-based visual servoing, the paper's law v = lambda pinv(L) (p* - p)."""
 
-    # lambda. The paper flew with 0.5; with our narrower crop and 1.1 m standoff 0.5 converges in ~10 s
-    # per gate, 1.0 in ~6 s with no collision (two_gates, oracle, 90 s runs; docs/ibvs.md)
-    gain: float = Field(1.0, gt=0)
+    gain: float = Field(0.5, gt=0)  # lambda; the paper flew with 0.5
     depth_m: float = Field(0.5, gt=0)  # constant feature depth in L (paper: 0.5 m)
+    # constant: depth_m for every corner (the paper). gate_size: each corner's depth from the known gate
+    # height and its vertical edge in the image (depth_m when no edge is seen). See docs/ibvs.md
+    depth_mode: Literal["constant", "gate_size"] = "gate_size"
     # p*: the gate's corners seen from this far in front of its centre, level, centred. The paper says
     # 0.5 m; with our 160 x 160 crop (~51 deg) an 0.8 m opening only fits from ~0.9 m (see docs/ibvs.md)
     desired_distance_m: float = Field(1.1, gt=0)
@@ -353,7 +356,9 @@ class IbvsConfig(_Section):
     max_speed_mps: float = Field(1.0, gt=0)  # firmware PID_POS_VEL_*_MAX; per axis
     max_vz_mps: float = Field(0.5, gt=0)
     max_yaw_rate_dps: float = Field(90.0, gt=0)
-    min_corners: int = Field(2, ge=1, le=4)  # fewer visible corners: no command (4 unknowns need 2 points)
+    # fewer visible corners: no IBVS command (the mission yaws toward them). 2 points determine the 4
+    # unknowns only just: from 45 deg off axis the drone then circled the gate (vy and yaw fighting)
+    min_corners: int = Field(3, ge=1, le=4)
     smoothing: float = Field(0.0, ge=0, lt=1)  # exponential feature smoothing factor (0: off)
     max_jump_px: float = Field(60.0, gt=0)  # a corner moving farther than this between detections is an outlier
 

@@ -16,6 +16,16 @@ FORBIDDEN = {
 }
 
 
+# dataset generation renders in the SITL world (DESIGN.md: "dataset generation may use it"): these
+# modules, and only these, may import gatenav.sitl; everything else in perception stays banned
+SITL_ALLOWED = {
+    "perception/datasets/domains.py",
+    "perception/datasets/poses.py",
+    "perception/datasets/labels.py",
+    "perception/datasets/generate.py",
+}
+
+
 def _imports(path: Path):
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
@@ -35,8 +45,32 @@ def test_layer_boundaries(package):
         for f in files
         for mod in _imports(f)
         if any(mod == x or mod.startswith(x + ".") for x in FORBIDDEN[package])
+        and not (mod.startswith("gatenav.sitl") and f.relative_to(ROOT).as_posix() in SITL_ALLOWED)
     ]
     assert not bad, bad
+
+
+def test_sitl_exemptions_are_exactly_the_generation_modules():
+    """Each exempted module exists and does use the simulator; nothing else in perception imports it."""
+    users = {
+        f.relative_to(ROOT).as_posix()
+        for f in (ROOT / "perception").rglob("*.py")
+        if any(m == "gatenav.sitl" or m.startswith("gatenav.sitl.") for m in _imports(f))
+    }
+    assert users == SITL_ALLOWED
+
+
+def test_runtime_perception_does_not_load_the_simulator():
+    """Importing perception's non-generation modules (relative imports included) never loads gatenav.sitl."""
+    import subprocess
+    import sys
+
+    mods = ["gatenav.perception", "gatenav.perception.augment", "gatenav.perception.datasets",
+            "gatenav.perception.datasets.format", "gatenav.perception.datasets.spec",
+            "gatenav.perception.datasets.inspect", "gatenav.perception.datasets.cli"]
+    code = "import importlib, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in mods) + (
+        "bad = [m for m in sys.modules if m.startswith('gatenav.sitl')]\nassert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT.parent)
 
 
 def test_nothing_above_the_hal_reads_wall_clock_for_control():

@@ -130,26 +130,33 @@ def _features(cam, pose, opening=(0.8, 0.8)):
     return project_body_points(cam, body)
 
 
+@pytest.mark.parametrize("depth_mode", ["constant", "gate_size"])
 @pytest.mark.parametrize("start", [(-2.5, 0.3, 0.2, 0.2), (-1.6, -0.4, -0.15, -0.3), (-3.0, 0.0, 0.0, 0.0)])
-def test_ibvs_drives_the_features_to_the_desired_ones(start):
+def test_ibvs_drives_the_features_to_the_desired_ones(start, depth_mode):
     """Kinematic loop: integrate the commanded body twist; the corners converge to p*."""
-    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    cam, cfg = FlightCameraConfig(), IbvsConfig(depth_mode=depth_mode, min_corners=2)
     ib = Ibvs(cfg, cam)
     x, y, z, yaw = start
     dt = 1 / 30
     err = None
+    steps, t_8px = 0, None
     for _ in range(30 * 40):  # 40 s: the constant 0.5 m depth under-estimates 1-3 m, so it is slow
         uv = _features(cam, (x, y, z, yaw))
         vis = (uv[:, 0] > -0.5) & (uv[:, 0] < 159.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < 159.5)
         cmd = ib.command(uv, vis)
         assert cmd is not None
         err = cmd.error_px
+        steps += 1
+        if err < 8.0 and t_8px is None:
+            t_8px = steps / 30
         c, s = math.cos(yaw), math.sin(yaw)
         x += (c * cmd.vx - s * cmd.vy) * dt
         y += (s * cmd.vx + c * cmd.vy) * dt
         z += cmd.vz * dt
         yaw += math.radians(cmd.yaw_rate_dps) * dt
     assert err < 0.5
+    if depth_mode == "gate_size":  # true depths: the paper's 8 px is reached several times sooner
+        assert t_8px is not None and t_8px < 8.0, t_8px
     # and the drone ends where p* was defined: 1.1 m in front of the gate, centred, facing it
     assert x == pytest.approx(-1.1, abs=0.02) and abs(y) < 0.02 and abs(z) < 0.02 and abs(yaw) < 0.01
 
@@ -202,9 +209,29 @@ def test_hidden_nan_and_jumping_corners_leave_the_law():
     assert c.n_corners == 4
 
 
+def test_corner_depths_from_the_gate_size():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    # a gate 2 m ahead (camera depth 1.975 m), yawed 30 deg: the left edge is nearer than the right
+    R = _rot("z", math.radians(30))
+    body = gate_corners_body(0.0, (0.8, 0.8)) @ R.T + np.array([2.0, 0.0, 0.0])
+    uv = project_body_points(cam, body)
+    z = ib.corner_depths(uv, np.ones(4, bool))
+    true = body[:, 0] - cam.mount_position_m[0]
+    np.testing.assert_allclose(z, true, rtol=0.03)  # within 3 %: edges are vertical, the drone level
+    assert z[0] < z[3]  # the left edge swings toward the camera
+    assert ib.corner_depths(uv, np.array([True, False, True, False])) is None  # no full vertical edge
+
+
 def test_commands_are_saturated_to_the_firmware_limits():
     cam, cfg = FlightCameraConfig(), IbvsConfig(gain=50.0)
     c = Ibvs(cfg, cam).command(_features(cam, (-3.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
     assert c.saturated
     assert abs(c.vx) <= cfg.max_speed_mps and abs(c.vy) <= cfg.max_speed_mps
-    assert abs(c.vz) <= cfg.max_vz_mps and abs(c.yaw_rate_dps) <= cfg.max_yaw_rate_dps
+    assert abs(c.vz) <= cfg.max_vz_mps + 1e-12 and abs(c.yaw_rate_dps) <= cfg.max_yaw_rate_dps + 1e-9
+    # scaled as a whole: the direction is the unsaturated law's
+    free = Ibvs(IbvsConfig(gain=50.0, max_speed_mps=1e9, max_vz_mps=1e9, max_yaw_rate_dps=1e9), cam).command(
+        _features(cam, (-3.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
+    a = np.array([c.vx, c.vy, c.vz, c.yaw_rate_dps])
+    b = np.array([free.vx, free.vy, free.vz, free.yaw_rate_dps])
+    np.testing.assert_allclose(a / np.linalg.norm(a), b / np.linalg.norm(b), rtol=1e-9)

@@ -5,8 +5,10 @@
 ``p`` stacks the visible corners (pixels, TL, BL, BR, TR), ``p*`` their
 positions with the drone ``desired_distance_m`` in front of the gate's
 centre, level and centred. ``L`` is the point-feature interaction matrix in
-pixels (Chaumette and Hutchinson 2006) at the constant depth ``depth_m``,
-for a camera twist (v, omega) in the camera frame::
+pixels (Chaumette and Hutchinson 2006) at the constant depth ``depth_m``
+(the paper's choice, ``depth_mode: constant``) or at each corner's depth
+from the gate's known size (``depth_mode: gate_size``, the default: see
+``corner_depths``), for a camera twist (v, omega) in the camera frame::
 
     [du]   [fx  0] [-1/Z   0   x/Z   x y    -(1+x^2)   y] [v    ]
     [dv] = [ 0 fy] [  0  -1/Z  y/Z  1+y^2    -x y     -x] [omega]
@@ -19,7 +21,7 @@ roll and pitch rates are left out because the drone cannot command them
 independently (it tilts to accelerate). Corners flagged not visible, NaN or
 jumping by more than ``max_jump_px`` since the last detection leave the law
 (their rows of ``L`` go); with fewer than ``min_corners`` there is no
-command. The output is saturated to the firmware's velocity limits.
+command. The output is scaled down as a whole (direction kept) to the firmware's velocity limits.
 """
 
 from __future__ import annotations
@@ -137,12 +139,36 @@ class Ibvs:
         """Forget the feature history (a new gate is the target)."""
         self._filtered = None
 
-    def jacobian(self, uv: np.ndarray) -> np.ndarray:
-        """(2N, 4): pixel velocities per (vx, vy, vz, yaw rate in rad/s) of the body."""
+    def jacobian(self, uv: np.ndarray, depth_m=None) -> np.ndarray:
+        """(2N, 4): pixel velocities per (vx, vy, vz, yaw rate in rad/s) of the body; ``depth_m`` a
+        scalar or one depth per point (default: the constant ``depth_m`` of the config)."""
         f = self.cam.focal_px
         cx, cy = self.cam.principal_point_px
-        L = interaction_matrix(uv, self.cfg.depth_m, f, f, cx, cy) @ self.W
-        return L[:, _COMMAND_COLUMNS]
+        z = self.cfg.depth_m if depth_m is None else depth_m
+        if np.ndim(z) == 0:
+            L = interaction_matrix(uv, float(z), f, f, cx, cy)
+        else:
+            L = np.vstack([interaction_matrix(uv[i:i + 1], float(z[i]), f, f, cx, cy) for i in range(len(uv))])
+        return (L @ self.W)[:, _COMMAND_COLUMNS]
+
+    def corner_depths(self, p: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+        """Depth of each corner from the gate's known size: a vertical edge of height h spanning
+        l px is f h / l away (the drone flies level, so vertical edges are not foreshortened by the
+        gate's yaw); the left edge (TL, BL) gives the left corners', the right edge (TR, BR) the right
+        ones'. One edge seen: both sides get its depth. None if no vertical edge is fully seen."""
+        f = self.cam.focal_px
+        w, h = self.cfg.gate_opening_m
+        z = {}
+        for side, (a, b) in (("left", (0, 1)), ("right", (3, 2))):
+            if mask[a] and mask[b]:
+                length = float(np.linalg.norm(p[a] - p[b]))
+                if length > 2.0:
+                    z[side] = f * h / length
+        if not z:
+            return None
+        zl = z.get("left", z.get("right"))
+        zr = z.get("right", zl)
+        return np.array([zl, zl, zr, zr])
 
     def features(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray]:
         """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law."""
@@ -176,15 +202,25 @@ class Ibvs:
             return None
         uv = p[mask]
         e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
-        J = self.jacobian(uv)
+        depth = None
+        if self.cfg.depth_mode == "gate_size":
+            zc = self.corner_depths(p, mask)
+            depth = zc[mask] if zc is not None else None
+        J = self.jacobian(uv, depth)
         u = self.cfg.gain * (np.linalg.pinv(J) @ e)
         vx, vy, vz, r = (float(x) for x in u)
         yaw_dps = math.degrees(r)
         c = self.cfg
-        sat = abs(vx) > c.max_speed_mps or abs(vy) > c.max_speed_mps or abs(vz) > c.max_vz_mps or abs(yaw_dps) > c.max_yaw_rate_dps
-        vx = max(-c.max_speed_mps, min(c.max_speed_mps, vx))
-        vy = max(-c.max_speed_mps, min(c.max_speed_mps, vy))
-        vz = max(-c.max_vz_mps, min(c.max_vz_mps, vz))
-        yaw_dps = max(-c.max_yaw_rate_dps, min(c.max_yaw_rate_dps, yaw_dps))
+        # one factor for the whole command: clamping each axis on its own would turn the direction the
+        # law asks for (e.g. slide left while yawing right, at 45 deg to a gate, until it leaves the view)
+        k = min(
+            1.0,
+            c.max_speed_mps / max(abs(vx), 1e-12),
+            c.max_speed_mps / max(abs(vy), 1e-12),
+            c.max_vz_mps / max(abs(vz), 1e-12),
+            c.max_yaw_rate_dps / max(abs(yaw_dps), 1e-12),
+        )
+        sat = k < 1.0
+        vx, vy, vz, yaw_dps = vx * k, vy * k, vz * k, yaw_dps * k
         err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
         return IbvsCommand(vx, vy, vz, yaw_dps, err, n, sat)

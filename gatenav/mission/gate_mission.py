@@ -194,7 +194,12 @@ class GateMission:
             cmd = getattr(self, "_cmd", None)
             self.tick.ibvs = cmd
             if cmd is None:
-                return self._hover(t)
+                # too few corners for the law: turn toward the ones in view until more come in
+                us = [u for (u, _v), vis in zip(d.corners_px, d.visible) if vis]
+                cx = 0.5 * (d.image_size[0] - 1)
+                rate = -g.recentre_gain_dps_per_px * (sum(us) / len(us) - cx) if us else 0.0
+                rate = max(-g.search_yaw_rate_dps, min(g.search_yaw_rate_dps, rate))
+                return self._hover(t, yaw_rate=rate)
             if cmd.error_px < g.ibvs_done_px:
                 self._start_xy = (est.position[0], est.position[1])
                 self.traversals += 1

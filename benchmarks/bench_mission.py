@@ -1,0 +1,107 @@
+"""The gate mission measured against the paper: endurance, approach angles, real-time factor.
+
+    python benchmarks/bench_mission.py endurance [--seeds 0 1 2] [--render]
+    python benchmarks/bench_mission.py approaches [--runs 5] [--distance 2.0]
+    python benchmarks/bench_mission.py rtf [--seconds 30]
+
+endurance: full-battery two-gate runs (the default config, ~4 min), per seed:
+gates passed, distance, peak speed, collisions (paper, Table III, real flights:
+CNN 13 gates on average, 15 best, 87 m average, 97 m best; 4 of 5 missions).
+
+approaches: the paper's Table IV: start ``--distance`` from gate_a at -45, 0
+and +45 deg off its axis, facing the gate, and count the runs that pass it
+(forwards, inside the opening) without a collision (paper: CNN 5/5, 5/5, 4/5).
+
+rtf: the real-time factor of the mission loop with the camera rendering
+(default config) and without (``render: false``, fine for the oracle).
+
+Runs use the oracle detector until the trained models land (``--detector``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+from gatenav.config import load_config
+from gatenav.mission.runner import run_mission
+
+
+def _run(overrides: dict) -> dict:
+    return run_mission(load_config(None, overrides), out=None)
+
+
+def endurance(args) -> None:
+    print(f"endurance: two_gates, full battery, detector {args.detector}, render {args.render}")
+    rows = []
+    for seed in args.seeds:
+        w0 = time.perf_counter()
+        s = _run({"seed": seed, "sitl.gap8.detector": args.detector, "sitl.sensors.camera.render": args.render})
+        passages = s["backend_report"]["judge"]["passages"]
+        fwd = sum(1 for p in passages if p["direction"] == "forward")
+        rows.append((s["gates_passed"], fwd, s["distance_m"], s["peak_speed_mps"], s["collisions"]))
+        print(
+            f"  seed {seed}: {s['outcome']} ({s['land_reason']}) after {s['sim_time_s']:.0f} s: "
+            f"{s['gates_passed']} gate passages ({fwd} front-to-back), {s['distance_m']:.1f} m, "
+            f"peak {s['peak_speed_mps']:.2f} m/s, {s['collisions']} collisions, "
+            f"time per gate {s['time_per_gate_s']} s  [wall {time.perf_counter() - w0:.0f} s]"
+        )
+    g = [r[0] for r in rows]
+    print(f"  mean {statistics.mean(g):.1f} gates (best {max(g)}), mean {statistics.mean(r[2] for r in rows):.1f} m, "
+          f"collisions {sum(r[4] for r in rows)}  (paper CNN: 13 avg, 15 best, 87 m avg)")
+
+
+def approaches(args) -> None:
+    gx, gy = 1.5, 0.0  # gate_a in two_gates.yaml, passage direction +x
+    print(f"approaches: start {args.distance} m from gate_a, facing it; {args.runs} runs per angle")
+    total = ok_total = 0
+    for ang in (-45.0, 0.0, 45.0):
+        ok = 0
+        for k in range(args.runs):
+            a = math.radians(ang)
+            x, y = gx - args.distance * math.cos(a), gy - args.distance * math.sin(a)
+            yaw = math.degrees(math.atan2(gy - y, gx - x))
+            s = _run({
+                "seed": 100 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
+                "mission.gates.duration_s": 25.0, "sitl.sensors.camera.render": args.render,
+                "sitl.gap8.detector": args.detector,
+            })
+            passed = [p for p in s["backend_report"]["judge"]["passages"]
+                      if p["gate"] == "gate_a" and p["direction"] == "forward"]
+            good = bool(passed) and s["collisions"] == 0
+            ok += good
+        total += args.runs
+        ok_total += ok
+        print(f"  {ang:+5.0f} deg: {ok}/{args.runs} traversals without collision")
+    print(f"  all: {ok_total}/{total}  (paper CNN: 14/15)")
+
+
+def rtf(args) -> None:
+    for label, ov in (("camera rendering (default)", {}), ("render: false (oracle)", {"sitl.sensors.camera.render": False})):
+        s = _run({"mission.gates.duration_s": args.seconds, **ov})
+        print(f"  {label:<30} real-time factor {s['real_time_factor']:6.2f}x  ({s['sim_time_s']:.0f} s sim, "
+              f"setup {s['setup_time_s']:.2f} s)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    e = sub.add_parser("endurance")
+    e.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    e.add_argument("--render", action="store_true", help="render the camera (the oracle does not need it)")
+    e.add_argument("--detector", default="oracle")
+    a = sub.add_parser("approaches")
+    a.add_argument("--runs", type=int, default=5)
+    a.add_argument("--distance", type=float, default=2.0)
+    a.add_argument("--render", action="store_true")
+    a.add_argument("--detector", default="oracle")
+    r = sub.add_parser("rtf")
+    r.add_argument("--seconds", type=float, default=30.0)
+    args = ap.parse_args()
+    {"endurance": endurance, "approaches": approaches, "rtf": rtf}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""Labels of one view: the target gate's corners, their visibility, presence and relative pose.
+
+Corners: ``GateInfo.corners_seen_from(cam_pos)``, the inner corners on the
+frame's mid-plane in TL, BL, BR, TR order *as the viewer sees them* (left and
+right swap when the gate is seen from its back), projected with the pinhole
+model (``project_points``: integer (u, v) are pixel centres) into the network
+input (the 160 x 160 centre crop). The order is the UART protocol's.
+
+Visibility, per corner (``format.STATE_*``):
+
+1. behind the camera, 2. outside the image (``in_image``), or
+3. hidden: the line of sight is blocked. Two rays are cast with PyBullet's
+   ``rayTestBatch`` against the bodies' collision shapes, which are the
+   visual shapes: one to the mid-plane corner, one to the same corner of the
+   frame's camera-side face (``bar_m / 2`` towards the camera), each aimed
+   3 mm into the opening and stopped 1 mm short, so that a ray grazing the
+   bars' inner faces does not hit them. Any hit on the camera-side ray hides
+   the corner (another body is in the way). A hit on the mid-plane ray only
+   (the gate's own bar covers its mid-plane point, seen obliquely) hides it
+   when the two points project more than ``SELF_OCCLUSION_PX`` apart: the
+   visible edge of the opening is then too far from the label to be "the corner".
+4. not confirmed: none of the target gate's pixels in the segmentation mask
+   lies within 1 px (the 3 x 3 pixels around the rounded label). Rare; it
+   catches a thin occluder's edge passing between the rays and the pixel.
+
+``visible`` is state 0. ``gate_present``: at least ``GATE_PRESENT_MIN_PX``
+pixels of the target gate in the mask.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from gatenav.hal.types import CameraIntrinsics
+from gatenav.sitl.camera import in_image, project_points
+from gatenav.sitl.world import GateInfo
+
+from .format import (
+    GATE_PRESENT_MIN_PX,
+    STATE_BEHIND,
+    STATE_HIDDEN,
+    STATE_OUTSIDE,
+    STATE_UNCONFIRMED,
+    STATE_VISIBLE,
+)
+
+RAY_INSET_M = 0.003  # aim this far into the opening (along the diagonal's axes)
+RAY_SHORT_M = 0.001  # and stop this short of the point
+SELF_OCCLUSION_PX = 1.0  # the label test's tolerance
+
+
+@dataclass
+class ViewLabel:
+    corners: np.ndarray  # (4, 2) float, NaN where behind the camera
+    state: np.ndarray  # (4,) uint8
+    gate_pixels: int = 0
+    distance: float = 0.0
+    gate_in_cam: np.ndarray | None = None
+    gate_normal_in_cam: np.ndarray | None = None
+    from_front: bool = True
+
+    @property
+    def visible(self) -> np.ndarray:
+        return self.state == STATE_VISIBLE
+
+    @property
+    def n_visible(self) -> int:
+        return int(self.visible.sum())
+
+    @property
+    def gate_present(self) -> bool:
+        return self.gate_pixels >= GATE_PRESENT_MIN_PX
+
+
+def _rays(client: int, cam_pos: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Object id of the first hit on each segment cam_pos -> target (stopped RAY_SHORT_M short); -1: clear."""
+    d = targets - cam_pos
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    ends = cam_pos + d * np.maximum(0.0, 1.0 - RAY_SHORT_M / np.maximum(length, 1e-9))
+    hits = p.rayTestBatch([cam_pos.tolist()] * len(ends), ends.tolist(), physicsClientId=client)
+    return np.array([h[0] for h in hits], dtype=int)
+
+
+def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos, R_world_from_cam) -> ViewLabel:
+    """Corners and states 0..3 (no rendering needed)."""
+    cam_pos = np.asarray(cam_pos, dtype=float)
+    R = np.asarray(R_world_from_cam, dtype=float)
+    corners = gate.corners_seen_from(cam_pos)
+    uv, front = project_points(intr, cam_pos, R, corners)
+    state = np.full(4, STATE_VISIBLE, dtype=np.uint8)
+    state[~front] = STATE_BEHIND
+    inside = in_image(intr, uv)
+    state[front & ~inside] = STATE_OUTSIDE
+    todo = np.flatnonzero(state == STATE_VISIBLE)
+    if len(todo):
+        inward = gate.centre - corners[todo]
+        inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+        mid = corners[todo] + RAY_INSET_M * np.sqrt(2.0) * inward
+        towards_cam = -gate.normal if gate.seen_from_front(cam_pos) else gate.normal
+        face = mid + 0.5 * gate.bar_m * towards_cam
+        hit = _rays(client, cam_pos, np.vstack([face, mid]))
+        hit_face, hit_mid = hit[: len(todo)], hit[len(todo):]
+        face_uv, _ = project_points(intr, cam_pos, R, corners[todo] + 0.5 * gate.bar_m * towards_cam)
+        apart = np.linalg.norm(face_uv - uv[todo], axis=1)
+        hidden = (hit_face >= 0) | ((hit_mid >= 0) & (apart > SELF_OCCLUSION_PX))
+        state[todo[hidden]] = STATE_HIDDEN
+    rel = R.T @ (gate.centre - cam_pos)
+    return ViewLabel(
+        corners=uv,
+        state=state,
+        distance=float(np.linalg.norm(gate.centre - cam_pos)),
+        gate_in_cam=rel,
+        gate_normal_in_cam=R.T @ gate.normal,
+        from_front=gate.seen_from_front(cam_pos),
+    )
+
+
+def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo) -> ViewLabel:
+    """Add the segmentation mask's verdict (state 4) and the gate's pixel count."""
+    on_gate = np.isin(seg, np.asarray(gate.body_ids))
+    label.gate_pixels = int(on_gate.sum())
+    h, w = seg.shape
+    for k in np.flatnonzero(label.state == STATE_VISIBLE):
+        iu, iv = int(round(label.corners[k, 0])), int(round(label.corners[k, 1]))
+        if not on_gate[max(0, iv - 1) : iv + 2, max(0, iu - 1) : iu + 2].any():
+            label.state[k] = STATE_UNCONFIRMED
+    return label

@@ -1,0 +1,314 @@
+"""Gate datasets: labels against the renderer, determinism, resume, checksums, the CLI, the reader."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from gatenav.perception.datasets import format as fmt
+from gatenav.perception.datasets.domains import HELD_OUT, UNSEEN_FAMILIES, SYNTH_ROOM_FAMILIES, lab_scene, synthetic_scene, unseen_scene
+from gatenav.perception.datasets.generate import ShardGenerator, generate_dataset
+from gatenav.perception.datasets.poses import grid_sweep_poses
+from gatenav.perception.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan
+from gatenav.sitl.camera import render_raw
+from gatenav.sitl.world import build_world
+
+
+def _shards(d):
+    return {f.name: f.read_bytes() for f in sorted(d.glob("shard-*.npz"))}
+
+
+# --------------------------------------------------------------------------- labels
+
+
+def _check_view(client, world, tidx, cam_pos, R, label, intr, shadows, lighting):
+    """Re-render the view and check every visible corner against the target gate's own pixels."""
+    gate = world.gates[tidx]
+    # the labels are exactly the pinhole projection (written out here, not gatenav's) of the viewer-ordered
+    # corners into the 160x160 input, integer = pixel centre: a label offset or swapped axis fails here
+    pc = (gate.corners_seen_from(cam_pos) - cam_pos) @ R
+    assert (pc[:, 2] > 0).all() or not label.visible.all()
+    ok = pc[:, 2] > 0
+    mine = np.column_stack([166.7 * pc[:, 0] / pc[:, 2] + 79.5, 166.7 * pc[:, 1] / pc[:, 2] + 79.5])
+    np.testing.assert_allclose(label.corners[ok], mine[ok], atol=1e-6)
+    _, seg = render_raw(client, intr, cam_pos, R, shadows=shadows, segmentation=True, lighting=lighting)
+    on_gate = np.isin(seg, gate.body_ids)
+    assert label.gate_pixels == on_gate.sum()
+    uv = label.corners
+    for k in np.flatnonzero(label.visible):
+        iu, iv = int(round(uv[k, 0])), int(round(uv[k, 1]))
+        assert 0 <= iu < intr.width and 0 <= iv < intr.height
+        assert on_gate[max(0, iv - 1) : iv + 2, max(0, iu - 1) : iu + 2].any(), (k, uv[k])
+    # order as the viewer sees it: TL left of TR, BL left of BR, TL above BL, TR above BR (roll <= 20 deg)
+    if label.visible.all():
+        tl, bl, br, tr = uv
+        assert tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]
+        # the opening's middle is not the gate (the gate is not drawn mirrored or shifted)
+        m = uv.mean(axis=0)
+        assert not on_gate[int(round(m[1])), int(round(m[0]))]
+
+
+@pytest.mark.parametrize("domain", ["synthetic", "lab", "unseen"])
+def test_visible_corners_lie_on_the_gate(domain):
+    cfg = DatasetConfig(domain=domain, n=24, shard_size=24, shadows="off")
+    gen = ShardGenerator(cfg)
+    try:
+        rng = np.random.default_rng(11)
+        plan = class_plan(PAPER_LAB_MIX, 0, 24)
+        checked = 0
+        geometric_visible = 0
+        scene = None
+        for j in range(24):
+            if domain == "synthetic" and j % 6 == 0:
+                scene = synthetic_scene(rng)
+            elif scene is None:
+                scene = lab_scene() if domain == "lab" else unseen_scene()
+            grey, label, cam_pos, R, shadows, tidx = gen.sample(rng, scene, int(plan[j]))
+            world = gen._built[1]
+            assert grey.shape == (160, 160) and grey.std() > 3
+            _check_view(gen.client, world, tidx, cam_pos, R, label, gen.intr, shadows, scene.lighting)
+            checked += label.n_visible
+            geometric_visible += int(np.isin(label.state, (fmt.STATE_VISIBLE, fmt.STATE_UNCONFIRMED)).sum())
+            if label.n_visible:
+                assert label.gate_present
+        assert checked > 60
+        # the mask almost always agrees with projection + rays: a wrong axis, a flip or a half-pixel shift would not
+        assert checked >= 0.97 * geometric_visible
+    finally:
+        gen.close()
+
+
+def test_back_view_swaps_left_and_right():
+    """Seen from behind, label 0 (TL) is the gate's front-TR corner, still at the image's top left."""
+    cfg = DatasetConfig(domain="lab", n=1)
+    gen = ShardGenerator(cfg)
+    try:
+        scene = lab_scene()
+        world = gen._build(scene)
+        gate = world.gate("gate_a")
+        from gatenav.perception.datasets.labels import confirm_with_mask, geometric_label
+        from gatenav.sitl.camera import camera_pose
+
+        for x, yaw, front in ((0.0, 0.0, True), (3.0, math.pi, False)):
+            cam_pos, R = camera_pose(cfg.camera, [x, 0.0, 1.0], p.getQuaternionFromEuler([0, 0, yaw]))
+            lab = geometric_label(gen.client, gate, gen.intr, cam_pos, R)
+            _, seg = render_raw(gen.client, gen.intr, cam_pos, R, segmentation=True)
+            lab = confirm_with_mask(lab, seg, gate)
+            assert lab.from_front == front and lab.visible.all()
+            tl, bl, br, tr = lab.corners
+            assert tl[0] < tr[0] and tl[1] < bl[1]
+            world_tl = gate.inner_corners_world[0 if front else 3]
+            np.testing.assert_allclose(gate.corners_seen_from(cam_pos)[0], world_tl)
+            # the relative pose: the gate is straight ahead
+            assert lab.gate_in_cam[2] == pytest.approx(lab.distance, rel=0.02)
+    finally:
+        gen.close()
+
+
+def test_domains_hold_out_what_they_say():
+    rng = np.random.default_rng(0)
+    families, heights, ambient = set(), [], []
+    for _ in range(40):
+        s = synthetic_scene(rng)
+        r = s.world.room
+        families |= {r.floor.texture, r.walls.texture, r.ceiling.texture}
+        families |= {o.surface.texture for o in s.world.objects}
+        heights.append(r.size_m[2])
+        ambient.append(s.lighting.ambient)
+    lab = lab_scene().world
+    families |= {lab.room.floor.texture, lab.room.walls.texture, lab.room.ceiling.texture}
+    families |= {o.surface.texture for o in lab.objects}
+    assert not families & set(UNSEEN_FAMILIES)
+    assert set(HELD_OUT["texture_families"]) == set(UNSEEN_FAMILIES)
+    u = unseen_scene()
+    assert {u.world.room.floor.texture, u.world.room.walls.texture} <= set(UNSEEN_FAMILIES)
+    assert u.world.room.size_m[2] > max(heights) and u.lighting.ambient < min(ambient)
+    assert set(SYNTH_ROOM_FAMILIES) >= {"bricks", "gradient", "noise", "stripes", "tiles"}
+
+
+def test_grid_sweep_is_the_papers():
+    cfg = DatasetConfig(domain="lab")
+    c = p.connect(p.DIRECT)
+    try:
+        world = build_world(c, lab_scene().world)
+        poses = grid_sweep_poses(cfg, world, world.gate("gate_a"))
+        heights = sorted({round(q.position[2], 3) for q in poses})
+        assert heights == [0.5, 1.0, 1.5]
+        assert len(poses) % 9 == 0 and len(poses) >= 27
+        # the nodes are on a 1 m grid in front of the gate (x < 1.5 in the lab)
+        xs = sorted({round(q.position[0], 6) for q in poses})
+        assert all(x < 1.5 for x in xs) and np.allclose(np.diff(xs), 1.0)
+    finally:
+        p.disconnect(physicsClientId=c)
+
+
+def test_class_plan_follows_the_mix():
+    plan = class_plan(PAPER_LAB_MIX, 0, 10000)
+    counts = [int((plan == k).sum()) for k in (4, 3, 2, 1, 0)]
+    for got, share in zip(counts, PAPER_LAB_MIX):
+        assert abs(got - 10000 * share) <= 2
+    np.testing.assert_array_equal(class_plan(PAPER_LAB_MIX, 100, 200), plan[100:200])
+
+
+# --------------------------------------------------------------------------- storage
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """A tiny synthetic dataset generated in this process: 3 shards of 8."""
+    d = tmp_path_factory.mktemp("ref")
+    cfg = DatasetConfig(domain="synthetic", n=20, shard_size=8, images_per_scene=4, seed=5)
+    manifest = generate_dataset(cfg, d, workers=1)
+    return cfg, d, manifest
+
+
+def test_manifest(reference):
+    cfg, d, m = reference
+    assert m["complete"] and m["n_images"] == 20 and len(m["shards"]) == 3
+    assert m["seed"] == 5 and m["generator"]["config"]["domain"] == "synthetic"
+    assert m["intrinsics"] == {"width": 160, "height": 160, "fx": 166.7, "fy": 166.7, "cx": 79.5, "cy": 79.5,
+                               "name": "himax_hm01b0_crop_160x160"}
+    assert m["crop"]["offset_on_sensor"] == [82, 42]
+    h = m["visibility_histogram"]
+    assert sum(h["achieved_counts"]) == 20 and h["achieved_counts"] == h["requested_counts"]
+    assert [s["n"] for s in m["shards"]] == [8, 8, 4]
+    for s in m["shards"]:
+        assert fmt.sha256_file(d / s["file"]) == s["sha256"]
+    a = fmt.read_shard(d / "shard-00002.npz")
+    assert a["image"].shape == (4, 160, 160) and a["image"].dtype == np.uint8
+    assert list(a["index"]) == [16, 17, 18, 19]
+    assert set(a) == set(fmt.FIELDS)
+    assert not list(d.glob("*.tmp"))
+
+
+def test_same_seed_same_bytes_whatever_the_workers(reference, tmp_path):
+    cfg, d, _ = reference
+    generate_dataset(cfg, tmp_path, workers=2)
+    assert _shards(tmp_path) == _shards(d)
+    assert (tmp_path / "manifest.json").read_bytes() == (d / "manifest.json").read_bytes()
+    other = tmp_path / "other"
+    generate_dataset(cfg.model_copy(update={"seed": 6, "n": 8}), other, workers=1)
+    assert _shards(other)["shard-00000.npz"] != _shards(d)["shard-00000.npz"]
+
+
+def test_resume_after_interruption(reference, tmp_path, monkeypatch):
+    cfg, d, _ = reference
+    real = ShardGenerator.shard
+
+    def dies_on_the_last(self, index, progress=None):
+        if index == 2:
+            raise KeyboardInterrupt  # the run is stopped while shard 2 renders
+        return real(self, index, progress)
+
+    monkeypatch.setattr(ShardGenerator, "shard", dies_on_the_last)
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(cfg, tmp_path, workers=1)
+    m = fmt.read_manifest(tmp_path)
+    assert not m["complete"] and [s["index"] for s in m["shards"]] == [0, 1]
+    assert sorted(_shards(tmp_path)) == ["shard-00000.npz", "shard-00001.npz"]
+    monkeypatch.setattr(ShardGenerator, "shard", real)
+    # debris a hard kill could leave: a half-written temp file, and a shard the manifest never listed
+    (tmp_path / "shard-00002.npz.tmp").write_bytes(b"half")
+    (tmp_path / "shard-00002.npz").write_bytes(b"not a finished shard")
+    before = (tmp_path / "shard-00000.npz").stat().st_mtime_ns
+    calls = []
+    monkeypatch.setattr(ShardGenerator, "shard", lambda self, i, progress=None: calls.append(i) or real(self, i, progress))
+    generate_dataset(cfg, tmp_path, workers=1)
+    assert calls == [2]  # only the missing shard is rendered again
+    assert (tmp_path / "shard-00000.npz").stat().st_mtime_ns == before
+    assert _shards(tmp_path) == _shards(d) and not list(tmp_path.glob("*.tmp"))
+    assert fmt.read_manifest(tmp_path)["complete"]
+    # another config in the same directory is refused, not mixed in
+    with pytest.raises(DatasetError, match="different dataset"):
+        generate_dataset(cfg.model_copy(update={"seed": 99}), tmp_path, workers=1)
+
+
+def test_checksums_detect_a_corrupted_shard(reference, tmp_path):
+    import shutil
+
+    _, d, _ = reference
+    shutil.copytree(d, tmp_path / "ds")
+    ds = tmp_path / "ds"
+    assert fmt.verify(ds) == []
+    f = ds / "shard-00001.npz"
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+    problems = fmt.verify(ds)
+    assert len(problems) == 1 and "shard-00001.npz" in problems[0] and "sha256" in problems[0]
+    with pytest.raises(DatasetError, match="shard-00001.npz"):
+        fmt.DatasetReader(ds, verify=True)
+    (ds / "shard-00002.npz").unlink()
+    assert any("missing" in x for x in fmt.verify(ds))
+
+
+def test_torch_reader(reference):
+    import torch
+
+    from gatenav.perception.augment import Augmenter
+    from gatenav.perception.datasets.reader import GateShardDataset
+
+    _, d, _ = reference
+    ds = GateShardDataset(d)
+    items = list(ds)
+    assert len(items) == len(ds) == 20
+    assert items[0]["image"].shape == (1, 160, 160) and items[0]["image"].dtype == torch.float32
+    assert [int(x["index"]) for x in items] == list(range(20))
+    loader = torch.utils.data.DataLoader(GateShardDataset(d, shuffle=True, transform=Augmenter()), batch_size=5)
+    batches = list(loader)
+    assert sum(len(b["index"]) for b in batches) == 20
+    assert sorted(torch.cat([b["index"] for b in batches]).tolist()) == list(range(20))
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def _run(argv):
+    from gatenav.config import ConfigError
+    from gatenav.perception.datasets.cli import register
+
+    parser = argparse.ArgumentParser(prog="gatenav")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as err:
+        return ("error", str(err))
+
+
+def test_cli_generate_and_inspect(tmp_path, capsys):
+    out = tmp_path / "lab"
+    assert _run(["dataset", "generate", "--domain", "lab", "--n", "12", "--out", str(out), "--seed", "3",
+                 "--shard-size", "6"]) == 0
+    cap = capsys.readouterr()
+    assert "12 images in 2 shards" in cap.out and "12/12 images" in cap.err
+    assert _run(["dataset", "inspect", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "domain lab, seed 3, 12 images" in text and "checksums: ok" in text
+    from PIL import Image
+
+    sheet = Image.open(out / "contact_sheet.png")
+    assert sheet.size[0] > 320
+    assert _run(["dataset", "inspect", str(out), "--json", "--sheet", str(tmp_path / "s.png")]) == 0
+    assert json.loads(capsys.readouterr().out.split("contact sheet:")[0])["n_images"] == 12
+    # errors: one line naming the problem
+    res = _run(["dataset", "generate", "--domain", "lab", "--n", "12", "--out", str(out), "--seed", "4", "-q"])
+    assert res[0] == "error" and "different dataset" in res[1] and "\n" not in res[1]
+    res = _run(["dataset", "generate", "--domain", "lab", "--n", "5", "--out", str(tmp_path / "m"), "--mix", "1,2", "-q"])
+    assert res[0] == "error" and "--mix" in res[1]
+    res = _run(["dataset", "inspect", str(tmp_path / "nothing")])
+    assert res[0] == "error" and "nothing" in res[1]
+    for bad in (["dataset", "generate", "--domain", "mars", "--n", "1", "--out", "x"],
+                ["dataset", "generate", "--domain", "lab", "--n", "0", "--out", "x"]):
+        with pytest.raises(SystemExit) as e:
+            _run(bad)
+        assert e.value.code == 2
+    for sub in (["dataset", "generate", "--help"], ["dataset", "inspect", "--help"]):
+        with pytest.raises(SystemExit) as e:
+            _run(sub)
+        assert e.value.code == 0

@@ -306,6 +306,10 @@ class GateMissionConfig(_Section):
     # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
     recentre_gain_dps_per_px: float = Field(0.5, gt=0)
     link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
+    # a planned landing (mission time, battery) waits for the next standoff in front of a gate, so the
+    # drone does not land on a gate it is passing through (it did, on gate_b's bottom bar); at most this
+    # long (the battery's low flag leaves ~5 %, ~12 s of hover)
+    land_defer_max_s: float = Field(10.0, ge=0)
     min_height_m: float = Field(0.4, gt=0)  # IBVS height commands are kept within these
     max_height_m: float = Field(1.8, gt=0)
 

@@ -9,7 +9,9 @@ state             leaves when                                 to
 ================  ==========================================  ============
 any airborne      estimate invalid                            land
 any airborne      no bytes from the GAP8 for link_lost_s      land
-any airborne      airborne for duration_s, or battery low     land
+any airborne      airborne for duration_s, or battery low:    land
+                  at the next standoff (IBVS error <
+                  ibvs_done_px) or after land_defer_max_s
 preflight         the estimate is valid                       takeoff
 takeoff           at takeoff_height_m and settled             navigate
 navigate          IBVS error < ibvs_done_px                   traverse
@@ -43,7 +45,7 @@ from .scripted import _LAND_CUT_HEIGHT_M, _PREFLIGHT_TIMEOUT_S, _TAKEOFF_KP, Pha
 TRANSITIONS = (
     ("*", "estimate invalid", "land"),
     ("*", "link lost", "land"),
-    ("*", "mission time or battery low", "land"),
+    ("*", "mission time or battery low, at the next standoff", "land"),
     ("preflight", "estimate valid", "takeoff"),
     ("takeoff", "at height", "navigate"),
     ("navigate", "ibvs error < ibvs_done_px", "traverse"),
@@ -94,6 +96,7 @@ class GateMission:
         self._link_bytes = 0
         self._link_heard_t = 0.0
         self.land_reason: str | None = None
+        self._land_pending: tuple[str, float] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _enter(self, name: str, t: float) -> None:
@@ -155,10 +158,17 @@ class GateMission:
                 self._land(t, "estimate invalid")
             elif t - self._link_heard_t > g.link_lost_s:
                 self._land(t, "link lost")
-            elif self._airborne_since is not None and t - self._airborne_since > g.duration_s:
-                self._land(t, "mission time")
-            elif self.battery_low():
-                self._land(t, "battery low")
+            elif self._land_pending is None:
+                if self._airborne_since is not None and t - self._airborne_since > g.duration_s:
+                    self._land_pending = ("mission time", t)
+                elif self.battery_low():
+                    self._land_pending = ("battery low", t)
+            if self._land_pending is not None and self.phase.name != "land":
+                why, since = self._land_pending
+                # a planned landing waits for the next standoff in front of a gate (below), so the
+                # drone never comes down on a gate it is flying through; but not for ever
+                if ph in ("hold", "search", "takeoff") or t - since > g.land_defer_max_s:
+                    self._land(t, why)
             ph = self.phase.name
 
         d = self._fresh_gate(t)
@@ -200,6 +210,9 @@ class GateMission:
                 rate = -g.recentre_gain_dps_per_px * (sum(us) / len(us) - cx) if us else 0.0
                 rate = max(-g.search_yaw_rate_dps, min(g.search_yaw_rate_dps, rate))
                 return self._hover(t, yaw_rate=rate)
+            if cmd.error_px < g.ibvs_done_px and self._land_pending is not None:
+                self._land(t, self._land_pending[0])  # at the standoff: clear of every gate
+                return self._hover(t)
             if cmd.error_px < g.ibvs_done_px:
                 self._start_xy = (est.position[0], est.position[1])
                 self.traversals += 1

@@ -274,3 +274,20 @@ def test_cli_uart_bad_url_is_a_usage_error(capsys):
 
     assert main(["uart", "sniff", "/dev/no-such-uart", "--duration", "0.1"]) == 2
     assert "no-such-uart" in capsys.readouterr().err
+
+
+def test_flight_side_follows_a_rebooted_gap8():
+    from gatenav.hal.bytepipe import pipe_pair
+
+    a, b = pipe_pair()
+    now = [0.0]
+    reader = GateLinkReader(b, lambda: now[0])
+    for i in range(1000, 1010):
+        a.write(encode_message(det(i)))
+    reader.poll()
+    assert reader.latest.seq == 1009
+    for i in range(0, 10):  # rebooted: counts from 0 again
+        a.write(encode_message(det(i)))
+    reader.poll()
+    assert reader.latest.seq == 9  # followed after a few messages, not minutes
+    assert reader.report()["peer_restarts"] == 1

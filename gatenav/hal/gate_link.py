@@ -17,13 +17,16 @@ from .gate_protocol import Gap8Status, GateDetection, GateLinkDecoder
 from .interfaces import ByteStream
 
 _MAX_READ = 65536
+RESTART_AFTER = 5  # consecutive increasing "stale" messages that mean the peer restarted (~0.17 s at 30 Hz)
 
 
 class GateLinkReader:
     def __init__(self, stream: ByteStream, now: Callable[[], float]) -> None:
         self.stream = stream
         self.now = now
-        self.decoder = GateLinkDecoder()
+        # a GAP8 that reboots starts its sequence again; without this its detections would all be
+        # dropped as stale until the new sequence passed the old one (minutes)
+        self.decoder = GateLinkDecoder(restart_after=RESTART_AFTER)
         self.latest: GateDetection | None = None
         self.latest_rx_s: float | None = None  # HAL-clock time the latest detection arrived
         self.status: Gap8Status | None = None

@@ -58,15 +58,18 @@ def plot_trajectory(log: FlightLog, path: str | Path, gates: list[dict] | None =
     return path
 
 
-def write_camera_gif(frames: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]], path: str | Path,
-                     fps: float = 5.0, scale: int = 2) -> Path:
-    """An animated GIF of (grey image, corners (4, 2) or None, visible (4,) or None) with the corners drawn
-    (TL red, BL green, BR blue, TR yellow; hollow when reported not visible)."""
+def write_camera_gif(frames: list[tuple], path: str | Path, fps: float = 5.0, scale: int = 2) -> Path:
+    """An animated GIF of (grey image, predicted corners (4, 2) or None, visible (4,) or None[, truth]) with
+    the predicted corners drawn as dots (TL red, BL green, BR blue, TR yellow; hollow when reported not
+    visible) and, where ``truth`` = (corners (4, 2), in-image (4,)) is given, the true ones as white
+    crosses. Predictions lag the image by the detection latency (~50 ms)."""
     from PIL import Image, ImageDraw
 
     colours = [(255, 60, 60), (60, 220, 60), (80, 120, 255), (255, 220, 0)]
     images = []
-    for img, corners, visible in frames:
+    for item in frames:
+        img, corners, visible = item[:3]
+        truth = item[3] if len(item) > 3 else None
         # 16 grey levels: the sensor noise (a few DN) would otherwise defeat GIF's compression (~4x bigger)
         im = Image.fromarray((img // 16) * 16 + 8).convert("RGB").resize((img.shape[1] * scale, img.shape[0] * scale), Image.NEAREST)
         if corners is not None:
@@ -78,6 +81,13 @@ def write_camera_gif(frames: list[tuple[np.ndarray, np.ndarray | None, np.ndarra
             for (x, y), col, v in zip(pts, colours, vis):
                 r = 3 * scale
                 d.ellipse([x - r, y - r, x + r, y + r], outline=col, fill=col if v else None, width=2)
+        if truth is not None:
+            d = ImageDraw.Draw(im)
+            for (u, v), inside in zip(*truth):
+                if inside:
+                    x, y = (u + 0.5) * scale, (v + 0.5) * scale
+                    d.line([x - 5, y, x + 5, y], fill=(255, 255, 255), width=1)
+                    d.line([x, y - 5, x, y + 5], fill=(255, 255, 255), width=1)
         images.append(im.convert("P", palette=Image.ADAPTIVE, colors=32))
     path = Path(path)
     if images:

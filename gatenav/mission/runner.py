@@ -81,7 +81,9 @@ def fly(hal: Hal, mission, control_rate_hz: float, out: TextIO | None = None,
             f = hal.camera.read()
             if f is not None and f.seq % GIF_EVERY == 0:
                 d = getattr(getattr(mission, "link", None), "latest", None)
-                frames.append((f.image.copy(), None if d is None else d.corners_px, None if d is None else d.visible))
+                true_corners = getattr(hal.truth, "gate_corners", None)
+                frames.append((f.image.copy(), None if d is None else d.corners_px, None if d is None else d.visible,
+                               true_corners(f) if true_corners is not None else None))
         if sp is not None:
             _send(hal, sp)
         truth = hal.truth.read() if hal.truth is not None else None

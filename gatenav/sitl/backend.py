@@ -71,6 +71,21 @@ class SitlTruth(TruthSource):
     def read(self) -> TruthState:
         return self._sim.truth()
 
+    def gate_corners(self, frame: Frame):
+        """True (4, 2) corners and (4,) in-image mask of the gate the oracle would report in ``frame``
+        (None when unknown): for drawing truth beside predictions, never for control."""
+        gap8 = self._sim.gap8
+        oracle = getattr(gap8, "detector", None) if gap8 is not None else None
+        truth = getattr(oracle, "truth", None)
+        cam = self._sim.camera
+        if truth is None or cam is None or cam.latest() is None or cam.latest().seq != frame.seq:
+            return None
+        from .camera import camera_pose
+
+        pos, quat = cam.latest_pose
+        gate, uv, inside = truth(*camera_pose(self._sim.sc.sensors.camera, pos, quat))
+        return None if gate is None else (uv, inside)
+
 
 class SitlImu(Imu):
     def __init__(self, sim: Simulation) -> None:
@@ -157,10 +172,14 @@ class _SitlLifetime:
             bs = sim.battery.read()
             rep["battery"] = {"voltage": round(bs.voltage, 3), "remaining": round(bs.remaining, 4), "low": bs.low}
         rep["uart"] = self.link.describe()
+        for srv in self.sim.link_servers:  # issue 7: CRTP server / MAVLink endpoint figures
+            rep[srv.name] = srv.report()
         return rep
 
     def close(self) -> None:
         try:
+            for srv in self.sim.link_servers:  # issue 7
+                srv.close()
             self.sim.close()
         finally:
             self.link.close()
@@ -212,6 +231,14 @@ def build_sitl_hal(config: GatenavConfig) -> Hal:
     except BaseException:
         link.close()
         raise
+    try:  # issue 7 hook: the simulated vehicle's CRTP server and MAVLink endpoint, when enabled
+        _start_link_servers(config, sim)
+    except BaseException:
+        for srv in sim.link_servers:
+            srv.close()
+        sim.close()
+        link.close()
+        raise
     hal = Hal(
         backend="sitl",
         clock=SitlClock(sim),
@@ -229,3 +256,15 @@ def build_sitl_hal(config: GatenavConfig) -> Hal:
     hal.sim = sim  # for tests and tools; flight code must not use it
     hal_ref.append(hal)
     return hal
+
+
+def _start_link_servers(config: GatenavConfig, sim: Simulation) -> None:
+    """Issue 7: bind the wire-protocol servers the config enables; the simulation polls them."""
+    if config.sitl.crtp.enabled:
+        from .crtp_server import CrtpServer
+
+        sim.link_servers.append(CrtpServer(sim, config.sitl.crtp))
+    if config.sitl.mavlink.enabled:
+        from .mavlink_endpoint import MavlinkEndpoint
+
+        sim.link_servers.append(MavlinkEndpoint(sim, config.sitl.mavlink, config))

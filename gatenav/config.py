@@ -219,7 +219,12 @@ class Gap8Config(_Section):
     """The simulated GAP8: frames in at the camera rate, detections out on the UART."""
 
     enabled: bool = True  # needs the camera
-    detector: Literal["oracle"] = "oracle"
+    # oracle: ground truth made imperfect (gatenav/sitl/oracle.py); cnn (= frontnet), fcnn, crupi, dummy: the
+    # trained networks of gatenav/perception (docs/models.md), run on each rendered frame
+    detector: Literal["oracle", "cnn", "frontnet", "fcnn", "crupi", "dummy"] = "oracle"
+    precision: Literal["float", "int8"] = "int8"  # networks: int8 as the GAP8 runs them, or float32
+    runtime: Literal["torch", "onnxruntime"] = "onnxruntime"  # int8 needs onnxruntime
+    weights: str | None = None  # a .pt / .onnx file; None: the shipped weights of the model and precision
     # frame-to-result time of one inference. The paper's CNN kept up with the 30 fps camera (30 Hz
     # closed loop), so an inference is under the 33.3 ms frame period; 30 ms also keeps up when frames
     # land on the 2 ms physics ticks 32 ms apart
@@ -246,6 +251,87 @@ class StartConfig(_Section):
     yaw_deg: float = 0.0
 
 
+# --------------------------------------------------------------------------- link backends (issue 7)
+# The SITL's CRTP server and MAVLink endpoint (sitl.crtp, sitl.mavlink), and the hardware backends that
+# talk to a real vehicle -- or to those servers -- through cflib and pymavlink (crazyflie, mavlink).
+# See docs/backends.md.
+
+
+class SitlCrtpConfig(_Section):
+    """The simulated Crazyflie answering CRTP over UDP, one packet per datagram (cflib's udp:// driver)."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"  # loopback unless told otherwise
+    port: int = Field(19850, ge=0, le=65535)  # 19850: the CrazySim / cflib scan convention; 0 = any free port
+    protocol_version: int = Field(10, ge=0, le=255)  # >= 9: cflib sends hover type 10, velocity-world type 8
+    # fault injection: from this much simulated time on, the vehicle neither answers nor listens
+    silence_after_s: float | None = Field(None, ge=0)
+
+
+class SitlMavlinkConfig(_Section):
+    """The simulated vehicle speaking MAVLink 2 over UDP (a ground station or the mavlink backend connects)."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = Field(14560, ge=0, le=65535)  # the vehicle listens here: clients use udpout:HOST:PORT
+    # extra places that always get telemetry, "host:port" (QGroundControl listens on 127.0.0.1:14550)
+    outputs: tuple[str, ...] = ()
+    system_id: int = Field(1, ge=1, le=255)
+    component_id: int = Field(1, ge=0, le=255)  # MAV_COMP_ID_AUTOPILOT1
+    telemetry_rate_hz: float = Field(50.0, gt=0)  # ATTITUDE, LOCAL_POSITION_NED, DISTANCE_SENSOR, OPTICAL_FLOW_RAD
+    slow_rate_hz: float = Field(2.0, gt=0)  # SYS_STATUS, BATTERY_STATUS
+    signing_key_file: str | None = None  # 32-byte key (raw, or 64 hex digits); set: unsigned messages are refused
+    tlog: str | None = None  # write every message sent and received to this .tlog (MAVProxy/QGC replay it)
+    # no setpoint and no heartbeat from any client for this long while flying: the vehicle lands itself
+    offboard_timeout_s: float = Field(1.0, gt=0)
+    land_speed_mps: float = Field(0.3, gt=0)
+    takeoff_speed_mps: float = Field(0.5, gt=0)
+    silence_after_s: float | None = Field(None, ge=0)  # fault injection, as sitl.crtp.silence_after_s
+
+
+class CrazyflieConfig(_Section):
+    """backend: crazyflie -- a Crazyflie through cflib (radio, USB, or the SITL's CRTP server)."""
+
+    uri: str = "radio://0/80/2M/E7E7E7E7E7"  # SITL: udp://127.0.0.1:19850
+    # the AI-deck's detections: a pyserial URL (USB-UART on the GAP8's UART: /dev/ttyUSB0; SITL: socket://...)
+    aideck_uart_url: str | None = None
+    aideck_uart_baud: int = Field(576000, gt=0)
+    log_period_ms: int = Field(10, ge=10, le=2540)  # cflib log periods are in 10 ms units
+    connect_timeout_s: float = Field(20.0, gt=0)
+    link_timeout_s: float = Field(0.5, gt=0)  # no log packet for this long: link_lost, estimate invalid
+    reset_estimator: bool = True  # kalman.resetEstimation before flight, as the cflib examples do
+    max_position_variance: float = Field(0.01, gt=0)  # kalman.varP{X,Y,Z} below this: estimate valid
+    low_battery_v: float = Field(3.3, gt=0)  # or pm.state == lowPower
+    params: dict[str, float] = Field(default_factory=dict)  # set through cflib after connecting
+    rw_cache: str | None = None  # cflib TOC cache folder
+
+
+class MavlinkConfig(_Section):
+    """backend: mavlink -- a MAVLink 2 vehicle through pymavlink."""
+
+    connection: str = "udpout:127.0.0.1:14560"  # any pymavlink string: udpin:, udpout:, tcp:, /dev/ttyACM0
+    baud: int = Field(57600, gt=0)  # serial links only
+    source_system: int = Field(255, ge=1, le=255)  # a ground station
+    source_component: int = Field(190, ge=0, le=255)  # MAV_COMP_ID_MISSIONPLANNER
+    target_system: int = Field(1, ge=1, le=255)
+    target_component: int = Field(1, ge=0, le=255)
+    frame: Literal["body_ned", "body_frd"] = "body_ned"  # SET_POSITION_TARGET_LOCAL_NED frame (8 or 12)
+    heartbeat_rate_hz: float = Field(1.0, gt=0)
+    heartbeat_timeout_s: float = Field(1.5, gt=0)  # no vehicle heartbeat for this long: link_lost, estimate invalid
+    telemetry_timeout_s: float = Field(0.5, gt=0)  # LOCAL_POSITION_NED older than this: estimate invalid
+    connect_timeout_s: float = Field(20.0, gt=0)
+    signing_key_file: str | None = None
+    auto_arm: bool = True  # arm with MAV_CMD_COMPONENT_ARM_DISARM before the first setpoint
+    # the hover setpoint's absolute height becomes a vertical speed on this side: vz = kp (z* - z)
+    height_kp: float = Field(1.5, gt=0)
+    max_vz_mps: float = Field(0.5, gt=0)
+    aideck_uart_url: str | None = None  # detections over a pyserial URL, as for crazyflie
+    aideck_uart_baud: int = Field(576000, gt=0)
+
+
+# --------------------------------------------------------------------------- end of link backends (issue 7)
+
+
 class SitlConfig(_Section):
     world: str = "two_gates"  # a name in gatenav/sitl/worlds/ or a path to a world YAML
     gui: bool = False
@@ -259,6 +345,8 @@ class SitlConfig(_Section):
     gap8: Gap8Config = Gap8Config()
     uart: UartConfig = UartConfig()
     battery: BatteryConfig = BatteryConfig()
+    crtp: SitlCrtpConfig = SitlCrtpConfig()  # issue 7: CRTP server for cflib
+    mavlink: SitlMavlinkConfig = SitlMavlinkConfig()  # issue 7: MAVLink endpoint
     # a contact with a wall or gate, or touching the floor faster than this, is a crash
     crash_speed_mps: float = Field(1.0, gt=0)
 
@@ -378,6 +466,8 @@ class GatenavConfig(_Section):
     mission: MissionConfig = MissionConfig()
     control: ControlConfig = ControlConfig()
     sitl: SitlConfig = SitlConfig()
+    crazyflie: CrazyflieConfig = CrazyflieConfig()  # issue 7: backend: crazyflie
+    mavlink: MavlinkConfig = MavlinkConfig()  # issue 7: backend: mavlink
 
     @model_validator(mode="after")
     def _known_backend(self) -> "GatenavConfig":

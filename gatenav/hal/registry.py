@@ -15,6 +15,8 @@ if TYPE_CHECKING:
 
 _BACKENDS: dict[str, str] = {
     "sitl": "gatenav.sitl.backend:build_sitl_hal",
+    "crazyflie": "gatenav.hal.backends.crazyflie:build_crazyflie_hal",  # cflib (radio, USB, udp://)
+    "mavlink": "gatenav.hal.backends.mavlink:build_mavlink_hal",  # pymavlink
 }
 
 
@@ -24,7 +26,7 @@ def register_backend(name: str, target: str) -> None:
 
 
 def available_backends() -> list[str]:
-    return sorted(_BACKENDS)
+    return list(_BACKENDS)  # registration order: the default (sitl) first
 
 
 def build_hal(config: "GatenavConfig") -> "Hal":

@@ -130,6 +130,9 @@ class Simulation:
         self._floor_ids = {b for b, k in self.world.body_kinds.items() if k == "floor"}
         self._in_contact: set[int] = set()
         self._state = None
+        # issue 7 hook: link servers (CRTP server, MAVLink endpoint) polled every tick; in realtime
+        # mode their sockets are waited on instead of sleeping. Each has poll() and sockets().
+        self.link_servers: list = []
         self._read_state()
 
     def _build_gap8(self, sc, uart: ByteStream, rng: np.random.Generator):
@@ -142,8 +145,14 @@ class Simulation:
             latest = cam.latest()
             return cam.latest_pose if latest is not None and latest.seq == frame.seq else None
 
-        detector = OracleDetector(sc.gap8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng)
-        return SimulatedGap8(sc.gap8, detector, uart, sc.uart.baud)
+        g8 = sc.gap8
+        if g8.detector == "oracle":
+            detector = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng)
+        else:  # a trained network on the rendered frame (ConfigError if its weights are missing)
+            from gatenav.perception.runtime import load_detector
+
+            detector = load_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
+        return SimulatedGap8(g8, detector, uart, sc.uart.baud)
 
     # ------------------------------------------------------------------ state
     def _read_state(self):
@@ -246,6 +255,8 @@ class Simulation:
         self.t = self.tick * self.dt
         self._read_state()
         self._judge_contacts()
+        for srv in self.link_servers:  # issue 7 hook
+            srv.poll()
         if self.world.gates:
             passage = self.judge.update(self.t, self._state[0])
             if passage is not None:
@@ -303,7 +314,23 @@ class Simulation:
             self._wall_start = time.perf_counter() - self.t
         ahead = self.t - (time.perf_counter() - self._wall_start)
         if ahead > 0.005:
-            time.sleep(ahead)
+            if self.link_servers:  # issue 7 hook: answer link packets while waiting for the wall clock
+                self._wait_links(self._wall_start + self.t)
+            else:
+                time.sleep(ahead)
+
+    def _wait_links(self, wall_deadline: float) -> None:
+        import select
+
+        socks = [s for srv in self.link_servers for s in srv.sockets()]
+        while True:
+            left = wall_deadline - time.perf_counter()
+            if left <= 0:
+                return
+            ready = select.select(socks, [], [], left)[0] if socks else time.sleep(left)
+            if ready:
+                for srv in self.link_servers:
+                    srv.poll()
 
     # ------------------------------------------------------------------ misc
     def latest_frame(self) -> Frame | None:

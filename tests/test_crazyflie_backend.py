@@ -1,0 +1,171 @@
+"""backend: crazyflie against the SITL's CRTP server, through the real cflib over UDP loopback.
+
+The SITL runs in a child process (``python -m gatenav.sitl.serve``) paced to the wall clock; its own
+judge counts the gates, since a hardware backend has no truth source.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import struct
+import time
+
+import pytest
+
+from gatenav.config import REPO_ROOT, load_config
+from gatenav.mission.runner import run_mission
+from gatenav.sitl.serve import ServeProcess
+
+CONFIG = REPO_ROOT / "configs" / "crazyflie_sitl.yaml"
+FREE_PORTS = {"sitl.crtp.port": 0, "sitl.uart.port": 0}  # tests run beside others: let the OS pick
+
+
+def _cf(uri: str, tmp_path):
+    import cflib.crtp
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+    cflib.crtp.init_drivers()
+    return SyncCrazyflie(uri, cf=Crazyflie(rw_cache=str(tmp_path / "cfcache")))
+
+
+def _backend_config(ready: dict, **extra):
+    return load_config(CONFIG, {"crazyflie.uri": ready["crtp"], "crazyflie.aideck_uart_url": ready["uart"], **extra})
+
+
+def test_cflib_connects_logs_height_hover_lifts_and_lands(tmp_path):
+    from cflib.crazyflie.log import LogConfig
+
+    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.sensors.camera.enabled": False}) as sitl:
+        with _cf(sitl.ready["crtp"], tmp_path) as scf:
+            cf = scf.cf
+            scf.wait_for_params()
+            assert cf.param.get_value("deck.bcFlow2") == "1"
+            cf.param.set_value("kalman.resetEstimation", "1")
+            time.sleep(0.1)
+            cf.param.set_value("kalman.resetEstimation", "0")
+            zs: list[float] = []
+            lc = LogConfig("height", 10)
+            lc.add_variable("stateEstimate.z", "float")
+            lc.add_variable("range.zrange", "uint16_t")
+            lc.data_received_cb.add_callback(lambda _ts, data, _lc: zs.append(data["stateEstimate.z"]))
+            cf.log.add_config(lc)
+            lc.start()
+            time.sleep(1.3)  # the simulated firmware calibrates its gyro at rest first
+            assert zs and zs[-1] < 0.05
+            for i in range(250):  # climb to 0.5 m and hover
+                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, min(0.5, 0.05 + 0.004 * i))
+                time.sleep(0.01)
+            top = max(zs[-50:])
+            for i in range(200):  # down again
+                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, max(0.0, 0.5 - 0.004 * i))
+                time.sleep(0.01)
+            cf.commander.send_stop_setpoint()
+            time.sleep(0.2)
+            lc.stop()
+        report = sitl.stop()
+    assert 0.4 < top < 0.65, top
+    assert zs[-1] < 0.1
+    assert len(zs) > 300  # ~100 Hz for ~5 s
+    crtp = report["crtp"]
+    assert crtp["setpoints"]["hover"] >= 400 and crtp["setpoints"]["stop"] >= 1
+    assert crtp["params_written"] >= 2 and crtp["dropped_total"] == 0
+    assert not report["crashed"]
+
+
+def test_fuzzed_crtp_datagrams_leave_the_server_running(tmp_path):
+    rng = random.Random(7)
+    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.sensors.camera.enabled": False}) as sitl:
+        host, port = sitl.ready["crtp"][len("udp://"):].split(":")
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        crafted = [
+            b"", bytes(64), b"\x7c", b"\x7c\x0a" + b"\x00" * 8,  # empty, too long, truncated hover setpoints
+            b"\x7c\x0a" + struct.pack("<ffff", float("nan"), 0, 0, 1),  # a NaN setpoint
+            b"\x5d\x02\xff\xff", b"\x2c\x02\xff\x7f", b"\x59\x06\x01\x07\xff\xff",  # TOC index / var id out of range
+            b"\x59\x03\x63\x01", b"\x29\xff\xff", b"\x2a\x00\x00\x01", b"\x8c\x00", b"\x3c" + bytes(14),
+        ]
+        for d in crafted:
+            s.sendto(d, (host, int(port)))
+        for k in range(3000):
+            if k % 100 == 0:
+                time.sleep(0.005)  # a blast faster than that only fills the kernel's UDP buffer
+            n = rng.randrange(0, 40)
+            d = bytes([rng.choice((0x2C, 0x2D, 0x2E, 0x2F, 0x5C, 0x5D, 0x4C, 0x7C, 0x7D, 0xDD, 0xFD, 0x3C, 0x9C))])
+            s.sendto(d + bytes(rng.randrange(256) for _ in range(n)), (host, int(port)))
+        s.close()
+        time.sleep(0.5)
+        assert sitl.alive()
+        with _cf(sitl.ready["crtp"], tmp_path) as scf:  # still answers the whole connect sequence
+            scf.wait_for_params()
+            assert scf.cf.param.get_value("firmware.sitl") == "1"
+        report = sitl.stop()
+    crtp = report["crtp"]
+    assert crtp["rx"] >= 2500  # UDP: the kernel may drop a few of a blast
+    assert crtp["dropped_total"] >= len(crafted) - 2, crtp["dropped"]
+    assert {"empty", "too_long", "setpoint_size", "setpoint_value"} <= set(crtp["dropped"]), crtp["dropped"]
+    assert not any(k.startswith("error_") for k in crtp["dropped"]), crtp["dropped"]
+
+
+def test_gate_mission_over_crazyflie_passes_gates():
+    with ServeProcess(CONFIG, FREE_PORTS) as sitl:
+        cfg = _backend_config(sitl.ready, **{"mission.gates.duration_s": 20.0})
+        s = run_mission(cfg, out=None)
+        report = sitl.stop()
+    assert s["backend"] == "crazyflie"
+    assert s["outcome"] == "landed" and s["land_reason"] == "mission time", s["phases"]
+    assert {"navigate", "traverse"} <= set(s["phases"])
+    assert report["gates_passed"] >= 1, report["judge"]
+    assert report["n_collisions"] == 0 and not report["crashed"]
+    br = s["backend_report"]
+    assert br["link_losses"] == 0 and br["setpoints_sent"] > 1000
+    assert report["crtp"]["dropped_total"] == 0
+
+
+def test_silent_link_posts_link_lost_and_invalidates_the_estimate():
+    from gatenav.hal.registry import build_hal
+
+    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.sensors.camera.enabled": False,
+                               "sitl.crtp.silence_after_s": 3.0}) as sitl:
+        cfg = _backend_config(sitl.ready, **{"mission.kind": "scripted", "crazyflie.aideck_uart_url": None})
+        with build_hal(cfg) as hal:
+            t0 = hal.clock.now()
+            valid_seen = False
+            events = []
+            while hal.clock.now() - t0 < 6.0:
+                est = hal.estimator.read()
+                valid_seen |= est.valid
+                events += hal.poll_events()
+                if any(e.kind == "link_lost" for e in events):
+                    break
+                hal.clock.sleep(0.02)
+            assert valid_seen
+            assert any(e.kind == "link_lost" for e in events), events
+            assert not hal.estimator.read().valid
+        sitl.stop()
+
+
+def test_crazyflie_backend_fails_cleanly_when_nobody_answers():
+    from gatenav.hal.registry import build_hal
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))  # a port that swallows everything and never answers
+    port = s.getsockname()[1]
+    cfg = load_config(CONFIG, {"crazyflie.uri": f"udp://127.0.0.1:{port}", "crazyflie.aideck_uart_url": None,
+                               "crazyflie.connect_timeout_s": 1.0})
+    try:
+        with pytest.raises(ConnectionError, match="cannot connect"):
+            build_hal(cfg)
+    finally:
+        s.close()
+
+
+def test_no_backend_specific_branches_above_the_hal():
+    for pkg in ("mission", "control"):
+        for f in (REPO_ROOT / "gatenav" / pkg).rglob("*.py"):
+            text = f.read_text()
+            for word in ("cflib", "pymavlink", "gatenav.hal.backends", '"crazyflie"', "'crazyflie'", '"mavlink"',
+                         "'mavlink'", "backend =="):
+                assert word not in text, f"{f}: {word}"
+    assert os.path.exists(REPO_ROOT / "configs" / "mavlink_sitl.yaml")

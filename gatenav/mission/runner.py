@@ -168,8 +168,10 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
         summary["detector"] = gap8.get("detector")
         summary["land_reason"] = mission.land_reason
         summary["traversals"] = mission.traversals
-        summary["mission_success"] = bool(
-            mission.outcome == "landed" and not summary["crashed"] and summary.get("gates_passed", 0) > 0
+        # gate passages need a ground-truth judge (the SITL's); on hardware the success is unknown here
+        summary["mission_success"] = (
+            bool(mission.outcome == "landed" and not summary["crashed"] and summary["gates_passed"] > 0)
+            if judge is not None else None
         )
     summary["backend_report"] = report
     if log_csv is not None:

@@ -2,7 +2,8 @@
 
     python benchmarks/bench_mission.py endurance [--seeds 0 1 2] [--render]
     python benchmarks/bench_mission.py approaches [--runs 5] [--distance 2.0]
-    python benchmarks/bench_mission.py rtf [--seconds 30]
+    python benchmarks/bench_mission.py rtf [--seconds 30] [--detector cnn]
+    taskset -c 0 python benchmarks/bench_mission.py rtf --detector cnn --one-core   # the issue's "one core"
 
 endurance: full-battery two-gate runs (the default config, ~4 min), per seed:
 gates passed, distance, peak speed, collisions (paper, Table III, real flights:
@@ -13,9 +14,12 @@ and +45 deg off its axis, facing the gate, and count the runs that pass it
 (forwards, inside the opening) without a collision (paper: CNN 5/5, 5/5, 4/5).
 
 rtf: the real-time factor of the mission loop with the camera rendering
-(default config) and without (``render: false``, fine for the oracle).
+(default config) and, for the oracle, without (``render: false``). A
+network detector (``--detector cnn``: the shipped int8 Frontnet in
+onnxruntime, one thread) always renders. ``--one-core`` renders in the main
+process (``render_workers: 0``); pin the process with ``taskset -c 0``.
 
-Runs use the oracle detector until the trained models land (``--detector``).
+Networks look at pixels, so ``--detector`` other than the oracle renders.
 """
 
 from __future__ import annotations
@@ -34,11 +38,12 @@ def _run(overrides: dict) -> dict:
 
 
 def endurance(args) -> None:
-    print(f"endurance: two_gates, full battery, detector {args.detector}, render {args.render}")
+    render = args.render or args.detector != "oracle"
+    print(f"endurance: two_gates, full battery, detector {args.detector}, render {render}")
     rows = []
     for seed in args.seeds:
         w0 = time.perf_counter()
-        s = _run({"seed": seed, "sitl.gap8.detector": args.detector, "sitl.sensors.camera.render": args.render})
+        s = _run({"seed": seed, "sitl.gap8.detector": args.detector, "sitl.sensors.camera.render": render})
         passages = s["backend_report"]["judge"]["passages"]
         fwd = sum(1 for p in passages if p["direction"] == "forward")
         rows.append((s["gates_passed"], fwd, s["distance_m"], s["peak_speed_mps"], s["collisions"]))
@@ -65,7 +70,8 @@ def approaches(args) -> None:
             yaw = math.degrees(math.atan2(gy - y, gx - x))
             s = _run({
                 "seed": 100 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
-                "mission.gates.duration_s": 25.0, "sitl.sensors.camera.render": args.render,
+                "mission.gates.duration_s": 25.0,
+                "sitl.sensors.camera.render": args.render or args.detector != "oracle",
                 "sitl.gap8.detector": args.detector,
             })
             passed = [p for p in s["backend_report"]["judge"]["passages"]
@@ -79,8 +85,14 @@ def approaches(args) -> None:
 
 
 def rtf(args) -> None:
-    for label, ov in (("camera rendering (default)", {}), ("render: false (oracle)", {"sitl.sensors.camera.render": False})):
-        s = _run({"mission.gates.duration_s": args.seconds, **ov})
+    base = {"sitl.gap8.detector": args.detector}
+    if args.one_core:
+        base["sitl.sensors.camera.render_workers"] = 0
+    cases = [(f"{args.detector}, camera rendering", {})]
+    if args.detector == "oracle":
+        cases.append(("oracle, render: false", {"sitl.sensors.camera.render": False}))
+    for label, ov in cases:
+        s = _run({"mission.gates.duration_s": args.seconds, **base, **ov})
         print(f"  {label:<30} real-time factor {s['real_time_factor']:6.2f}x  ({s['sim_time_s']:.0f} s sim, "
               f"setup {s['setup_time_s']:.2f} s)")
 
@@ -99,6 +111,8 @@ def main() -> None:
     a.add_argument("--detector", default="oracle")
     r = sub.add_parser("rtf")
     r.add_argument("--seconds", type=float, default=30.0)
+    r.add_argument("--detector", default="oracle")
+    r.add_argument("--one-core", action="store_true", help="render in the main process (render_workers 0)")
     args = ap.parse_args()
     {"endurance": endurance, "approaches": approaches, "rtf": rtf}[args.what](args)
 

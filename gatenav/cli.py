@@ -207,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     from gatenav.perception.datasets.cli import register as register_dataset
 
     register_dataset(sub)
+    __import__("gatenav.perception.cli", fromlist=["register"]).register(sub)  # train, eval, quantize, export
 
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")
     worlds.set_defaults(func=cmd_worlds)

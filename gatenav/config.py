@@ -350,6 +350,13 @@ class SitlConfig(_Section):
     # a contact with a wall or gate, or touching the floor faster than this, is a crash
     crash_speed_mps: float = Field(1.0, gt=0)
 
+    @model_validator(mode="after")
+    def _networks_need_pixels(self) -> "SitlConfig":
+        if self.gap8.enabled and self.gap8.detector != "oracle" and not self.sensors.camera.render:
+            raise ValueError(f"gap8.detector {self.gap8.detector!r} looks at pixels: it needs "
+                             "sensors.camera.render true (only the oracle runs on blank frames)")
+        return self
+
 
 # --------------------------------------------------------------------------- mission
 

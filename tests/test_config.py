@@ -85,3 +85,10 @@ def test_every_subcommand_has_help(capsys):
         assert len(out.splitlines()) > 3, path
     r = subprocess.run([sys.executable, "-m", "gatenav.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "usage: gatenav" in r.stdout
+
+
+def test_a_network_detector_without_rendered_pixels_is_refused():
+    with pytest.raises(ConfigError, match="gap8.detector 'cnn' looks at pixels"):
+        load_config(None, {"sitl.gap8.detector": "cnn", "sitl.sensors.camera.render": False})
+    cfg = load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False})
+    assert cfg.sitl.gap8.detector == "oracle"

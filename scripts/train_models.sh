@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Reproduces the shipped detectors (gatenav/perception/weights/): datasets, the paper's two-step
+# training (synthetic pretraining, lab fine-tuning), float ONNX export, int8 quantization, Table II.
+# Budgets are sized for a 2-core CPU (see the model cards); on a GPU raise them (the recipe's caps
+# of 100 / 20 epochs and patience 10 / 5 then apply).  Usage: scripts/train_models.sh [DATA] [RUNS]
+set -euo pipefail
+DATA=${1:-data}; RUNS=${2:-data/runs}; W=gatenav/perception/weights
+PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; FC_PRE_S=${FC_PRE_S:-1000}; FC_FT_S=${FC_FT_S:-700}; CR_S=${CR_S:-650}
+PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; FC_PRE_EP=${FC_PRE_EP:-6}; FC_FT_EP=${FC_FT_EP:-8}; CR_EP=${CR_EP:-8}
+gen() { [ -f "$DATA/$2/manifest.json" ] && grep -q '"complete": true' "$DATA/$2/manifest.json" ||
+        gatenav dataset generate --domain "$1" --n "$3" --out "$DATA/$2" --seed "$4" --workers 2 -q; }
+gen lab lab_train 12000 11; gen lab lab_val 1000 12; gen lab lab_test 2000 13
+gen unseen unseen_test 2000 14; gen synthetic synth 24000 10
+mkdir -p "$W"
+ship() {  # ship MODEL RUN: weights only (no optimizer), float ONNX, int8 ONNX calibrated on lab images
+  python -c "import torch,sys; ck=torch.load(sys.argv[1],weights_only=False); torch.save({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$2/best.pt" "$W/$1.pt"
+  [ "$1" = dummy ] && return
+  gatenav export "$1" --weights "$W/$1.pt" --out "$W/$1.onnx"
+  gatenav quantize "$1" --weights "$W/$1.onnx" --calib "$DATA/lab_train" --out "$W/${1}_int8.onnx"
+}
+# Frontnet ("the CNN"): pretrain on synthetic (val = last 5 %), fine-tune on lab (cosine lr)
+gatenav train frontnet --train "$DATA/synth" --out "$RUNS/frontnet_pre" --epochs "$PRE_EP" --patience 10 \
+    --lr-schedule cosine --time-budget "$PRE_S"
+gatenav train frontnet --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$RUNS/frontnet_pre/best.pt" \
+    --out "$RUNS/frontnet_ft" --epochs "$FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FT_S"
+ship frontnet "$RUNS/frontnet_ft"
+# FCNN: same two steps, heatmap MSE; the original Crupi FCNN and the dummy on lab data only
+gatenav train fcnn --train "$DATA/synth" --out "$RUNS/fcnn_pre" --epochs "$FC_PRE_EP" --lr-schedule cosine \
+    --time-budget "$FC_PRE_S"
+gatenav train fcnn --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$RUNS/fcnn_pre/best.pt" \
+    --out "$RUNS/fcnn_ft" --epochs "$FC_FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FC_FT_S"
+ship fcnn "$RUNS/fcnn_ft"
+gatenav train crupi --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/crupi" --epochs "$CR_EP" \
+    --patience 5 --lr-schedule cosine --time-budget "$CR_S"
+ship crupi "$RUNS/crupi"
+gatenav train dummy --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/dummy"
+ship dummy "$RUNS/dummy"
+gatenav eval --lab-test "$DATA/lab_test" --unseen "$DATA/unseen_test" --json "$RUNS/table2.json" | tee "$RUNS/table2.md"

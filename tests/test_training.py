@@ -1,0 +1,120 @@
+"""Training: the losses go down in a few steps, runs resume, the CLI answers."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gatenav.cli import main
+from gatenav.perception.data import TorchAugmenter, images_to_input
+from gatenav.perception.models import build_model
+from gatenav.perception.train import TrainConfig, loss_fn, train
+
+
+def _toy_set(n=16, seed=0):
+    """Grey images with a bright square outline; its corners are the labels (TL, BL, BR, TR)."""
+    rng = np.random.default_rng(seed)
+    imgs = np.full((n, 160, 160), 60, np.uint8)
+    corners = np.zeros((n, 4, 2), np.float32)
+    for i in range(n):
+        u0, v0 = rng.integers(20, 70, size=2)
+        s = int(rng.integers(40, 80))
+        imgs[i, v0:v0 + s, u0:u0 + 4] = imgs[i, v0:v0 + s, u0 + s - 4:u0 + s] = 220
+        imgs[i, v0:v0 + 4, u0:u0 + s] = imgs[i, v0 + s - 4:v0 + s, u0:u0 + s] = 220
+        corners[i] = [[u0, v0], [u0, v0 + s], [u0 + s, v0 + s], [u0 + s, v0]]
+    return imgs, corners, np.ones((n, 4), bool), np.ones(n, bool)
+
+
+@pytest.mark.parametrize("name,steps", [("frontnet", 25), ("fcnn", 25)])
+def test_a_few_steps_lower_the_loss(name, steps):
+    torch.manual_seed(0)
+    imgs, corners, vis, present = _toy_set()
+    x, c, v, p = images_to_input(imgs), torch.from_numpy(corners), torch.from_numpy(vis), torch.from_numpy(present)
+    m = build_model(name)
+    opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+
+    def eval_loss():
+        m.eval()
+        with torch.no_grad():
+            return float(loss_fn(m.kind, m(x), c, v, p)[0])
+
+    m.train()
+    with torch.no_grad():  # settle the BN running statistics on this set so eval mode is comparable
+        for _ in range(5):
+            m(x)
+    before = eval_loss()
+    m.train()
+    for _ in range(steps):
+        loss, _ = loss_fn(m.kind, m(x), c, v, p)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = eval_loss()
+    assert after < 0.8 * before, (before, after)
+
+
+def test_batched_augmentation_moves_labels_with_pixels():
+    img = torch.zeros(6, 1, 160, 160)
+    cs = torch.tensor([[40.0, 50.0], [45, 120], [110, 115], [120, 40]]).expand(6, 4, 2).clone()
+    for k in range(4):
+        img[:, 0, int(cs[0, k, 1]), int(cs[0, k, 0])] = 1.0
+    from gatenav.perception.data import TorchAugmentConfig
+
+    aug = TorchAugmenter(TorchAugmentConfig(p_flip=0.5, p_affine=1.0, p_erase=0, p_gamma=0, p_vignette=0, p_blur=0,
+                                            p_noise=0))
+    y, c2, v2 = aug(img, cs, torch.ones(6, 4, dtype=bool), torch.Generator().manual_seed(1))
+    yy, xx = torch.meshgrid(torch.arange(-2, 3.0), torch.arange(-2, 3.0), indexing="ij")
+    for i in range(6):
+        for k in range(4):
+            if v2[i, k]:
+                u, v = (float(t) for t in c2[i, k])
+                iu, iv = round(u), round(v)
+                patch = y[i, 0, iv - 2:iv + 3, iu - 2:iu + 3]
+                s = float(patch.sum())
+                assert s > 0
+                assert abs(float((patch * xx).sum()) / s + iu - u) < 0.3
+                assert abs(float((patch * yy).sum()) / s + iv - v) < 0.3
+
+
+@pytest.fixture(scope="module")
+def tiny_lab(tmp_path_factory):
+    from gatenav.perception.datasets.generate import generate_dataset
+    from gatenav.perception.datasets.spec import DatasetConfig
+
+    d = tmp_path_factory.mktemp("lab")
+    generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=12, seed=3), d, workers=1)
+    return d
+
+
+def test_train_writes_curves_and_resumes(tiny_lab, tmp_path):
+    out = tmp_path / "run"
+    cfg = TrainConfig(model="crupi", train=[str(tiny_lab)], out=str(out), epochs=1, batch_size=8, threads=2)
+    r1 = train(cfg, log=None)
+    assert len(r1["history"]) == 1 and (out / "checkpoint.pt").exists() and (out / "best.pt").exists()
+    assert (out / "loss.png").stat().st_size > 1000
+    r2 = train(TrainConfig(**{**cfg.__dict__, "epochs": 2}), log=None)  # resumes at epoch 1
+    assert [h["epoch"] for h in r2["history"]] == [1, 2]
+    assert r2["history"][0] == r1["history"][0]
+    assert json.loads((out / "history.json").read_text())["history"][-1]["epoch"] == 2
+    # the dummy is fitted, not trained
+    rd = train(TrainConfig(model="dummy", train=[str(tiny_lab)], out=str(tmp_path / "d")), log=None)
+    assert rd["stopped"] == "fitted"
+
+
+@pytest.mark.parametrize("cmd", ["train", "eval", "quantize", "export"])
+def test_cli_help(cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([cmd, "--help"])
+    assert e.value.code == 0
+    assert "usage" in capsys.readouterr().out
+
+
+def test_cli_usage_errors_exit_2(tmp_path, capsys):
+    assert main(["train", "frontnet", "--train", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("gatenav:") and "no manifest.json" in err and "\n" not in err
+    assert main(["export", "fcnn", "--weights", str(tmp_path / "x.pt"), "--out", str(tmp_path / "x.onnx")]) == 2
+    with pytest.raises(SystemExit) as e:
+        main(["train", "resnet", "--train", "x", "--out", "y"])
+    assert e.value.code == 2

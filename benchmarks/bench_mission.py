@@ -1,8 +1,8 @@
 """The gate mission measured against the paper: endurance, approach angles, real-time factor.
 
-    python benchmarks/bench_mission.py endurance [--seeds 0 1 2] [--render]
-    python benchmarks/bench_mission.py approaches [--runs 5] [--distance 2.0]
-    python benchmarks/bench_mission.py rtf [--seconds 30] [--detector cnn]
+    python benchmarks/bench_mission.py endurance [--seeds 0 1 2] [--detector cnn|oracle] [--render]
+    python benchmarks/bench_mission.py approaches [--runs 5] [--distance 2.0] [--detector cnn|oracle]
+    python benchmarks/bench_mission.py rtf [--seconds 30] [--detector cnn|oracle]
     taskset -c 0 python benchmarks/bench_mission.py rtf --detector cnn --one-core   # the issue's "one core"
 
 endurance: full-battery two-gate runs (the default config, ~4 min), per seed:
@@ -19,7 +19,9 @@ network detector (``--detector cnn``: the shipped int8 Frontnet in
 onnxruntime, one thread) always renders. ``--one-core`` renders in the main
 process (``render_workers: 0``); pin the process with ``taskset -c 0``.
 
-Networks look at pixels, so ``--detector`` other than the oracle renders.
+Every case defaults to the main job's detector, the shipped int8 CNN
+(``--detector oracle``: ground-truth corners with 1 px noise, no pixels
+needed unless ``--render``).
 """
 
 from __future__ import annotations
@@ -103,15 +105,15 @@ def main() -> None:
     e = sub.add_parser("endurance")
     e.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     e.add_argument("--render", action="store_true", help="render the camera (the oracle does not need it)")
-    e.add_argument("--detector", default="oracle")
+    e.add_argument("--detector", default="cnn")
     a = sub.add_parser("approaches")
     a.add_argument("--runs", type=int, default=5)
     a.add_argument("--distance", type=float, default=2.0)
     a.add_argument("--render", action="store_true")
-    a.add_argument("--detector", default="oracle")
+    a.add_argument("--detector", default="cnn")
     r = sub.add_parser("rtf")
     r.add_argument("--seconds", type=float, default=30.0)
-    r.add_argument("--detector", default="oracle")
+    r.add_argument("--detector", default="cnn")
     r.add_argument("--one-core", action="store_true", help="render in the main process (render_workers 0)")
     args = ap.parse_args()
     {"endurance": endurance, "approaches": approaches, "rtf": rtf}[args.what](args)

@@ -352,7 +352,8 @@ class SitlConfig(_Section):
 
     @model_validator(mode="after")
     def _networks_need_pixels(self) -> "SitlConfig":
-        if self.gap8.enabled and self.gap8.detector != "oracle" and not self.sensors.camera.render:
+        cam = self.sensors.camera
+        if self.gap8.enabled and self.gap8.detector != "oracle" and cam.enabled and not cam.render:
             raise ValueError(f"gap8.detector {self.gap8.detector!r} looks at pixels: it needs "
                              "sensors.camera.render true (only the oracle runs on blank frames)")
         return self

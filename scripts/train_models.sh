@@ -5,12 +5,13 @@
 # of 100 / 20 epochs and patience 10 / 5 then apply).  Usage: scripts/train_models.sh [DATA] [RUNS]
 set -euo pipefail
 DATA=${1:-data}; RUNS=${2:-data/runs}; W=gatenav/perception/weights
-PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; FC_PRE_S=${FC_PRE_S:-1000}; FC_FT_S=${FC_FT_S:-700}; CR_S=${CR_S:-650}
-PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; FC_PRE_EP=${FC_PRE_EP:-6}; FC_FT_EP=${FC_FT_EP:-8}; CR_EP=${CR_EP:-8}
+PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; MIX_S=${MIX_S:-1700}; FC_PRE_S=${FC_PRE_S:-360}; FC_FT_S=${FC_FT_S:-360}
+CR_S=${CR_S:-300}; PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; MIX_EP=${MIX_EP:-8}; FC_PRE_EP=${FC_PRE_EP:-2}
+FC_FT_EP=${FC_FT_EP:-4}; CR_EP=${CR_EP:-4}
 gen() { [ -f "$DATA/$2/manifest.json" ] && grep -q '"complete": true' "$DATA/$2/manifest.json" ||
         gatenav dataset generate --domain "$1" --n "$3" --out "$DATA/$2" --seed "$4" --workers 2 -q; }
 gen lab lab_train 12000 11; gen lab lab_val 1000 12; gen lab lab_test 2000 13
-gen unseen unseen_test 2000 14; gen synthetic synth 24000 10
+gen unseen unseen_test 2000 14; gen synthetic synth 24000 10; gen lab lab_train2 12000 15
 mkdir -p "$W"
 ship() {  # ship MODEL RUN: weights only (no optimizer), float ONNX, int8 ONNX calibrated on lab images
   python -c "import torch,sys; ck=torch.load(sys.argv[1],weights_only=False); torch.save({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$2/best.pt" "$W/$1.pt"
@@ -23,7 +24,13 @@ gatenav train frontnet --train "$DATA/synth" --out "$RUNS/frontnet_pre" --epochs
     --lr-schedule cosine --time-budget "$PRE_S"
 gatenav train frontnet --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$RUNS/frontnet_pre/best.pt" \
     --out "$RUNS/frontnet_ft" --epochs "$FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FT_S"
-ship frontnet "$RUNS/frontnet_ft"
+# then a third step (ours): lab and synthetic together at half the lr, so the detector keeps what the
+# synthetic rooms taught it about unseen looks while it sharpens on the lab (lab-only fine-tuning scored
+# 2.00 px on lab_test but 23 px in the unseen hall)
+gatenav train frontnet --train "$DATA/lab_train" "$DATA/lab_train2" "$DATA/synth" --val "$DATA/lab_val" \
+    --init "$RUNS/frontnet_ft/best.pt" --out "$RUNS/frontnet_mix" --epochs "$MIX_EP" --patience 5 --lr 5e-4 \
+    --lr-schedule cosine --time-budget "$MIX_S"
+ship frontnet "$RUNS/frontnet_mix"
 # FCNN: same two steps, heatmap MSE; the original Crupi FCNN and the dummy on lab data only
 gatenav train fcnn --train "$DATA/synth" --out "$RUNS/fcnn_pre" --epochs "$FC_PRE_EP" --lr-schedule cosine \
     --time-budget "$FC_PRE_S"

@@ -10,7 +10,8 @@ from gatenav.hal.types import HoverSetpoint
 
 
 def sitl_hal(world: str = "empty_room", camera: bool = False, **overrides):
-    ov = {"sitl.world": world, "sitl.sensors.camera.enabled": camera}
+    # the vehicle tests use the oracle: what they check must not hang on the trained detector
+    ov = {"sitl.world": world, "sitl.sensors.camera.enabled": camera, "sitl.gap8.detector": "oracle"}
     ov.update(overrides)
     return build_hal(load_config(DEFAULT_CONFIG, ov))
 

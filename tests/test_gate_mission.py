@@ -13,6 +13,7 @@ FAST = {
     "sitl.world": "two_gates",
     "sitl.sensors.camera.enabled": True,
     "sitl.sensors.camera.render": False,  # the oracle does not look at pixels
+    "sitl.gap8.detector": "oracle",
 }
 
 

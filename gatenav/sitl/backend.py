@@ -74,17 +74,9 @@ class SitlTruth(TruthSource):
     def gate_corners(self, frame: Frame):
         """True (4, 2) corners and (4,) in-image mask of the gate the oracle would report in ``frame``
         (None when unknown): for drawing truth beside predictions, never for control."""
-        gap8 = self._sim.gap8
-        oracle = getattr(gap8, "detector", None) if gap8 is not None else None
-        truth = getattr(oracle, "truth", None)
-        cam = self._sim.camera
-        if truth is None or cam is None or cam.latest() is None or cam.latest().seq != frame.seq:
+        if getattr(self._sim, "gap8", None) is None:
             return None
-        from .camera import camera_pose
-
-        pos, quat = cam.latest_pose
-        gate, uv, inside = truth(*camera_pose(self._sim.sc.sensors.camera, pos, quat))
-        return None if gate is None else (uv, inside)
+        return self._sim._true_corners(frame)
 
 
 class SitlImu(Imu):

@@ -23,6 +23,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 from gatenav.config import Gap8Config
 from gatenav.hal.gate_protocol import Gap8Status, GateDetection, encode_message
 from gatenav.hal.interfaces import ByteStream
@@ -33,9 +35,19 @@ from gatenav.perception.detector import GateDetector
 
 
 class SimulatedGap8:
-    def __init__(self, cfg: Gap8Config, detector: GateDetector, uart: ByteStream, baud: int) -> None:
+    def __init__(self, cfg: Gap8Config, detector: GateDetector, uart: ByteStream, baud: int,
+                 truth=None) -> None:
         self.cfg = cfg
         self.detector = detector
+        # truth(frame) -> ((4, 2) true uv, (4,) in image) or None: scores a network against the
+        # ground truth in flight (the simulator's business, never sent to the flight side)
+        self.truth = truth
+        self._err_sq = 0.0
+        self._err_n = 0
+        self._err_frames = 0
+        self._false_gate = 0
+        self._missed_gate = 0
+        self._frame_err: list[float] = []
         self.uart = uart
         self.byte_time_s = BITS_PER_BYTE_8N1 / float(baud)
         self._last_frame_seq = -1
@@ -95,7 +107,26 @@ class SimulatedGap8:
         self._det_seq += 1
         if est.n_visible:
             self.gates_seen += 1
+        if self.truth is not None:
+            self._score(frame, est)
         self._results.append((t + lat, msg))
+
+    def _score(self, frame: Frame, est) -> None:
+        tr = self.truth(frame)
+        seen = tr is not None and int(np.count_nonzero(tr[1])) > 0
+        if not seen:
+            self._false_gate += est.n_visible > 0
+            return
+        if est.n_visible == 0:
+            self._missed_gate += 1
+            return
+        both = np.asarray(tr[1], dtype=bool) & np.asarray(est.visible, dtype=bool)
+        if both.any():
+            d2 = ((np.asarray(est.corners_px) - np.asarray(tr[0])) ** 2).sum(-1)[both]
+            self._err_sq += float(d2.sum()) / 2.0
+            self._err_n += int(both.sum())
+            self._err_frames += 1
+            self._frame_err.append(math.sqrt(float(d2.mean()) / 2.0))
 
     def _status(self, t: float) -> Gap8Status:
         ts = self._inference_times
@@ -135,4 +166,13 @@ class SimulatedGap8:
             "bytes_sent": self.bytes_sent,
             "bytes_not_taken": self.write_shortfall,
             "inference_latency_s": self.cfg.inference_latency_s,
+            **({} if self.truth is None else {
+                # per coordinate, over corners both in the image and reported visible (Table II's RMSE)
+                "in_flight_rmse_px": math.sqrt(self._err_sq / self._err_n) if self._err_n else None,
+                "in_flight_median_frame_rmse_px": float(np.median(self._frame_err)) if self._frame_err else None,
+                "in_flight_p90_frame_rmse_px": float(np.percentile(self._frame_err, 90)) if self._frame_err else None,
+                "in_flight_scored_frames": self._err_frames,
+                "in_flight_missed_gate_frames": self._missed_gate,
+                "in_flight_false_gate_frames": self._false_gate,
+            }),
         }

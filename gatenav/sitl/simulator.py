@@ -146,13 +146,28 @@ class Simulation:
             return cam.latest_pose if latest is not None and latest.seq == frame.seq else None
 
         g8 = sc.gap8
+        # the oracle's noise-free projection is also the ground truth that the GIF draws and that scores
+        # a network in flight; its own random stream is separate, so adding it changes no other draw
+        self.truth_oracle = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of,
+                                           np.random.default_rng(0))
         if g8.detector == "oracle":
-            detector = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng)
-        else:  # a trained network on the rendered frame (ConfigError if its weights are missing)
-            from gatenav.perception.runtime import load_detector
+            return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng),
+                                 uart, sc.uart.baud)
+        # a trained network on the rendered frame (ConfigError if its weights are missing)
+        from gatenav.perception.runtime import load_detector
 
-            detector = load_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
-        return SimulatedGap8(g8, detector, uart, sc.uart.baud)
+        detector = load_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
+        return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self._true_corners)
+
+    def _true_corners(self, frame: Frame):
+        from .camera import camera_pose
+
+        cam = self.camera
+        if cam is None or cam.latest() is None or cam.latest().seq != frame.seq:
+            return None
+        pos, quat = cam.latest_pose
+        gate, uv, inside = self.truth_oracle.truth(*camera_pose(self.sc.sensors.camera, pos, quat))
+        return None if gate is None else (uv, inside)
 
     # ------------------------------------------------------------------ state
     def _read_state(self):

@@ -28,7 +28,8 @@ sitl:
       rate_hz: 30.0
       output: crop     # the network's 160x160 centre crop
   gap8:
-    detector: oracle   # true corners + noise, until the trained models land
+    detector: cnn      # the shipped Frontnet (gatenav/perception/weights/frontnet.md); oracle: true corners + noise
+    precision: int8    # as the GAP8 runs it (onnxruntime, QDQ per-tensor)
     inference_latency_s: 0.030
   uart:
     transport: pipe    # pipe | pty | socket (then `gatenav uart sniff <url>` can listen in)

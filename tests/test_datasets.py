@@ -147,6 +147,26 @@ def test_grid_sweep_is_the_papers():
         p.disconnect(physicsClientId=c)
 
 
+def test_poses_may_stand_just_past_another_gate_but_not_in_its_frame():
+    """The view after the mission's turn (just behind gate_a, looking at gate_b) must be in the data."""
+    from gatenav.perception.datasets.poses import PoseSampler
+    from gatenav.sitl.camera import camera_intrinsics
+
+    cfg = DatasetConfig(domain="lab")
+    c = p.connect(p.DIRECT)
+    try:
+        world = build_world(c, lab_scene().world)
+        s = PoseSampler(cfg, world, world.gate("gate_b"), camera_intrinsics(cfg.camera))
+        ga = world.gate("gate_a")  # at x = 1.5, passed along +x
+        behind = ga.centre + 0.5 * ga.normal
+        assert s.free(np.array([behind[0], behind[1], 1.0]))
+        in_frame = ga.centre + 0.45 * ga.right  # in the right bar's slab
+        assert not s.free(np.array([in_frame[0], in_frame[1], 1.0]))
+        assert not s.free(np.array([ga.centre[0], ga.centre[1], 1.0]))
+    finally:
+        p.disconnect(physicsClientId=c)
+
+
 def test_class_plan_follows_the_mix():
     plan = class_plan(PAPER_LAB_MIX, 0, 10000)
     counts = [int((plan == k).sum()) for k in (4, 3, 2, 1, 0)]

@@ -36,20 +36,23 @@ def _fly(tmp_path, *args):
 
 
 def test_gatenav_fly_default_config_flies_gates_and_reports(tmp_path):
-    """The README's main job, shortened to 25 s of mission: the gate mission with the camera rendering."""
+    """The README's main job, shortened to 25 s of mission: the shipped int8 CNN on rendered frames."""
     proc, s = _fly(tmp_path, "--set", "mission.gates.duration_s=25")
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "phase: navigate" in proc.stdout and "summary:" in proc.stdout and "gates 1" in proc.stdout
     for key in REQUIRED + ("gates_passed", "collisions", "mission_success", "time_per_gate_s", "detector"):
         assert key in s, key
     assert s["outcome"] == "landed" and s["crashed"] is False and s["collisions"] == 0
-    assert s["gates_passed"] >= 2 and s["mission_success"] is True and s["detector"] == "oracle"
+    assert s["gates_passed"] >= 2 and s["mission_success"] is True and s["detector"] == "frontnet-int8"
     assert s["hover_height_rms_error_m"] < 0.05 and s["estimator_rms_error_m"] < 0.08
     cam = s["backend_report"]["camera"]
     assert cam["rendered"] is True and cam["resolution"] == [160, 160]
     assert abs(cam["frames"] - 30.0 * s["sim_time_s"]) <= 2
     gap8 = s["backend_report"]["gap8"]
     assert gap8["detections_sent"] >= 0.95 * cam["frames"] - 5  # the GAP8 keeps up with the camera
+    # scored against the true corners by the simulator: the network sees the gate it flies through
+    assert gap8["in_flight_scored_frames"] > 0.5 * cam["frames"]
+    assert gap8["in_flight_median_frame_rmse_px"] < 4.0
     run = tmp_path / "run"
     for name in ("summary.json", "flightlog.csv", "trajectory.png", "onboard.gif", "config.json"):
         assert (run / name).stat().st_size > 100, name

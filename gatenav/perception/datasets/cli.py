@@ -41,6 +41,15 @@ def cmd_generate(args) -> int:
         fields["shadows"] = args.shadows
     if args.pose_source:
         fields["pose_source"] = args.pose_source
+    if args.distance:
+        try:
+            fields["distance_m"] = tuple(float(x) for x in args.distance.split(","))
+        except ValueError:
+            raise DatasetError(f"dataset error: --distance wants LO,HI in metres, got {args.distance!r}") from None
+    if args.bearing is not None:
+        fields["bearing_deg"] = args.bearing
+    if args.back_view is not None:
+        fields["back_view_p"] = args.back_view
     try:
         cfg = DatasetConfig(**fields)
     except ValidationError as err:
@@ -94,6 +103,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     gen.add_argument("--shadows", choices=("domain", "on", "off"), help="override the domain's shadows")
     gen.add_argument("--pose-source", choices=("domain", "random", "grid", "mixed"),
                      help="camera poses: random spawns, the lab grid sweep, or both (default: the domain's)")
+    gen.add_argument("--distance", metavar="LO,HI", help="random spawns' distance to the gate, m (default 0.5,4)")
+    gen.add_argument("--bearing", type=float, metavar="DEG", help="random spawns within +-DEG of the gate's axis (60)")
+    gen.add_argument("--back-view", type=float, metavar="P", help="share of random spawns behind the gate (0.25)")
     gen.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
     gen.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     gen.set_defaults(func=cmd_generate)

@@ -55,7 +55,7 @@ class BodyPose:
 
 
 def _obstacles(world: BuiltWorld, target: GateInfo) -> list[tuple[float, float, float, float]]:
-    """(x, y, radius, top) footprints to keep the camera out of: objects and the other gates."""
+    """(x, y, radius, top) footprints to keep the camera out of: the objects (other gates: ``_gate_slabs``)."""
     out = []
     for o in world.spec.objects:
         x, y, z = o.position_m
@@ -66,10 +66,18 @@ def _obstacles(world: BuiltWorld, target: GateInfo) -> list[tuple[float, float, 
             r = o.size_m[0]
             top = z + o.size_m[1] / 2
         out.append((x, y, r, top))
-    for g in world.gates:
-        if g.name != target.name:
-            out.append((float(g.centre[0]), float(g.centre[1]), 0.5 * g.opening[0] + g.bar_m, 10.0))
     return out
+
+
+def _gate_slabs(world: BuiltWorld, target: GateInfo) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float, float]]:
+    """(centre, normal, right, half depth, half width) of the other gates' frames, margins included.
+
+    A slab, not a disc: a drone that has just flown through a gate is right behind its frame, looking at
+    the next one through or past it (the view after the mission's turn); a disc of the gate's width
+    would keep every such pose out of the data, and the detector would first meet it in flight.
+    """
+    return [(g.centre, g.normal, g.right, 0.5 * g.bar_m + OBSTACLE_MARGIN_M,
+             0.5 * g.opening[0] + g.bar_m + OBSTACLE_MARGIN_M) for g in world.gates if g.name != target.name]
 
 
 class PoseSampler:
@@ -81,6 +89,7 @@ class PoseSampler:
         self.gate = target
         self.half_fov = math.atan2(intrinsics.width / 2.0, intrinsics.fx)
         self.obstacles = _obstacles(world, target)
+        self.slabs = _gate_slabs(world, target)
         self.grid = grid_nodes(cfg, world, target, self.obstacles)
 
     # -- checks
@@ -91,6 +100,10 @@ class PoseSampler:
             return False
         for x, y, r, top in self.obstacles:
             if pos[2] < top + OBSTACLE_MARGIN_M and math.hypot(pos[0] - x, pos[1] - y) < r + OBSTACLE_MARGIN_M:
+                return False
+        for c, n, r, half_depth, half_width in self.slabs:
+            d = pos - c
+            if abs(float(d @ n)) < half_depth and abs(float(d @ r)) < half_width:
                 return False
         return math.hypot(*(pos[:2] - self.gate.centre[:2])) >= MIN_GATE_DISTANCE_M
 
@@ -157,6 +170,9 @@ class PoseSampler:
 def grid_nodes(cfg: DatasetConfig, world: BuiltWorld, gate: GateInfo, obstacles=None):
     """[(position (3,), height, yaw offset deg)] of the lab grid sweep in front of ``gate``."""
     obstacles = _obstacles(world, gate) if obstacles is None else obstacles
+    # the paper's sweep stands on the floor plan in front of the gate: nodes on another gate are dropped
+    obstacles = list(obstacles) + [(float(g.centre[0]), float(g.centre[1]), 0.5 * g.opening[0] + g.bar_m, 10.0)
+                                   for g in world.gates if g.name != gate.name]
     s = cfg.grid_spacing_m
     out = []
     n_out = int(math.floor(cfg.distance_m[1] / s + 1e-9))

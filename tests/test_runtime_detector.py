@@ -1,0 +1,86 @@
+"""The runtime detectors: ONNX export and int8 quantization run in onnxruntime, the shipped weights find the gate."""
+
+import numpy as np
+import pytest
+import torch
+
+from gatenav.config import ConfigError, Gap8Config
+from gatenav.hal.types import Frame
+from gatenav.perception.detector import GateDetector
+from gatenav.perception.export import export_onnx
+from gatenav.perception.models import build_model
+from gatenav.perception.quantize import quantize_onnx
+from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector, load_detector
+
+
+@pytest.fixture(scope="module")
+def lab_frames(tmp_path_factory):
+    """Lab frames rendered by the SITL camera in the two-gate world (the dataset generator drives it)."""
+    from gatenav.perception.data import load_arrays
+    from gatenav.perception.datasets.generate import generate_dataset
+    from gatenav.perception.datasets.spec import DatasetConfig
+
+    d = tmp_path_factory.mktemp("lab")
+    generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=24, seed=7, visibility_mix=(1, 0, 0, 0, 0)), d)
+    return load_arrays(d)
+
+
+def _frame(img, seq=0):
+    return Frame(image=img, timestamp=0.0, intrinsics=None, seq=seq)
+
+
+@pytest.mark.parametrize("name", ["frontnet", "fcnn"])
+def test_float_onnx_matches_torch_and_int8_stays_close(name, lab_frames, tmp_path):
+    torch.manual_seed(0)
+    m = build_model(name).eval()
+    f = export_onnx(m, tmp_path / "f.onnx", name)
+    det_t, det_f = TorchDetector(m, name), OnnxDetector(f)
+    imgs = lab_frames["image"][:8]
+    x = imgs.astype(np.float32)[:, None] / 255
+    np.testing.assert_allclose(det_f.raw(x), det_t.raw(x), rtol=1e-3, atol=1e-4)
+    q = quantize_onnx(f, tmp_path / "q.onnx", lab_frames["image"][8:])
+    det_q = OnnxDetector(q)
+    assert det_q.precision == "int8" and det_q.model_id == det_f.model_id + 0x100
+    raw_f, raw_q = det_f.raw(x), det_q.raw(x)
+    assert np.abs(raw_q - raw_f).max() <= 0.1 * np.abs(raw_f).max() + 1e-3  # close to float (untrained net)
+    est = det_q.detect(_frame(imgs[0]))
+    assert est.corners_px.shape == (4, 2) and est.visible.shape == (4,) and 0 <= est.confidence <= 1
+
+
+SHIPPED = [("frontnet", "float", "torch", 4.0), ("frontnet", "int8", "onnxruntime", 4.0),
+           ("fcnn", "int8", "onnxruntime", 10.0)]
+
+
+@pytest.mark.parametrize("name,precision,backend,tol", SHIPPED)
+def test_shipped_weights_find_the_gate_on_rendered_lab_frames(name, precision, backend, tol, lab_frames):
+    det = load_detector(name, None, precision, backend)
+    assert isinstance(det, GateDetector)
+    errs, found = [], 0
+    for i, (img, c) in enumerate(zip(lab_frames["image"], lab_frames["corners"])):
+        est = det.detect(_frame(img, i))
+        found += est.n_visible == 4 and est.confidence > 0.5
+        errs.append(np.sqrt(((est.corners_px - c) ** 2).sum(-1)).mean())
+    assert np.median(errs) < tol, np.round(errs, 1)
+    assert found >= 0.8 * len(errs)
+
+
+def test_load_detector_errors_and_ids(tmp_path):
+    assert load_detector("cnn", precision="int8").model_id == 0x101
+    assert load_detector("fcnn", precision="float").model_id == 2
+    assert load_detector("dummy").name == "dummy"
+    with pytest.raises(ConfigError, match="int8 runs in onnxruntime"):
+        load_detector("cnn", precision="int8", backend="torch")
+    with pytest.raises(ConfigError, match="no weights"):
+        load_detector("fcnn", tmp_path / "missing.onnx")
+    with pytest.raises(ConfigError):
+        load_detector("resnet")
+    assert (WEIGHTS_DIR / "frontnet.md").exists()
+    assert all(p.stat().st_size < 2 * 2**20 for p in WEIGHTS_DIR.iterdir())
+
+
+def test_gap8_config_selects_a_network():
+    assert Gap8Config().detector == "oracle"
+    g = Gap8Config(detector="cnn")
+    assert (g.precision, g.runtime, g.weights) == ("int8", "onnxruntime", None)
+    with pytest.raises(Exception):
+        Gap8Config(detector="yolo")

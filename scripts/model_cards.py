@@ -16,10 +16,10 @@ from pathlib import Path
 
 W = Path(__file__).resolve().parents[1] / "gatenav" / "perception" / "weights"
 RUNS = {  # model: (pretraining run or None, fine-tuning / only run)
-    "frontnet": ("frontnet_pre", "frontnet_ft"),
-    "fcnn": ("fcnn_pre", "fcnn_ft"),
-    "crupi": (None, "crupi"),
-    "dummy": (None, "dummy"),
+    "frontnet": ("frontnet_pre", "frontnet_ft3"),
+    "fcnn": ("fcnn_pre", "fcnn_ft3"),
+    "crupi": (None, "crupi3"),
+    "dummy": (None, "dummy3"),
 }
 TITLE = {"frontnet": "Frontnet (\"the CNN\")", "fcnn": "FCNN (ours, paper's figures)",
          "crupi": "Crupi et al.'s original FCNN (baseline)", "dummy": "Dummy (mean training label)"}

@@ -6,8 +6,8 @@
 set -euo pipefail
 DATA=${1:-data}; RUNS=${2:-data/runs}; W=gatenav/perception/weights
 PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; MIX_S=${MIX_S:-1700}; FC_PRE_S=${FC_PRE_S:-360}; FC_FT_S=${FC_FT_S:-360}
-CR_S=${CR_S:-300}; PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; MIX_EP=${MIX_EP:-8}; FC_PRE_EP=${FC_PRE_EP:-2}
-FC_FT_EP=${FC_FT_EP:-4}; CR_EP=${CR_EP:-4}; FT2_EP=${FT2_EP:-6}
+CR_S=${CR_S:-660}; PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; MIX_EP=${MIX_EP:-8}; FC_PRE_EP=${FC_PRE_EP:-2}
+FC_FT_EP=${FC_FT_EP:-4}; CR_EP=${CR_EP:-8}; FT2_EP=${FT2_EP:-6}
 gen() { [ -f "$DATA/$2/manifest.json" ] && grep -q '"complete": true' "$DATA/$2/manifest.json" ||
         gatenav dataset generate --domain "$1" --n "$3" --out "$DATA/$2" --seed "$4" --workers 2 -q; }
 gen lab lab_train 12000 11; gen lab lab_val 1000 12; gen lab lab_test 2000 13
@@ -27,32 +27,31 @@ ship() {  # ship MODEL RUN: weights only (no optimizer), float ONNX, int8 ONNX c
 gatenav train frontnet --train "$DATA/synth" --out "$RUNS/frontnet_pre" --epochs "$PRE_EP" --patience 10 \
     --lr-schedule cosine --time-budget "$PRE_S"
 gatenav train frontnet --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$RUNS/frontnet_pre/best.pt" \
-    --out "$RUNS/frontnet_ft" --epochs "$FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FT_S"
-# an experiment, off by default (FAR=1): a second fine-tuning step with the far views. Lab-only fine-tuning
-# crashed 4 of 5 approaches from +45 deg (right after the turn it reports a whole gate where only a corner of
-# the gate just passed is in view); this step did not change that and scored worse on lab_val (2.37 px vs
-# 1.78), so the shipped CNN is frontnet_ft (docs/models.md)
+    --out "$RUNS/frontnet_ft3" --epochs "$FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FT_S"
+# an experiment, off by default (FAR=1): a second fine-tuning step with the far views. Tried before the
+# nearest-gate labelling (docs/datasets.md), on the then lab-only fine-tune: it did not stop the crashes
+# from +45 deg and scored worse on lab_val (2.37 px vs 1.78)
 [ "${FAR:-0}" = 1 ] && gatenav train frontnet --train "$DATA/lab_train" "$DATA/lab_far" --val "$DATA/lab_val" \
-    --init "$RUNS/frontnet_ft/best.pt" --out "$RUNS/frontnet_ft2" --epochs "$FT2_EP" --patience 5 --lr 3e-4 \
+    --init "$RUNS/frontnet_ft3/best.pt" --out "$RUNS/frontnet_ft2" --epochs "$FT2_EP" --patience 5 --lr 3e-4 \
     --lr-schedule cosine --time-budget "$FT_S"
-ship frontnet "$RUNS/frontnet_ft"
+ship frontnet "$RUNS/frontnet_ft3"
 # an experiment, off by default (MIX=1): a third step on lab + synthetic together at half the lr, to keep
-# what the synthetic rooms taught about unseen looks. Stopped after 3 of 8 epochs (~11 min) it scored
-# lab_test 2.92 px / unseen 16.3 px against the lab-only fine-tune's 2.00 / 23.2 (docs/models.md)
+# what the synthetic rooms taught about unseen looks. Tried before the nearest-gate labelling; stopped after
+# 3 of 8 epochs (~11 min) it scored lab_test 2.92 px / unseen 16.3 px against the lab-only 2.00 / 23.2
 if [ "${MIX:-0}" = 1 ]; then
   gatenav train frontnet --train "$DATA/lab_train" "$DATA/lab_train2" "$DATA/synth" --val "$DATA/lab_val" \
-      --init "$RUNS/frontnet_ft/best.pt" --out "$RUNS/frontnet_mix" --epochs "$MIX_EP" --patience 5 --lr 5e-4 \
+      --init "$RUNS/frontnet_ft3/best.pt" --out "$RUNS/frontnet_mix" --epochs "$MIX_EP" --patience 5 --lr 5e-4 \
       --lr-schedule cosine --time-budget "$MIX_S"
 fi
 # FCNN: same two steps, heatmap MSE; the original Crupi FCNN and the dummy on lab data only
 gatenav train fcnn --train "$DATA/synth" --out "$RUNS/fcnn_pre" --epochs "$FC_PRE_EP" --lr-schedule cosine \
     --time-budget "$FC_PRE_S"
 gatenav train fcnn --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$RUNS/fcnn_pre/best.pt" \
-    --out "$RUNS/fcnn_ft" --epochs "$FC_FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FC_FT_S"
-ship fcnn "$RUNS/fcnn_ft"
-gatenav train crupi --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/crupi" --epochs "$CR_EP" \
+    --out "$RUNS/fcnn_ft3" --epochs "$FC_FT_EP" --patience 5 --lr-schedule cosine --time-budget "$FC_FT_S"
+ship fcnn "$RUNS/fcnn_ft3"
+gatenav train crupi --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/crupi3" --epochs "$CR_EP" \
     --patience 5 --lr-schedule cosine --time-budget "$CR_S"
-ship crupi "$RUNS/crupi"
-gatenav train dummy --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/dummy"
-ship dummy "$RUNS/dummy"
+ship crupi "$RUNS/crupi3"
+gatenav train dummy --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/dummy3"
+ship dummy "$RUNS/dummy3"
 gatenav eval --lab-test "$DATA/lab_test" --unseen "$DATA/unseen_test" --json "$RUNS/table2.json" | tee "$RUNS/table2.md"

@@ -167,6 +167,32 @@ def test_poses_may_stand_just_past_another_gate_but_not_in_its_frame():
         p.disconnect(physicsClientId=c)
 
 
+def test_a_view_is_labelled_with_the_nearest_gate_in_view():
+    """The oracle's rule, so the CNN learns what the mission servoes on (a random target made views ambiguous)."""
+    from gatenav.perception.datasets.generate import labelled_gate
+    from gatenav.sitl.camera import camera_intrinsics, camera_pose
+    from gatenav.perception.datasets.poses import BodyPose
+
+    cfg = DatasetConfig(domain="lab")
+    intr = camera_intrinsics(cfg.camera)
+    c = p.connect(p.DIRECT)
+    try:
+        world = build_world(c, lab_scene().world)
+        ga, gb = world.gate("gate_a"), world.gate("gate_b")
+        def label_at(x, y, yaw_deg, target, z=1.0):
+            pose = BodyPose((x, y, z), (0.0, 0.0, np.radians(yaw_deg)))
+            cam_pos, R = camera_pose(cfg.camera, pose.position, pose.quat)
+            return labelled_gate(world, target, intr, cam_pos, R).name
+        # 0.5 m past gate_a, turned back: straight down the axis gate_a's corners are out of view -> gate_b
+        assert label_at(2.0, 0.0, 180.0, ga) == "gate_b"
+        # 20 deg off the axis a corner of gate_a's back comes into view: it is the nearest gate in view
+        assert label_at(2.1, 0.15, -150.0, gb, z=1.1) == "gate_a"
+        # in front of gate_a looking at it, gate_b behind the camera
+        assert label_at(0.0, 0.0, 0.0, gb) == "gate_a"
+    finally:
+        p.disconnect(physicsClientId=c)
+
+
 def test_class_plan_follows_the_mix():
     plan = class_plan(PAPER_LAB_MIX, 0, 10000)
     counts = [int((plan == k).sum()) for k in (4, 3, 2, 1, 0)]

@@ -83,6 +83,24 @@ def _env(key: str, value: str):
             os.environ[key] = old
 
 
+def labelled_gate(world, target, intr, cam_pos, R):
+    """The gate a view is labelled with: the nearest gate with all corners in front of the camera and at
+    least one in the image (``gatenav.sitl.oracle``'s rule), else the pose's target. Labelling the drawn
+    target instead made two-gate views ambiguous: with a corner of the near gate and the far gate in view,
+    some samples said one and some the other, and the CNN learnt to report a gate that is not there."""
+    from gatenav.sitl.camera import in_image, project_points
+
+    best, best_d = None, np.inf
+    for g in world.gates:
+        d = float(np.linalg.norm(g.centre - cam_pos))
+        if d >= best_d:
+            continue
+        uv, front = project_points(intr, cam_pos, R, g.corners_seen_from(cam_pos))
+        if front.all() and in_image(intr, uv).any():
+            best, best_d = g, d
+    return target if best is None else best
+
+
 class ShardGenerator:
     """Renders shards of one dataset in one PyBullet client (one per process)."""
 
@@ -124,6 +142,8 @@ class ShardGenerator:
         return scene.shadows if self.cfg.shadows == "domain" else self.cfg.shadows == "on"
 
     def sample(self, rng: np.random.Generator, scene: Scene, want: int):
+        # the pose is drawn around a random target, but the label is the gate the mission servoes on: the
+        # nearest gate with a corner in view (``labelled_gate``, the oracle's rule)
         """(image, label, cam_pos, R, shadows, target index) of one sample that should show ``want`` corners."""
         world = self._build(scene)
         name = scene.targets[int(rng.integers(len(scene.targets)))] if len(scene.targets) > 1 else scene.targets[0]
@@ -143,27 +163,28 @@ class ShardGenerator:
                 if pose is None:
                     continue
                 cam_pos, R = camera_pose(self.cfg.camera, pose.position, pose.quat)
-                label = geometric_label(self.client, target, self.intr, cam_pos, R)
+                gate = labelled_gate(world, target, self.intr, cam_pos, R)
+                label = geometric_label(self.client, gate, self.intr, cam_pos, R)
                 if found is None or label.n_visible == want:
-                    found = (cam_pos, R, label)
+                    found = (cam_pos, R, label, gate)
                 if label.n_visible == want:
                     break
             if found is None:
                 raise DatasetError(f"dataset error: no free camera pose found around gate {target.name!r}")
-            cam_pos, R, label = found
+            cam_pos, R, label, gate = found
             if label.n_visible != want:
                 self.stats["given_up"] += 1
             grey, seg = render_raw(self.client, self.intr, cam_pos, R, shadows=shadows, segmentation=True,
                                    lighting=scene.lighting)
-            label = confirm_with_mask(label, seg, target)
-            best = (grey, label, cam_pos, R)
+            label = confirm_with_mask(label, seg, gate)
+            best = (grey, label, cam_pos, R, gate)
             if label.n_visible == want:
                 break
             self.stats["mask_rejects"] += 1
-        grey, label, cam_pos, R = best
+        grey, label, cam_pos, R, gate = best
         if scene.sensor_model:
             grey = postprocess(self.cfg.camera, grey, rng, self.gain)
-        return grey, label, cam_pos, R, shadows, world.gates.index(target)
+        return grey, label, cam_pos, R, shadows, world.gates.index(gate)
 
     def shard(self, index: int, progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
         cfg = self.cfg

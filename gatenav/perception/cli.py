@@ -12,6 +12,8 @@ from pathlib import Path
 
 from gatenav.config import ConfigError
 
+from .datasets.cli import _positive_int
+
 MODEL_CHOICES = ("frontnet", "cnn", "fcnn", "crupi", "dummy")
 
 
@@ -103,16 +105,6 @@ def cmd_quantize(args) -> int:
     return 0
 
 
-def _pos_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
 def _pos_float(text: str) -> float:
     try:
         v = float(text)
@@ -132,17 +124,17 @@ def register(subparsers) -> None:
     tr.add_argument("--val", nargs="+", metavar="DIR", help="validation datasets (default: last 5%% of --train)")
     tr.add_argument("--out", required=True, help="run directory (checkpoint.pt, best.pt, history.json, loss.png)")
     tr.add_argument("--init", metavar="PT", help="start from these weights (fine-tuning)")
-    tr.add_argument("--epochs", type=_pos_int, default=100, help="max epochs (100; fine-tuning: 20)")
-    tr.add_argument("--patience", type=_pos_int, default=10, help="early-stopping patience (10; fine-tuning: 5)")
+    tr.add_argument("--epochs", type=_positive_int, default=100, help="max epochs (100; fine-tuning: 20)")
+    tr.add_argument("--patience", type=_positive_int, default=10, help="early-stopping patience (10; fine-tuning: 5)")
     tr.add_argument("--lr", type=_pos_float, default=1e-3)
     tr.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                     help="constant (the paper's) or cosine decay to 0 over --epochs")
-    tr.add_argument("--batch-size", type=_pos_int, default=64)
+    tr.add_argument("--batch-size", type=_positive_int, default=64)
     tr.add_argument("--time-budget", type=_pos_float, metavar="S", help="stop after the epoch that passes S seconds")
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--threads", type=_pos_int, help="torch CPU threads")
+    tr.add_argument("--threads", type=_positive_int, help="torch CPU threads")
     tr.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
-    tr.add_argument("--limit", type=_pos_int, help="use at most N training images")
+    tr.add_argument("--limit", type=_positive_int, help="use at most N training images")
     tr.add_argument("--no-augment", action="store_true")
     tr.set_defaults(func=cmd_train)
 
@@ -154,7 +146,7 @@ def register(subparsers) -> None:
     ev.add_argument("--models", default="frontnet,fcnn,crupi,dummy", help="comma-separated (default all)")
     ev.add_argument("--weights-dir", metavar="DIR", help="where NAME.pt / NAME_int8.onnx are (default shipped)")
     ev.add_argument("--json", metavar="FILE", help="write the table as JSON")
-    ev.add_argument("--limit", type=_pos_int, help="at most N images per split")
+    ev.add_argument("--limit", type=_positive_int, help="at most N images per split")
     ev.set_defaults(func=cmd_eval)
 
     qz = subparsers.add_parser("quantize", help="int8 ONNX (QDQ, per-tensor) calibrated on lab images",
@@ -163,7 +155,7 @@ def register(subparsers) -> None:
     qz.add_argument("model", choices=MODEL_CHOICES[:-1])
     qz.add_argument("--weights", required=True, metavar="PT|ONNX", help="float .pt or float .onnx")
     qz.add_argument("--calib", required=True, metavar="DIR", help="calibration dataset (lab training split)")
-    qz.add_argument("--n-calib", type=_pos_int, default=256, help="calibration images (256)")
+    qz.add_argument("--n-calib", type=_positive_int, default=256, help="calibration images (256)")
     qz.add_argument("--out", required=True, metavar="ONNX")
     qz.set_defaults(func=cmd_quantize)
 

@@ -35,7 +35,7 @@ from .models import INT8_MODEL_ID_OFFSET
 
 
 class _Reader:
-    def __init__(self, images: np.ndarray, batch: int = 16) -> None:
+    def __init__(self, images: np.ndarray) -> None:  # one image per calibration batch
         x = np.asarray(images, dtype=np.float32)[:, None] / 255.0
         self._batches = [x[i:i + 1] for i in range(len(x))]
         self._it = iter(self._batches)

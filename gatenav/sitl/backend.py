@@ -76,7 +76,7 @@ class SitlTruth(TruthSource):
         (None when unknown): for drawing truth beside predictions, never for control."""
         if getattr(self._sim, "gap8", None) is None:
             return None
-        return self._sim._true_corners(frame)
+        return self._sim.true_corners(frame)
 
 
 class SitlImu(Imu):

@@ -157,9 +157,11 @@ class Simulation:
         from gatenav.perception.runtime import load_detector
 
         detector = load_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
-        return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self._true_corners)
+        return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self.true_corners)
 
-    def _true_corners(self, frame: Frame):
+    def true_corners(self, frame: Frame):
+        """Noise-free (4, 2) uv and (4,) in-image mask of the gate in ``frame`` (None when unknown): ground
+        truth for the onboard GIF and the in-flight score, never for control."""
         from .camera import camera_pose
 
         cam = self.camera

@@ -2,6 +2,8 @@
 
     python benchmarks/bench_mission.py endurance [--seeds 0 1 2] [--detector cnn|oracle] [--render]
     python benchmarks/bench_mission.py approaches [--runs 5] [--distance 2.0] [--detector cnn|oracle]
+                                                  [--angles 45] [--seed0 100] [-v]
+    ... [--set control.ibvs.smoothing=0.6]   # any config override, on every subcommand
     python benchmarks/bench_mission.py rtf [--seconds 30] [--detector cnn|oracle]
     taskset -c 0 python benchmarks/bench_mission.py rtf --detector cnn --one-core   # the "one core"
 
@@ -31,12 +33,16 @@ import math
 import statistics
 import time
 
+from gatenav.cli import parse_set
 from gatenav.config import load_config
 from gatenav.mission.runner import run_mission
 
 
+_SETS: dict = {}
+
+
 def _run(overrides: dict) -> dict:
-    return run_mission(load_config(None, overrides), out=None)
+    return run_mission(load_config(None, {**overrides, **_SETS}), out=None)
 
 
 def endurance(args) -> None:
@@ -64,14 +70,14 @@ def approaches(args) -> None:
     gx, gy = 1.5, 0.0  # gate_a in two_gates.yaml, passage direction +x
     print(f"approaches: start {args.distance} m from gate_a, facing it; {args.runs} runs per angle")
     total = ok_total = 0
-    for ang in (-45.0, 0.0, 45.0):
+    for ang in args.angles:
         ok = 0
         for k in range(args.runs):
             a = math.radians(ang)
             x, y = gx - args.distance * math.cos(a), gy - args.distance * math.sin(a)
             yaw = math.degrees(math.atan2(gy - y, gx - x))
             s = _run({
-                "seed": 100 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
+                "seed": args.seed0 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
                 "mission.gates.duration_s": 25.0,
                 "sitl.sensors.camera.render": args.render or args.detector != "oracle",
                 "sitl.gap8.detector": args.detector,
@@ -80,6 +86,9 @@ def approaches(args) -> None:
                       if p["gate"] == "gate_a" and p["direction"] == "forward"]
             good = bool(passed) and s["collisions"] == 0
             ok += good
+            if args.verbose:
+                print(f"    seed {args.seed0 + k}: passed {bool(passed)}, {s['collisions']} collisions, "
+                      f"{s['gates_passed']} passages in 25 s")
         total += args.runs
         ok_total += ok
         print(f"  {ang:+5.0f} deg: {ok}/{args.runs} traversals without collision")
@@ -111,11 +120,17 @@ def main() -> None:
     a.add_argument("--distance", type=float, default=2.0)
     a.add_argument("--render", action="store_true")
     a.add_argument("--detector", default="cnn")
+    a.add_argument("--angles", type=float, nargs="+", default=[-45.0, 0.0, 45.0])
+    a.add_argument("--seed0", type=int, default=100, help="runs use seeds seed0, seed0 + 1, ...")
+    a.add_argument("-v", "--verbose", action="store_true", help="one line per run")
     r = sub.add_parser("rtf")
     r.add_argument("--seconds", type=float, default=30.0)
     r.add_argument("--detector", default="cnn")
     r.add_argument("--one-core", action="store_true", help="render in the main process (render_workers 0)")
+    for sp in (e, a, r):
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, as gatenav fly --set")
     args = ap.parse_args()
+    _SETS.update(parse_set(args.set or []))
     {"endurance": endurance, "approaches": approaches, "rtf": rtf}[args.what](args)
 
 

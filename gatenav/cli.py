@@ -20,7 +20,8 @@ from gatenav.config import DEFAULT_CONFIG, ConfigError, load_config
 EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
 
-def _parse_set(items: list[str]) -> dict:
+def parse_set(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items (VALUE read as YAML) as a config-override dict."""
     out = {}
     for item in items:
         if "=" not in item:
@@ -31,7 +32,7 @@ def _parse_set(items: list[str]) -> dict:
 
 
 def _load(args) -> "GatenavConfig":  # noqa: F821
-    overrides = _parse_set(args.set or [])
+    overrides = parse_set(args.set or [])
     if getattr(args, "seed", None) is not None:
         overrides["seed"] = args.seed
     if getattr(args, "gui", False):

@@ -461,6 +461,20 @@ class IbvsConfig(_Section):
     min_corners: int = Field(3, ge=1, le=4)
     smoothing: float = Field(0.0, ge=0, lt=1)  # exponential feature smoothing factor (0: off)
     max_jump_px: float = Field(60.0, gt=0)  # a corner moving farther than this between detections is an outlier
+    # Far from a gate, yawing and sliding sideways move its four corners alike: only the gate's
+    # perspective tells them apart, a ~2 px signal at 4.5 m that the CNN's corner error swamps (the
+    # law then slid full speed into a wall from +45 deg). Beyond lateral_none_beyond_m (range from the
+    # gate's size) the law solves for vx, vz and yaw alone; within lateral_full_within_m it is the
+    # paper's 4-DOF law; between, a linear blend. docs/ibvs.md, "Lateral motion and range"
+    lateral_full_within_m: float = Field(2.5, gt=0)
+    lateral_none_beyond_m: float = Field(4.0, gt=0)
+
+    @model_validator(mode="after")
+    def _lateral_band(self) -> "IbvsConfig":
+        if self.lateral_none_beyond_m < self.lateral_full_within_m:
+            raise ValueError(f"lateral_none_beyond_m ({self.lateral_none_beyond_m}) must be at least "
+                             f"lateral_full_within_m ({self.lateral_full_within_m})")
+        return self
 
 
 class ControlConfig(_Section):

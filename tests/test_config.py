@@ -92,3 +92,10 @@ def test_a_network_detector_without_rendered_pixels_is_refused():
         load_config(None, {"sitl.gap8.detector": "cnn", "sitl.sensors.camera.render": False})
     cfg = load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False})
     assert cfg.sitl.gap8.detector == "oracle"
+
+
+def test_an_inverted_ibvs_lateral_band_is_refused():
+    with pytest.raises(ConfigError, match=r"control\.ibvs: lateral_none_beyond_m \(1\.0\) must be at least"):
+        load_config(None, {"control.ibvs.lateral_none_beyond_m": 1.0})
+    cfg = load_config(None, {"control.ibvs.lateral_full_within_m": 9.0, "control.ibvs.lateral_none_beyond_m": 9.0})
+    assert cfg.control.ibvs.lateral_full_within_m == 9.0  # equal: the 4-DOF law out to 9 m

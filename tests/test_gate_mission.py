@@ -73,3 +73,24 @@ def test_gate_mission_needs_a_reachable_desired_view():
 
     with pytest.raises(ConfigError, match="desired_distance_m"):
         _run(**{"control.ibvs.desired_distance_m": 0.5})
+
+
+def test_shipped_cnn_from_45_deg_off_axis_laps_without_collision():
+    """Table IV's hardest start (+45 deg, 2 m from gate_a, facing it) with the shipped int8 CNN on
+    rendered frames. Before the range-blended IBVS (docs/ibvs.md) this seed passed gate_a, then slid
+    into the -y wall on the way to gate_b."""
+    import math
+
+    a = math.radians(45.0)
+    s = _run(**{
+        "seed": 101,
+        "sitl.start.position_m": [1.5 - 2.0 * math.cos(a), -2.0 * math.sin(a)],
+        "sitl.start.yaw_deg": 45.0,
+        "sitl.sensors.camera.render": True,
+        "sitl.gap8.detector": "cnn",
+        "mission.gates.duration_s": 25.0,
+    })
+    passages = s["backend_report"]["judge"]["passages"]
+    assert passages and passages[0]["gate"] == "gate_a" and passages[0]["direction"] == "forward"
+    assert s["collisions"] == 0 and not s["crashed"], s["backend_report"]["judge"]
+    assert any(p["gate"] == "gate_b" for p in passages), passages  # and on to the other gate

@@ -225,13 +225,90 @@ def test_corner_depths_from_the_gate_size():
 
 def test_commands_are_saturated_to_the_firmware_limits():
     cam, cfg = FlightCameraConfig(), IbvsConfig(gain=50.0)
-    c = Ibvs(cfg, cam).command(_features(cam, (-3.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
+    c = Ibvs(cfg, cam).command(_features(cam, (-2.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
     assert c.saturated
     assert abs(c.vx) <= cfg.max_speed_mps and abs(c.vy) <= cfg.max_speed_mps
     assert abs(c.vz) <= cfg.max_vz_mps + 1e-12 and abs(c.yaw_rate_dps) <= cfg.max_yaw_rate_dps + 1e-9
-    # scaled as a whole: the direction is the unsaturated law's
+    # within lateral_full_within_m, scaled as a whole: the direction is the unsaturated law's
     free = Ibvs(IbvsConfig(gain=50.0, max_speed_mps=1e9, max_vz_mps=1e9, max_yaw_rate_dps=1e9), cam).command(
-        _features(cam, (-3.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
+        _features(cam, (-2.0, 0.5, 0.3, 0.3)), np.ones(4, bool))
     a = np.array([c.vx, c.vy, c.vz, c.yaw_rate_dps])
     b = np.array([free.vx, free.vy, free.vz, free.yaw_rate_dps])
     np.testing.assert_allclose(a / np.linalg.norm(a), b / np.linalg.norm(b), rtol=1e-9)
+
+
+def _gate_ahead(cam, distance, yaw_deg=0.0, lateral=0.0):
+    """Corners of the gate with the drone ``distance`` m in front of it, ``lateral`` m to its left,
+    yawed ``yaw_deg`` (positive: the gate appears to the right)."""
+    return _features(cam, (-distance, lateral, 0.0, math.radians(yaw_deg)))
+
+
+def test_gate_range_from_its_size_matches_the_projection():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    for d in (1.0, 2.0, 3.5, 5.0):
+        r = ib.gate_range_m(_gate_ahead(cam, d), np.ones(4, bool))
+        assert r == pytest.approx(d - cam.mount_position_m[0], rel=0.01)  # camera to gate plane
+    assert ib.gate_range_m(_gate_ahead(cam, 2.0), np.array([True, False, True, False])) is None
+
+
+def test_lateral_weight_falls_from_one_to_zero_with_range():
+    cam = FlightCameraConfig()
+    ib = Ibvs(IbvsConfig(lateral_full_within_m=2.0, lateral_none_beyond_m=4.0), cam)
+    vis = np.ones(4, bool)
+    t = cam.mount_position_m[0]
+    assert ib.lateral_weight(_gate_ahead(cam, 1.5), vis) == 1.0
+    assert ib.lateral_weight(_gate_ahead(cam, 3.0 + t), vis) == pytest.approx(0.5, abs=0.02)
+    assert ib.lateral_weight(_gate_ahead(cam, 4.5), vis) == 0.0
+    assert ib.lateral_weight(_gate_ahead(cam, 4.5), np.array([True, False, True, True])) == 0.0  # one edge
+    assert ib.lateral_weight(_gate_ahead(cam, 4.5), np.array([True, False, True, False])) == 1.0  # none
+
+
+def test_far_gate_is_met_by_yawing_not_sliding():
+    """4.5 m out, yawed 20 deg: no sideways command, and the turn towards the gate is not scaled
+    down with the saturated forward speed."""
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    uv = _gate_ahead(cam, 4.5, yaw_deg=20.0)
+    c = Ibvs(cfg, cam).command(uv, np.ones(4, bool))
+    assert c.vy == 0.0
+    assert c.vx == pytest.approx(cfg.max_speed_mps)  # the far gate's scale error saturates vx
+    bearing_deg = 20.0 - math.degrees(math.atan2(cam.mount_position_m[1], 4.5))
+    # lambda x bearing, plus what holds the gate centred against the 1 m/s approach's image expansion
+    # (an off-centre point drifts outwards at ~ v / d x its bearing)
+    assert cfg.gain * bearing_deg < -c.yaw_rate_dps < (cfg.gain + 1.0 / 4.5) * bearing_deg * 1.1
+    # the paper's 4-DOF law everywhere slides (away from the axis it is on) and yaws slower
+    paper = IbvsConfig(lateral_full_within_m=100.0, lateral_none_beyond_m=100.0)
+    c4 = Ibvs(paper, cam).command(uv, np.ones(4, bool))
+    assert c4.vy > 0.1 and abs(c4.yaw_rate_dps) < abs(c.yaw_rate_dps)
+
+
+@pytest.mark.parametrize("yaw_deg", [-20.0, 20.0])
+def test_far_yawed_start_stays_nearer_the_axis_than_the_4dof_law(yaw_deg):
+    """Kinematic loop from 4.5 m, on the axis but yawed 20 deg (where the drone is after a turn):
+    both laws end at p*, but the 4-DOF law slides off the axis on the way (away from it first,
+    the runaway that took the drone into the wall from +45 deg once the CNN's errors and the
+    vehicle's lag joined in); the range-blended law strays less."""
+    cam = FlightCameraConfig()
+
+    def fly(cfg):
+        ib = Ibvs(cfg, cam)
+        x, y, z, yaw = -4.5, 0.0, 0.0, math.radians(yaw_deg)
+        dt, worst = 1 / 30, 0.0
+        for _ in range(30 * 20):
+            uv = _features(cam, (x, y, z, yaw))
+            vis = (uv[:, 0] > -0.5) & (uv[:, 0] < 159.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < 159.5)
+            cmd = ib.command(uv, vis)
+            assert cmd is not None, "the gate left the view"
+            c, s = math.cos(yaw), math.sin(yaw)
+            x += (c * cmd.vx - s * cmd.vy) * dt
+            y += (s * cmd.vx + c * cmd.vy) * dt
+            z += cmd.vz * dt
+            yaw += math.radians(cmd.yaw_rate_dps) * dt
+            worst = max(worst, abs(y))
+        return worst, (x, y)
+
+    worst, end = fly(IbvsConfig())
+    assert end[0] == pytest.approx(-1.1, abs=0.02) and abs(end[1]) < 0.02
+    worst4, end4 = fly(IbvsConfig(lateral_full_within_m=100.0, lateral_none_beyond_m=100.0))
+    assert end4[0] == pytest.approx(-1.1, abs=0.02)
+    assert worst < 0.35 and worst4 > worst + 0.08, (worst, worst4)

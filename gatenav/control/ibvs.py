@@ -170,6 +170,53 @@ class Ibvs:
         zr = z.get("right", zl)
         return np.array([zl, zl, zr, zr])
 
+    def gate_range_m(self, p: np.ndarray, mask: np.ndarray) -> float | None:
+        """Range to the gate from the mean length of its fully seen vertical edges (None: none seen)."""
+        lengths = [float(np.linalg.norm(p[a] - p[b])) for a, b in ((0, 1), (3, 2)) if mask[a] and mask[b]]
+        lengths = [x for x in lengths if x > 2.0]
+        if not lengths:
+            return None
+        return self.cam.focal_px * self.cfg.gate_opening_m[1] / float(np.mean(lengths))
+
+    def lateral_weight(self, p: np.ndarray, mask: np.ndarray) -> float:
+        """1: the full 4-DOF law; 0: no lateral velocity (gate far, see ``IbvsConfig``). With no vertical
+        edge fully seen the gate is close or half out of view: full weight."""
+        r = self.gate_range_m(p, mask)
+        near, far = self.cfg.lateral_full_within_m, self.cfg.lateral_none_beyond_m
+        if r is None or r <= near:
+            return 1.0
+        if r >= far:
+            return 0.0
+        return float((far - r) / (far - near))
+
+    def _approach_and_yaw(self, J: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The law without vy: J u = lambda e solved for (vx, vz, yaw). A far gate's scale error asks
+        for far more than max_speed_mps forward; vx is clipped first and (vz, yaw) solved again for
+        the speed the drone will really fly. Scaling the whole command down instead would scale the
+        turn towards the gate with it (the drone flew on 25 deg off its bearing after the turn)."""
+        c = self.cfg
+        u = np.zeros(4)
+        u[[0, 2, 3]] = np.linalg.pinv(J[:, [0, 2, 3]]) @ target
+        sat = abs(u[0]) > c.max_speed_mps
+        if sat:
+            u[0] = math.copysign(c.max_speed_mps, u[0])
+            u[[2, 3]] = np.linalg.pinv(J[:, [2, 3]]) @ (target - J[:, 0] * u[0])
+        lim_vz, lim_r = c.max_vz_mps, math.radians(c.max_yaw_rate_dps)
+        if abs(u[2]) > lim_vz or abs(u[3]) > lim_r:
+            sat = True
+            u[2] = max(-lim_vz, min(lim_vz, u[2]))
+            u[3] = max(-lim_r, min(lim_r, u[3]))
+        return u, sat
+
+    def _saturate(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(vx, vy, vz, yaw rad/s) within the limits by one factor for the whole command, and whether it
+        was cut: clamping each axis on its own would turn the direction the law asks for (e.g. slide
+        left while yawing right, at 45 deg to a gate, until it leaves the view)."""
+        c = self.cfg
+        lim = np.array([c.max_speed_mps, c.max_speed_mps, c.max_vz_mps, math.radians(c.max_yaw_rate_dps)])
+        k = 1.0 / max(1.0, float((np.abs(u) / lim).max()))
+        return u * k, k < 1.0
+
     def features(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray]:
         """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law."""
         c = np.asarray(corners_px, dtype=float).reshape(4, 2)
@@ -207,20 +254,14 @@ class Ibvs:
             zc = self.corner_depths(p, mask)
             depth = zc[mask] if zc is not None else None
         J = self.jacobian(uv, depth)
-        u = self.cfg.gain * (np.linalg.pinv(J) @ e)
-        vx, vy, vz, r = (float(x) for x in u)
+        u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
+        w = self.lateral_weight(p, mask)
+        if w < 1.0:
+            # without vy the error is met by approaching and yawing (see _approach_and_yaw)
+            u3, sat3 = self._approach_and_yaw(J, self.cfg.gain * e)
+            u4 = w * u4 + (1.0 - w) * u3
+            sat = sat or sat3
+        vx, vy, vz, r = (float(x) for x in u4)
         yaw_dps = math.degrees(r)
-        c = self.cfg
-        # one factor for the whole command: clamping each axis on its own would turn the direction the
-        # law asks for (e.g. slide left while yawing right, at 45 deg to a gate, until it leaves the view)
-        k = min(
-            1.0,
-            c.max_speed_mps / max(abs(vx), 1e-12),
-            c.max_speed_mps / max(abs(vy), 1e-12),
-            c.max_vz_mps / max(abs(vz), 1e-12),
-            c.max_yaw_rate_dps / max(abs(yaw_dps), 1e-12),
-        )
-        sat = k < 1.0
-        vx, vy, vz, yaw_dps = vx * k, vy * k, vz * k, yaw_dps * k
         err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
         return IbvsCommand(vx, vy, vz, yaw_dps, err, n, sat)

@@ -107,3 +107,17 @@ def test_gatenav_fly_into_a_wall_exits_1(tmp_path):
     )
     assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert s["crashed"] is True and s["outcome"].startswith("aborted: crash")
+
+
+def test_the_same_seed_flies_the_same_flight_in_another_process(tmp_path):
+    """Same config and seed, two processes (the render worker and the CNN included): byte-identical
+    flight logs; another seed flies differently (the seed reaches the sensors)."""
+    logs = []
+    for k, seed in enumerate((3, 3, 4)):
+        d = tmp_path / str(k)
+        proc, _ = _fly(d, "--quiet", "--duration", "6", "--seed", str(seed))
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        logs.append((d / "run" / "flightlog.csv").read_bytes())
+    assert len(logs[0]) > 1000
+    assert logs[0] == logs[1]
+    assert logs[0] != logs[2]

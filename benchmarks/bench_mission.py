@@ -34,7 +34,7 @@ import statistics
 import time
 
 from gatenav.cli import parse_set
-from gatenav.config import load_config
+from gatenav.config import ConfigError, load_config
 from gatenav.mission.runner import run_mission
 
 
@@ -71,17 +71,22 @@ def approaches(args) -> None:
     print(f"approaches: start {args.distance} m from gate_a, facing it; {args.runs} runs per angle")
     total = ok_total = 0
     for ang in args.angles:
-        ok = 0
+        ok = runs = 0
         for k in range(args.runs):
             a = math.radians(ang)
             x, y = gx - args.distance * math.cos(a), gy - args.distance * math.sin(a)
             yaw = math.degrees(math.atan2(gy - y, gx - x))
-            s = _run({
-                "seed": args.seed0 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
-                "mission.gates.duration_s": 25.0,
-                "sitl.sensors.camera.render": args.render or args.detector != "oracle",
-                "sitl.gap8.detector": args.detector,
-            })
+            try:
+                s = _run({
+                    "seed": args.seed0 + k, "sitl.start.position_m": [x, y], "sitl.start.yaw_deg": yaw,
+                    "mission.gates.duration_s": 25.0,
+                    "sitl.sensors.camera.render": args.render or args.detector != "oracle",
+                    "sitl.gap8.detector": args.detector,
+                })
+            except ConfigError as err:  # e.g. the start is on an object: no run, not a failure
+                print(f"  {ang:+5.0f} deg: not flown: {err}")
+                break
+            runs += 1
             passed = [p for p in s["backend_report"]["judge"]["passages"]
                       if p["gate"] == "gate_a" and p["direction"] == "forward"]
             good = bool(passed) and s["collisions"] == 0
@@ -89,10 +94,12 @@ def approaches(args) -> None:
             if args.verbose:
                 print(f"    seed {args.seed0 + k}: passed {bool(passed)}, {s['collisions']} collisions, "
                       f"{s['gates_passed']} passages in 25 s")
-        total += args.runs
+        total += runs
         ok_total += ok
-        print(f"  {ang:+5.0f} deg: {ok}/{args.runs} traversals without collision")
-    print(f"  all: {ok_total}/{total}  (paper CNN: 14/15)")
+        if runs:
+            print(f"  {ang:+5.0f} deg: {ok}/{runs} traversals without collision")
+    paper = "  (paper CNN: 14/15)" if sorted(args.angles) == [-45.0, 0.0, 45.0] and args.runs == 5 else ""
+    print(f"  all: {ok_total}/{total}{paper}")
 
 
 def rtf(args) -> None:
@@ -106,6 +113,15 @@ def rtf(args) -> None:
         s = _run({"mission.gates.duration_s": args.seconds, **base, **ov})
         print(f"  {label:<30} real-time factor {s['real_time_factor']:6.2f}x  ({s['sim_time_s']:.0f} s sim, "
               f"setup {s['setup_time_s']:.2f} s)")
+        # where a simulated second goes, in this process (a render worker's share runs alongside)
+        br = s["backend_report"]
+        cam, gap8 = br.get("camera", {}), br.get("gap8", {})
+        per_s = 1e3 / s["real_time_factor"]
+        fps = cam.get("frames", 0) / s["sim_time_s"]
+        render = sum(cam.get(k) or 0.0 for k in ("render_ms_per_frame", "wait_ms_per_frame", "postprocess_ms_per_frame")) * fps
+        infer = (gap8.get("host_inference_ms_per_frame") or 0.0) * gap8.get("inferences", 0) / s["sim_time_s"]
+        print(f"  {'':<30} per simulated second: {per_s:5.0f} ms = camera {render:4.0f} (render, wait, post) + detector {infer:3.0f}"
+              f" + the rest {per_s - render - infer:4.0f} (physics, firmware, estimator, sensors, mission, UART)")
 
 
 def main() -> None:

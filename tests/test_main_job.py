@@ -86,6 +86,7 @@ def test_gatenav_fly_scripted_flight_lands_and_reports(tmp_path):
     [
         (["--set", "sitl.world=no_such_world"], 2, "world"),
         (["--set", "mission.takeoff_height_m=high"], 2, "mission.takeoff_height_m"),
+        (["--set", "sitl.start.position_m=[-0.5,2.0]"], 2, "sitl.start.position_m [-0.5, 2.0] is on object 'cabinet'"),
     ],
 )
 def test_gatenav_fly_bad_config_is_a_usage_error(tmp_path, args, code, text):

@@ -251,3 +251,16 @@ def test_texture_cache(tmp_path, monkeypatch):
     mtime = f1.stat().st_mtime_ns
     assert texture_file(s, "floor", 0) == f1 and f1.stat().st_mtime_ns == mtime
     assert texture_file(s, "walls", 0) != f1
+
+
+def test_a_start_on_an_object_under_a_gate_or_outside_the_room_is_named():
+    from gatenav.sitl.world import start_blocked_by
+
+    spec = load_world("two_gates")
+    assert start_blocked_by(spec, 0.0, 0.0) is None  # the default start
+    assert "cabinet" in start_blocked_by(spec, -0.5, 2.0)  # box, 1.2 x 0.5 m around (-0.5, 2.0)
+    assert start_blocked_by(spec, -0.5, 2.0 - 0.25 - 0.11) is None  # just clear of its -y face
+    assert "bin" in start_blocked_by(spec, -1.0 + 0.25, -1.8)  # cylinder r 0.2: within r + 0.1
+    assert "gate_a" in start_blocked_by(spec, 1.5, 0.3)  # under the frame: the bottom bar is above
+    assert start_blocked_by(spec, 1.5 + 0.2, 0.3) is None  # beside the frame's slab
+    assert "outside the room" in start_blocked_by(spec, 3.95, 0.0)  # the +x wall is at x = 4

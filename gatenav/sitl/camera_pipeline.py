@@ -60,6 +60,7 @@ class CameraPipeline:
         self.frames = 0
         self.render_s = 0.0  # time this process spent drawing its band
         self.wait_s = 0.0  # time the loop spent waiting for the workers' bands
+        self.post_s = 0.0  # blur, vignetting, noise
 
     def on_tick(self, t: float, pos, quat, vel, omega_world) -> None:
         q = self._in_flight
@@ -95,7 +96,9 @@ class CameraPipeline:
             w0 = time.perf_counter()
             raw = np.vstack([raw] + [w.collect(seq) for w in self._workers])
             self.wait_s += time.perf_counter() - w0
+        w0 = time.perf_counter()
         img = self.camera.postprocess(raw, quat, vel, w_body)
+        self.post_s += time.perf_counter() - w0
         self._latest = Frame(img, t_capture, self.intrinsics, seq)
         self.latest_pose = (pos, quat)  # the body pose at capture: ground truth, for the oracle and judges
         self.frames += 1
@@ -112,6 +115,7 @@ class CameraPipeline:
             "bands": [list(b) for b in self._bands],
             "render_ms_per_frame": round(1e3 * self.render_s / self.frames, 2) if self.frames else None,
             "wait_ms_per_frame": round(1e3 * self.wait_s / self.frames, 2) if self.frames and self._workers else None,
+            "postprocess_ms_per_frame": round(1e3 * self.post_s / self.frames, 2) if self.frames and self._render else None,
         }
 
     def close(self) -> None:

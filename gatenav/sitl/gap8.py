@@ -21,6 +21,7 @@ the flight side sees is the configured one whatever the host's speed.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 
 import numpy as np
@@ -60,6 +61,7 @@ class SimulatedGap8:
         self._next_status = 0.0
         self._t_prev = None
         self._inference_times: deque = deque(maxlen=64)
+        self._host_infer_s = 0.0  # this machine's wall time in the detector (the RTF's budget, not the GAP8's)
         self.frames_seen = 0
         self.frames_dropped = 0
         self.inferences = 0
@@ -89,7 +91,9 @@ class SimulatedGap8:
             self.write_shortfall += len(data) - n
 
     def _infer(self, t: float, frame: Frame) -> None:
+        w0 = time.perf_counter()
         est = self.detector.detect(frame)
+        self._host_infer_s += time.perf_counter() - w0
         lat = self.cfg.inference_latency_s
         self._busy_until = t + lat
         self.inferences += 1
@@ -166,6 +170,7 @@ class SimulatedGap8:
             "bytes_sent": self.bytes_sent,
             "bytes_not_taken": self.write_shortfall,
             "inference_latency_s": self.cfg.inference_latency_s,
+            "host_inference_ms_per_frame": round(1e3 * self._host_infer_s / self.inferences, 3) if self.inferences else None,
             **({} if self.truth is None else {
                 # per coordinate, over corners both in the image and reported visible (Table II's RMSE)
                 "in_flight_rmse_px": math.sqrt(self._err_sq / self._err_n) if self._err_n else None,

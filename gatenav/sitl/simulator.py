@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 import pybullet as p
 
-from gatenav.config import GatenavConfig
+from gatenav.config import ConfigError, GatenavConfig
 from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
@@ -36,7 +36,7 @@ from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
 from .vehicle import GRAVITY, Vehicle
-from .world import build_world, load_world
+from .world import build_world, load_world, start_blocked_by
 
 # independent random streams, so adding a consumer never shifts another one's noise
 _STREAMS = ("imu", "tof", "flow", "camera", "gap8")
@@ -68,6 +68,11 @@ class Simulation:
         p.setTimeStep(self.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
         self.world_spec = load_world(sc.world)
+        blocked = start_blocked_by(self.world_spec, *sc.start.position_m)
+        if blocked:
+            p.disconnect(physicsClientId=c)
+            raise ConfigError(f"config error: sitl.start.position_m {list(sc.start.position_m)} is {blocked} "
+                              f"in world {sc.world!r}")
         self.world = build_world(c, self.world_spec)
         self.vehicle = Vehicle(sc.vehicle, c, self.dt)
         self.body = self.vehicle.body

@@ -586,6 +586,41 @@ def _frozen(a) -> np.ndarray:
     return arr
 
 
+# Crazyflie 2.1: 92 mm motor to motor across the diagonal, props 45 mm (bitcraze datasheet); with
+# a hand's placement error on top, 0.1 m from the centre is what a start must keep clear
+START_CLEARANCE_M = 0.1
+
+
+def start_blocked_by(spec: WorldSpec, x: float, y: float, clearance: float = START_CLEARANCE_M) -> str | None:
+    """Why the drone cannot take off from (x, y) in this world (None: it can): outside the room, or
+    on the footprint of an object or of a gate's frame (taking off under a gate meets its bottom bar)."""
+    r = spec.room
+    lx, ly, _ = r.size_m
+    ox, oy = r.origin_m
+    if not (ox - lx / 2 + clearance <= x <= ox + lx / 2 - clearance and oy - ly / 2 + clearance <= y <= oy + ly / 2 - clearance):
+        return (f"outside the room (x {ox - lx / 2:g}..{ox + lx / 2:g}, y {oy - ly / 2:g}..{oy + ly / 2:g} m, "
+                f"{clearance:g} m from the walls)")
+
+    def local(cx: float, cy: float, yaw_deg: float) -> tuple[float, float]:
+        a = math.radians(yaw_deg)
+        dx, dy = x - cx, y - cy
+        return math.cos(a) * dx + math.sin(a) * dy, -math.sin(a) * dx + math.cos(a) * dy
+
+    for o in spec.objects:
+        u, v = local(o.position_m[0], o.position_m[1], o.yaw_deg)
+        if o.shape == "box":
+            inside = abs(u) <= o.size_m[0] / 2 + clearance and abs(v) <= o.size_m[1] / 2 + clearance
+        else:
+            inside = math.hypot(u, v) <= o.size_m[0] + clearance  # size_m: (radius, height)
+        if inside:
+            return f"on object {o.name!r}"
+    for g in spec.gates:
+        u, v = local(g.position_m[0], g.position_m[1], g.yaw_deg)  # u: along the passage, v: across
+        if abs(u) <= g.bar_m / 2 + clearance and abs(v) <= g.opening_m[0] / 2 + g.bar_m + clearance:
+            return f"under gate {g.name!r}"
+    return None
+
+
 def gate_geometry(g: GateSpec) -> GateInfo:
     """Corners and axes of a gate from its spec (no PyBullet needed)."""
     yaw = math.radians(g.yaw_deg)

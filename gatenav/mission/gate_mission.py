@@ -40,7 +40,7 @@ from gatenav.control.ibvs import Ibvs, IbvsCommand
 from gatenav.hal.gate_link import GateLinkReader
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
 
-from .scripted import _LAND_CUT_HEIGHT_M, _PREFLIGHT_TIMEOUT_S, _TAKEOFF_KP, Phase, _smooth
+from .phases import PhaseMachine
 
 TRANSITIONS = (
     ("*", "estimate invalid", "land"),
@@ -72,21 +72,15 @@ class GateTick:
     n_visible: int = 0
 
 
-class GateMission:
+class GateMission(PhaseMachine):
     def __init__(self, cfg: MissionConfig, ibvs: Ibvs, link: GateLinkReader, battery_low=None) -> None:
-        self.cfg = cfg
+        super().__init__(cfg)
         self.g = cfg.gates
         self.ibvs = ibvs
         self.link = link
         self.battery_low = battery_low or (lambda: False)
-        self.phase = Phase("preflight", 0.0)
-        self.history: list[Phase] = []
-        self.done = False
-        self.outcome = "running"
         self.traversals = 0  # open-loop passes started (the judge counts real gate passages)
         self.tick = GateTick()
-        self._z_sp = 0.0
-        self._takeoff_z0 = 0.0
         self._airborne_since: float | None = None
         self._last_gate_t = -math.inf
         self._seen_seq: int | None = None
@@ -99,16 +93,6 @@ class GateMission:
         self._land_pending: tuple[str, float] | None = None
 
     # ------------------------------------------------------------------ helpers
-    def _enter(self, name: str, t: float) -> None:
-        self.history.append(self.phase)
-        self.phase = Phase(name, t)
-
-    def abort(self, t: float, why: str) -> Setpoint:
-        self._enter("aborted", t)
-        self.done = True
-        self.outcome = f"aborted: {why}"
-        return StopSetpoint(t)
-
     def _land(self, t: float, why: str) -> None:
         self.land_reason = why
         self._enter("land", t)
@@ -131,7 +115,7 @@ class GateMission:
 
     # ------------------------------------------------------------------ the machine
     def step(self, t: float, est: StateEstimate, dt: float) -> Setpoint | None:
-        c, g = self.cfg, self.g
+        g = self.g
         self.tick = GateTick()
         if self.done:
             return StopSetpoint(t)
@@ -143,15 +127,11 @@ class GateMission:
         airborne = ph not in ("preflight", "land")
 
         if ph == "preflight":
-            if est.valid:
-                self._z_sp = self._takeoff_z0 = est.position[2]
-                self._link_heard_t = t
-                self._enter("takeoff", t)
-                ph = "takeoff"
-            elif t - self.phase.start > _PREFLIGHT_TIMEOUT_S:
-                return self.abort(t, "estimator never became valid")
-            else:
-                return None
+            sp = self._preflight(t, est)
+            if self.phase.name == "preflight" or self.done:
+                return sp
+            self._link_heard_t = t
+            ph = "takeoff"
 
         if airborne:
             if not est.valid:
@@ -177,22 +157,12 @@ class GateMission:
             self.tick.n_visible = sum(d.visible)
 
         if ph == "takeoff":
-            rise = c.takeoff_height_m - self._takeoff_z0
-            ramp_s = 1.5 * rise / c.takeoff_speed_mps
-            el = t - self.phase.start
-            s = min(1.0, el / ramp_s) if ramp_s > 0 else 1.0
-            self._z_sp = self._takeoff_z0 + rise * _smooth(s)
-            if el >= ramp_s + c.takeoff_settle_s:
-                self._airborne_since = self.phase.start
-                self._enter("navigate", t)
-                ph = "navigate"
-            elif el < ramp_s:
-                from gatenav.hal.types import VelocityWorldSetpoint
-
-                slope = rise * 0.5 * math.pi * math.sin(math.pi * s) / ramp_s if ramp_s > 0 else 0.0
-                return VelocityWorldSetpoint(0.0, 0.0, slope + _TAKEOFF_KP * (self._z_sp - est.position[2]), 0.0, t)
-            else:
-                return self._hover(t)
+            sp = self._takeoff(t, est)
+            if sp is not None:
+                return sp
+            self._airborne_since = self.phase.start
+            self._enter("navigate", t)
+            ph = "navigate"
 
         if ph == "navigate":
             if d is None:
@@ -263,11 +233,5 @@ class GateMission:
             return self._hover(t, yaw_rate=math.copysign(rate, g.turn_deg))
 
         if ph == "land":
-            self._z_sp = max(0.0, self._z_sp - c.land_speed_mps * dt)
-            if est.position[2] < _LAND_CUT_HEIGHT_M or (self._z_sp <= 0.0 and t - self.phase.start > 10.0):
-                self._enter("landed", t)
-                self.done = True
-                self.outcome = "landed"
-                return StopSetpoint(t)
-            return self._hover(t)
+            return self._landing(t, est, dt)
         return StopSetpoint(t)  # pragma: no cover

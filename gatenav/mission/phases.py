@@ -1,0 +1,96 @@
+"""What every mission shares: named phases with their start times, abort, and the flight constants
+of taking off and landing. Written against the HAL only, like the missions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gatenav.config import MissionConfig
+from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint, VelocityWorldSetpoint
+
+# Below this estimated height the landing is finished and the motors stop; the Crazyflie's own
+# landing examples cut the motors a few centimetres above the floor for the same reason (the
+# z loop cannot push a resting drone lower and would only heat the motors).
+LAND_CUT_HEIGHT_M = 0.06
+PREFLIGHT_TIMEOUT_S = 10.0
+TAKEOFF_KP = 2.0  # 1/s, the firmware's posCtlPid zKp (platform_defaults_cf2.h)
+
+
+def smooth_step(s: float) -> float:
+    """0 -> 1 with zero slope at both ends (half a cosine)."""
+    return 0.5 - 0.5 * math.cos(math.pi * min(1.0, max(0.0, s)))
+
+
+@dataclass
+class Phase:
+    name: str
+    start: float
+
+
+class PhaseMachine:
+    """The current phase, the ones before it, how the mission ended (``outcome``), and the take-off
+    and landing profiles every mission flies. ``_z_sp`` is the absolute height setpoint."""
+
+    def __init__(self, cfg: MissionConfig) -> None:
+        self.cfg = cfg
+        self.phase = Phase("preflight", 0.0)
+        self.history: list[Phase] = []
+        self.done = False
+        self.outcome = "running"
+        self._z_sp = 0.0
+        self._takeoff_z0 = 0.0
+
+    def _preflight(self, t: float, est: StateEstimate) -> Setpoint | None:
+        """In preflight: take off once the estimate is valid (then ``phase`` is takeoff and this returns
+        None), or abort after PREFLIGHT_TIMEOUT_S; None while waiting."""
+        if est.valid:
+            self._z_sp = self._takeoff_z0 = est.position[2]
+            self._enter("takeoff", t)
+            return None
+        if t - self.phase.start > PREFLIGHT_TIMEOUT_S:
+            return self.abort(t, "estimator never became valid")
+        return None
+
+    def _takeoff(self, t: float, est: StateEstimate) -> Setpoint | None:
+        """The take-off setpoint for this tick; None once at takeoff_height_m and settled.
+
+        A smooth (cosine) height profile, as the high-level commander's takeoff: a linear ramp winds
+        up the firmware's z integrators and overshoots by several centimetres. It is followed in
+        velocity mode (its slope plus a P term on the estimate): in position mode the firmware's z
+        integrator (posCtlPid zKi) winds up on the lag while the drone still sits on the floor, and
+        the drone then overshoots by ~7 cm and takes seconds to come back (measured on the SITL).
+        Position mode takes over at the top."""
+        c = self.cfg
+        rise = c.takeoff_height_m - self._takeoff_z0
+        ramp_s = 1.5 * rise / c.takeoff_speed_mps
+        el = t - self.phase.start
+        s = min(1.0, el / ramp_s) if ramp_s > 0 else 1.0
+        self._z_sp = self._takeoff_z0 + rise * smooth_step(s)
+        if el >= ramp_s + c.takeoff_settle_s:
+            return None
+        if el < ramp_s:
+            slope = rise * 0.5 * math.pi * math.sin(math.pi * s) / ramp_s if ramp_s > 0 else 0.0
+            return VelocityWorldSetpoint(0.0, 0.0, slope + TAKEOFF_KP * (self._z_sp - est.position[2]), 0.0, t)
+        return HoverSetpoint(0.0, 0.0, 0.0, self._z_sp, t)
+
+    def _landing(self, t: float, est: StateEstimate, dt: float) -> Setpoint:
+        """In land: descend at land_speed_mps; below LAND_CUT_HEIGHT_M (or 10 s after the setpoint
+        reached the floor) stop the motors, and the mission is done."""
+        self._z_sp = max(0.0, self._z_sp - self.cfg.land_speed_mps * dt)
+        if est.position[2] < LAND_CUT_HEIGHT_M or (self._z_sp <= 0.0 and t - self.phase.start > 10.0):
+            self._enter("landed", t)
+            self.done = True
+            self.outcome = "landed"
+            return StopSetpoint(t)
+        return HoverSetpoint(0.0, 0.0, 0.0, self._z_sp, t)
+
+    def _enter(self, name: str, t: float) -> None:
+        self.history.append(self.phase)
+        self.phase = Phase(name, t)
+
+    def abort(self, t: float, why: str) -> Setpoint:
+        self._enter("aborted", t)
+        self.done = True
+        self.outcome = f"aborted: {why}"
+        return StopSetpoint(t)

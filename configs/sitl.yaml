@@ -8,7 +8,7 @@ mission:
   takeoff_height_m: 1.0
   gates:
     ibvs_done_px: 8.0          # paper
-    traverse_distance_m: 1.6   # 0.5 m past the gate from the 1.1 m standoff (paper: 1.0 m from 0.5 m)
+    traverse_distance_m: 1.4   # 0.3 m past the gate from the 1.1 m standoff (paper: 1.0 m from 0.5 m; docs/ibvs.md)
     turn_deg: 180.0            # paper
 
 control:

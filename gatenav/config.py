@@ -390,8 +390,10 @@ class GateMissionConfig(_Section):
     duration_s: float = Field(600.0, gt=0)  # land after this long in the air (the battery usually ends it first)
     ibvs_done_px: float = Field(8.0, gt=0)  # paper: servo until the IBVS error is under 8 px
     # open-loop "move forward, then turn" (paper: 1.0 m from its 0.5 m standoff, i.e. 0.5 m past the
-    # gate; from our 1.1 m standoff the same 0.5 m past the gate is 1.6 m)
-    traverse_distance_m: float = Field(1.6, gt=0)
+    # gate). Ours: 1.4 m from the 1.1 m standoff, 0.3 m past: after the turn the passed gate's corners
+    # stay out of the crop up to 0.27 m off its axis (0.17 m from 0.5 m past), and from 45 deg the drone
+    # is up to ~0.3 m off when it turns (docs/ibvs.md, "The two-gate circuit")
+    traverse_distance_m: float = Field(1.4, gt=0)
     traverse_speed_mps: float = Field(0.5, gt=0)
     turn_deg: float = 180.0  # paper
     turn_rate_dps: float = Field(90.0, gt=0)

@@ -11,12 +11,12 @@
 #
 # Intended circuit: the drone starts at (0, 0) facing +x (sitl.start
 # defaults) with gate_a's front 1.5 m ahead. It passes gate_a along +x,
-# flies on 1 m (to x ~ 2.5..3, 1 m or more from the wall), turns 180 deg and
-# then sees gate_b's front ~5 m away, through gate_a's opening (gate_a's back
-# is then close, mostly outside the 160x160 crop's ~51 deg view). It flies
-# back through gate_a (backwards) and on through gate_b along -x (forwards),
-# flies 1 m on (x ~ -3.5), turns 180 deg and sees gate_a through gate_b:
-# one loop is ~2 x 5 m, each gate is passed once each way.
+# flies on to 0.3 m past it (x ~ 1.8, mission.gates.traverse_distance_m),
+# turns 180 deg and then sees gate_b's front ~4.3 m away, through gate_a's
+# opening (gate_a's back is then close, outside the 160x160 crop's ~51 deg
+# view). It flies back through gate_a (backwards) and on through gate_b
+# along -x (forwards), on to x ~ -2.8, turns 180 deg and sees gate_a through
+# gate_b: one loop is ~9 m, each gate is passed once each way.
 #
 # The distractors stand beside the flight line, never on it.
 description: lab room with two facing gates 4 m apart and three distractor objects

@@ -396,6 +396,10 @@ class GateMissionConfig(_Section):
     traverse_distance_m: float = Field(1.4, gt=0)
     traverse_speed_mps: float = Field(0.5, gt=0)
     turn_deg: float = 180.0  # paper
+    # add the passed gate's yaw (measured from its edges at the standoff) to the turn, so the drone
+    # ends facing back along the gate's axis; at most align_max_deg. Off: the paper's fixed turn
+    align_turn: bool = True
+    align_max_deg: float = Field(30.0, ge=0)
     turn_rate_dps: float = Field(90.0, gt=0)
     min_confidence: float = Field(0.5, ge=0, le=1)  # a detection below this is "no gate"
     detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import csv
+import math
+
 import pytest
 
 from gatenav.config import load_config
@@ -75,22 +78,49 @@ def test_gate_mission_needs_a_reachable_desired_view():
         _run(**{"control.ibvs.desired_distance_m": 0.5})
 
 
-def test_shipped_cnn_from_45_deg_off_axis_laps_without_collision():
+def _heading_after_first_turn(log_path) -> float:
+    rows = list(csv.DictReader(open(log_path)))
+    for r0, r1 in zip(rows, rows[1:]):
+        if r0["phase"] == "turn" and r1["phase"] == "navigate":
+            return math.degrees(float(r1["true_yaw"]))
+    raise AssertionError("no turn in the flight log")
+
+
+def _from_angle(deg: float, distance: float = 2.0) -> dict:
+    a = math.radians(deg)
+    return {"sitl.start.position_m": [1.5 - distance * math.cos(a), -distance * math.sin(a)], "sitl.start.yaw_deg": deg}
+
+
+def test_the_turn_is_aligned_with_the_gate_just_passed(tmp_path):
+    """From 60 deg off axis the standoff leaves the drone yawed to the gate; with align_turn the
+    turn adds the gate's yaw measured from its edges, and the drone faces back along the axis."""
+    err = {}
+    for align in (False, True):
+        log = tmp_path / f"{align}.csv"
+        cfg = load_config(None, {**FAST, **_from_angle(60.0), "seed": 101, "mission.gates.duration_s": 14.0,
+                                 "mission.gates.align_turn": align})
+        s = run_mission(cfg, out=None, log_csv=log)
+        assert s["collisions"] == 0
+        heading = _heading_after_first_turn(log)
+        err[align] = abs((heading - 180.0 + 180.0) % 360.0 - 180.0)  # facing -x after gate_a
+        assert (s["turn_corrections_deg"][0] != 0.0) is align
+    assert err[True] < 2.0 and err[False] > 4.0, err
+
+
+def test_shipped_cnn_from_45_deg_off_axis_laps_without_collision(tmp_path):
     """Table IV's hardest start (+45 deg, 2 m from gate_a, facing it) with the shipped int8 CNN on
     rendered frames. Before the range-blended IBVS (docs/ibvs.md) this seed passed gate_a, then slid
-    into the -y wall on the way to gate_b."""
-    import math
-
-    a = math.radians(45.0)
-    s = _run(**{
+    into the -y wall on the way to gate_b; before align_turn it turned back 14 deg off the axis."""
+    log = tmp_path / "flightlog.csv"
+    cfg = load_config(None, {**FAST, **_from_angle(45.0), **{
         "seed": 101,
-        "sitl.start.position_m": [1.5 - 2.0 * math.cos(a), -2.0 * math.sin(a)],
-        "sitl.start.yaw_deg": 45.0,
         "sitl.sensors.camera.render": True,
         "sitl.gap8.detector": "cnn",
         "mission.gates.duration_s": 25.0,
-    })
+    }})
+    s = run_mission(cfg, out=None, log_csv=log)
     passages = s["backend_report"]["judge"]["passages"]
     assert passages and passages[0]["gate"] == "gate_a" and passages[0]["direction"] == "forward"
     assert s["collisions"] == 0 and not s["crashed"], s["backend_report"]["judge"]
     assert any(p["gate"] == "gate_b" for p in passages), passages  # and on to the other gate
+    assert abs(abs(_heading_after_first_turn(log)) - 180.0) < 5.0

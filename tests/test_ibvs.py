@@ -312,3 +312,18 @@ def test_far_yawed_start_stays_nearer_the_axis_than_the_4dof_law(yaw_deg):
     worst4, end4 = fly(IbvsConfig(lateral_full_within_m=100.0, lateral_none_beyond_m=100.0))
     assert end4[0] == pytest.approx(-1.1, abs=0.02)
     assert worst < 0.35 and worst4 > worst + 0.08, (worst, worst4)
+
+
+@pytest.mark.parametrize("pose", [(-1.1, 0.0, 0.0, 0.0), (-1.1, 0.3, 0.0, 0.3), (-1.0, -0.45, 0.05, -0.38),
+                                  (-2.0, 0.5, -0.1, 0.2)])
+def test_gate_yaw_from_its_edges_matches_the_pose(pose):
+    """The gate's passage direction relative to the body is minus the drone's yaw in the gate's frame."""
+    cam = FlightCameraConfig()
+    ib = Ibvs(IbvsConfig(), cam)
+    uv = _features(cam, pose)
+    assert math.degrees(ib.gate_yaw_rad(uv, np.ones(4, bool))) == pytest.approx(-math.degrees(pose[3]), abs=0.05)
+    # a corner hidden or NaN: no estimate
+    assert ib.gate_yaw_rad(uv, np.array([True, True, False, True])) is None
+    bad = uv.copy()
+    bad[0] = np.nan
+    assert ib.gate_yaw_rad(bad, np.ones(4, bool)) is None

@@ -178,6 +178,29 @@ class Ibvs:
             return None
         return self.cam.focal_px * self.cfg.gate_opening_m[1] / float(np.mean(lengths))
 
+    def gate_yaw_rad(self, corners_px, visible) -> float | None:
+        """The gate's passage direction as a yaw relative to the body (rad, counter-clockwise), from
+        its two vertical edges: each edge's depth from its length, its midpoint back-projected and
+        mapped to the body; the gate's right-hand direction is the right edge minus the left. None
+        without both edges seen."""
+        c = np.asarray(corners_px, dtype=float).reshape(4, 2)
+        mask = np.asarray(visible, dtype=bool).reshape(4) & np.isfinite(c).all(axis=1)
+        if not mask.all():
+            return None
+        f = self.cam.focal_px
+        cx, cy = self.cam.principal_point_px
+        R, t = body_from_camera(self.cam)
+        pts = []
+        for a, b in ((0, 1), (3, 2)):  # left edge TL-BL, right edge TR-BR
+            length = float(np.linalg.norm(c[a] - c[b]))
+            if length <= 2.0:
+                return None
+            z = f * self.cfg.gate_opening_m[1] / length
+            u, v = (c[a] + c[b]) / 2.0
+            pts.append(R @ np.array([(u - cx) * z / f, (v - cy) * z / f, z]) + t)
+        right = pts[1] - pts[0]
+        return math.atan2(right[0], -right[1])  # passage direction = up x right = (-right_y, right_x)
+
     def lateral_weight(self, p: np.ndarray, mask: np.ndarray) -> float:
         """1: the full 4-DOF law; 0: no lateral velocity (gate far, see ``IbvsConfig``). With no vertical
         edge fully seen the gate is close or half out of view: full weight."""

@@ -20,14 +20,17 @@ hold              a fresh detection of a gate                 navigate
 hold              no gate for search_after_s                  search
 search            a fresh detection of a gate                 navigate
 traverse          traverse_distance_m flown (estimate)        turn
-turn              turn_deg turned (estimate)                  navigate
+turn              turn_deg (+ the gate's yaw, align_turn)     navigate
+                  turned (estimate)
 land              below the cut height                        landed
 ================  ==========================================  ============
 
 navigate: the IBVS body velocities and yaw rate, its vertical speed
 integrated into the absolute height setpoint. hold: zero velocity at the
 current height. search: turn in place. traverse and turn are the paper's
-open-loop "move forward 1.0 m, then turn 180 deg", measured on the estimate.
+open-loop "move forward 1.0 m, then turn 180 deg", measured on the estimate
+(ours: traverse_distance_m from our standoff, and with align_turn the turn
+adds the passed gate's yaw as its edges showed it at the standoff).
 """
 
 from __future__ import annotations
@@ -87,6 +90,8 @@ class GateMission(PhaseMachine):
         self._start_xy = (0.0, 0.0)
         self._turned = 0.0
         self._yaw_prev = 0.0
+        self._turn_target = cfg.gates.turn_deg  # signed, deg: this gate's turn (see _turn_for)
+        self.turn_corrections_deg: list[float] = []  # per traversal, for the flight report
         self._link_bytes = 0
         self._link_heard_t = 0.0
         self.land_reason: str | None = None
@@ -109,6 +114,16 @@ class GateMission(PhaseMachine):
         if d.confidence < self.g.min_confidence or not any(d.visible):
             return None
         return d
+
+    def _turn_for(self, d) -> float:
+        """The turn after this gate (signed deg): turn_deg, plus with align_turn the gate's yaw as the
+        standoff view measures it, so the drone ends facing back along the gate's axis instead of
+        along the diagonal it came in on (from 45 deg the 8 px standoff leaves it ~20 deg off)."""
+        g = self.g
+        psi = self.ibvs.gate_yaw_rad(d.corners_px, d.visible) if g.align_turn else None
+        corr = 0.0 if psi is None else max(-g.align_max_deg, min(g.align_max_deg, math.degrees(psi)))
+        self.turn_corrections_deg.append(round(corr, 2))
+        return g.turn_deg + corr
 
     def _hover(self, t: float, vx=0.0, vy=0.0, yaw_rate=0.0) -> HoverSetpoint:
         return HoverSetpoint(vx, vy, yaw_rate, self._z_sp, t)
@@ -184,6 +199,7 @@ class GateMission(PhaseMachine):
                 self._land(t, self._land_pending[0])  # at the standoff: clear of every gate
                 return self._hover(t)
             if cmd.error_px < g.ibvs_done_px:
+                self._turn_target = self._turn_for(d)
                 self._start_xy = (est.position[0], est.position[1])
                 self.traversals += 1
                 self._enter("traverse", t)
@@ -221,7 +237,7 @@ class GateMission(PhaseMachine):
             yaw = math.degrees(est.attitude[2])
             self._turned += _wrap_deg(yaw - self._yaw_prev)
             self._yaw_prev = yaw
-            remaining = abs(g.turn_deg) - abs(self._turned)
+            remaining = abs(self._turn_target) - math.copysign(1.0, self._turn_target) * self._turned
             if remaining <= 0.5:
                 self.ibvs.reset()
                 self._seen_seq = None
@@ -230,7 +246,7 @@ class GateMission(PhaseMachine):
                 return self._hover(t)
             # slow down over the last 15 deg, so the turn ends on its angle
             rate = min(g.turn_rate_dps, max(10.0, remaining * 6.0))
-            return self._hover(t, yaw_rate=math.copysign(rate, g.turn_deg))
+            return self._hover(t, yaw_rate=math.copysign(rate, self._turn_target))
 
         if ph == "land":
             return self._landing(t, est, dt)

@@ -168,6 +168,7 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
         summary["detector"] = gap8.get("detector")
         summary["land_reason"] = mission.land_reason
         summary["traversals"] = mission.traversals
+        summary["turn_corrections_deg"] = mission.turn_corrections_deg
         # gate passages need a ground-truth judge (the SITL's); on hardware the success is unknown here
         summary["mission_success"] = (
             bool(mission.outcome == "landed" and not summary["crashed"] and summary["gates_passed"] > 0)

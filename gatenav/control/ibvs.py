@@ -22,6 +22,11 @@ independently (it tilts to accelerate). Corners flagged not visible, NaN or
 jumping by more than ``max_jump_px`` since the last detection leave the law
 (their rows of ``L`` go); with fewer than ``min_corners`` there is no
 command. The output is scaled down as a whole (direction kept) to the firmware's velocity limits.
+
+Beyond the paper: far from the gate (range from its size, ``gate_range_m``) the law drops vy and
+solves for vx, vz and yaw alone, blended in between ``lateral_none_beyond_m`` and
+``lateral_full_within_m`` (``lateral_weight``, ``_approach_and_yaw``); ``gate_yaw_rad`` measures
+the gate's yaw from its edges, for the mission's aligned turn. docs/ibvs.md says why.
 """
 
 from __future__ import annotations

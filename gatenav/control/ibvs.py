@@ -126,8 +126,8 @@ class Ibvs:
     def __init__(self, cfg: IbvsConfig, cam: FlightCameraConfig) -> None:
         self.cfg = cfg
         self.cam = cam
-        R, t = body_from_camera(cam)
-        self.W = camera_twist_from_body(R, t)
+        self.R_body_cam, self.t_cam_body = body_from_camera(cam)
+        self.W = camera_twist_from_body(self.R_body_cam, self.t_cam_body)
         self.p_star = desired_features(cam, cfg)
         w, h = cam.image_size
         self.image_size = (w, h)
@@ -156,32 +156,40 @@ class Ibvs:
             L = np.vstack([interaction_matrix(uv[i:i + 1], float(z[i]), f, f, cx, cy) for i in range(len(uv))])
         return (L @ self.W)[:, _COMMAND_COLUMNS]
 
-    def corner_depths(self, p: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
-        """Depth of each corner from the gate's known size: a vertical edge of height h spanning
-        l px is f h / l away (the drone flies level, so vertical edges are not foreshortened by the
-        gate's yaw); the left edge (TL, BL) gives the left corners', the right edge (TR, BR) the right
-        ones'. One edge seen: both sides get its depth. None if no vertical edge is fully seen."""
-        f = self.cam.focal_px
-        w, h = self.cfg.gate_opening_m
-        z = {}
-        for side, (a, b) in (("left", (0, 1)), ("right", (3, 2))):
+    # the gate's vertical edges as corner indices: left (TL, BL), right (TR, BR)
+    _EDGES = (("left", (0, 1)), ("right", (3, 2)))
+
+    def _edge_lengths(self, p: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+        """Pixel length of each fully seen vertical edge longer than 2 px, by side."""
+        out = {}
+        for side, (a, b) in self._EDGES:
             if mask[a] and mask[b]:
                 length = float(np.linalg.norm(p[a] - p[b]))
                 if length > 2.0:
-                    z[side] = f * h / length
-        if not z:
+                    out[side] = length
+        return out
+
+    def corner_depths(self, p: np.ndarray, mask: np.ndarray, edges: dict[str, float] | None = None) -> np.ndarray | None:
+        """Depth of each corner from the gate's known size: a vertical edge of height h spanning
+        l px is f h / l away (the drone flies level, so vertical edges are not foreshortened by the
+        gate's yaw); the left edge (TL, BL) gives the left corners', the right edge (TR, BR) the right
+        ones'. One edge seen: both sides get its depth. None if no vertical edge is fully seen.
+        ``edges``: ``_edge_lengths`` if already measured."""
+        edges = self._edge_lengths(p, mask) if edges is None else edges
+        if not edges:
             return None
+        fh = self.cam.focal_px * self.cfg.gate_opening_m[1]
+        z = {side: fh / length for side, length in edges.items()}
         zl = z.get("left", z.get("right"))
         zr = z.get("right", zl)
         return np.array([zl, zl, zr, zr])
 
-    def gate_range_m(self, p: np.ndarray, mask: np.ndarray) -> float | None:
+    def gate_range_m(self, p: np.ndarray, mask: np.ndarray, edges: dict[str, float] | None = None) -> float | None:
         """Range to the gate from the mean length of its fully seen vertical edges (None: none seen)."""
-        lengths = [float(np.linalg.norm(p[a] - p[b])) for a, b in ((0, 1), (3, 2)) if mask[a] and mask[b]]
-        lengths = [x for x in lengths if x > 2.0]
-        if not lengths:
+        edges = self._edge_lengths(p, mask) if edges is None else edges
+        if not edges:
             return None
-        return self.cam.focal_px * self.cfg.gate_opening_m[1] / float(np.mean(lengths))
+        return self.cam.focal_px * self.cfg.gate_opening_m[1] / float(np.mean(list(edges.values())))
 
     def gate_yaw_rad(self, corners_px, visible) -> float | None:
         """The gate's passage direction as a yaw relative to the body (rad, counter-clockwise), from
@@ -192,24 +200,23 @@ class Ibvs:
         mask = np.asarray(visible, dtype=bool).reshape(4) & np.isfinite(c).all(axis=1)
         if not mask.all():
             return None
+        edges = self._edge_lengths(c, mask)
+        if len(edges) < 2:
+            return None
+        depths = self.corner_depths(c, mask, edges)
         f = self.cam.focal_px
         cx, cy = self.cam.principal_point_px
-        R, t = body_from_camera(self.cam)
         pts = []
-        for a, b in ((0, 1), (3, 2)):  # left edge TL-BL, right edge TR-BR
-            length = float(np.linalg.norm(c[a] - c[b]))
-            if length <= 2.0:
-                return None
-            z = f * self.cfg.gate_opening_m[1] / length
+        for (_side, (a, b)), z in zip(self._EDGES, (depths[0], depths[3])):
             u, v = (c[a] + c[b]) / 2.0
-            pts.append(R @ np.array([(u - cx) * z / f, (v - cy) * z / f, z]) + t)
+            pts.append(self.R_body_cam @ np.array([(u - cx) * z / f, (v - cy) * z / f, z]) + self.t_cam_body)
         right = pts[1] - pts[0]
         return math.atan2(right[0], -right[1])  # passage direction = up x right = (-right_y, right_x)
 
-    def lateral_weight(self, p: np.ndarray, mask: np.ndarray) -> float:
+    def lateral_weight(self, p: np.ndarray, mask: np.ndarray, edges: dict[str, float] | None = None) -> float:
         """1: the full 4-DOF law; 0: no lateral velocity (gate far, see ``IbvsConfig``). With no vertical
         edge fully seen the gate is close or half out of view: full weight."""
-        r = self.gate_range_m(p, mask)
+        r = self.gate_range_m(p, mask, edges)
         near, far = self.cfg.lateral_full_within_m, self.cfg.lateral_none_beyond_m
         if r is None or r <= near:
             return 1.0
@@ -277,13 +284,14 @@ class Ibvs:
             return None
         uv = p[mask]
         e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
+        edges = self._edge_lengths(p, mask)
         depth = None
         if self.cfg.depth_mode == "gate_size":
-            zc = self.corner_depths(p, mask)
+            zc = self.corner_depths(p, mask, edges)
             depth = zc[mask] if zc is not None else None
         J = self.jacobian(uv, depth)
         u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
-        w = self.lateral_weight(p, mask)
+        w = self.lateral_weight(p, mask, edges)
         if w < 1.0:
             # without vy the error is met by approaching and yawing (see _approach_and_yaw)
             u3, sat3 = self._approach_and_yaw(J, self.cfg.gain * e)

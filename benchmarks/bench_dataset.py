@@ -23,7 +23,7 @@ import numpy as np
 
 
 def rate(cfg, workers: int, tmp: str) -> tuple[float, dict]:
-    from gatenav.perception.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.generate import generate_dataset
 
     out = tempfile.mkdtemp(dir=tmp)
     t = time.perf_counter()
@@ -35,7 +35,7 @@ def render_only(domain: str, shadows: bool, n: int = 150) -> float:
     """Images/s of TinyRenderer alone (grey + segmentation) over the poses of a small dataset."""
     import pybullet as p
 
-    from gatenav.perception.datasets.domains import fixed_scene, synthetic_scene
+    from gatenav.perception.offline.datasets.domains import fixed_scene, synthetic_scene
     from gatenav.sitl.camera import camera_intrinsics, render_raw
     from gatenav.sitl.world import build_world
     from gatenav.config import CameraConfig
@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="workers of the histogram run (default 2)")
     args = ap.parse_args()
 
-    from gatenav.perception.datasets.spec import DatasetConfig
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
 
     print(f"cores: {os.cpu_count()}; 160x160; throughput runs of {args.rate_n} images (shards of 64)")
     with tempfile.TemporaryDirectory(prefix="gatenav-bench-ds-") as tmp:

@@ -44,12 +44,12 @@ def main(argv=None) -> int:
 
     import torch
 
-    from gatenav.perception.data import TorchAugmenter
-    from gatenav.perception.export import export_onnx
+    from gatenav.perception.offline.data import TorchAugmenter
+    from gatenav.perception.offline.export import export_onnx
     from gatenav.perception.models import build_model
-    from gatenav.perception.quantize import quantize_onnx
+    from gatenav.perception.offline.quantize import quantize_onnx
     from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector, load_detector
-    from gatenav.perception.train import loss_fn
+    from gatenav.perception.offline.train import loss_fn
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Fuzz and throughput of the gate-detection UART decoder (gatenav.hal.gate_protocol).
+"""Fuzz and throughput of the gate-detection UART decoder (gatenav.hal.aideck.gate_protocol).
 
     python benchmarks/bench_uart_decoder.py [--bytes N] [--seed S]
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gatenav.hal.gate_protocol import Gap8Status, GateDetection, GateLinkDecoder, encode_message  # noqa: E402
+from gatenav.hal.aideck.gate_protocol import Gap8Status, GateDetection, GateLinkDecoder, encode_message  # noqa: E402
 
 U32 = 2**32
 

@@ -99,7 +99,7 @@ def _print_counters(stats: dict) -> None:
 
 
 def cmd_uart_sniff(args) -> int:
-    from gatenav.hal.uart_tools import sniff
+    from gatenav.hal.aideck.uart_tools import sniff
 
     try:
         stats = sniff(args.url, args.baud, sys.stdout, raw=args.raw, duration_s=args.duration, count=args.count,
@@ -111,7 +111,7 @@ def cmd_uart_sniff(args) -> int:
 
 
 def cmd_uart_record(args) -> int:
-    from gatenav.hal.uart_tools import record
+    from gatenav.hal.aideck.uart_tools import record
 
     try:
         stats = record(args.url, args.file, args.baud, duration_s=args.duration, announce=_uart_announce)
@@ -123,7 +123,7 @@ def cmd_uart_record(args) -> int:
 
 
 def cmd_uart_replay(args) -> int:
-    from gatenav.hal.uart_tools import replay
+    from gatenav.hal.aideck.uart_tools import replay
 
     try:
         stats = replay(args.file, args.url, args.baud, speed=args.speed, announce=_uart_announce,
@@ -205,10 +205,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with tcp-listen://, wait up to S seconds for a client before starting (default 10)")
     rep.set_defaults(func=cmd_uart_replay)
 
-    from gatenav.perception.datasets.cli import register as register_dataset
+    from gatenav.perception.offline.datasets.cli import register as register_dataset
 
     register_dataset(sub)
-    __import__("gatenav.perception.cli", fromlist=["register"]).register(sub)  # train, eval, quantize, export
+    __import__("gatenav.perception.offline.cli", fromlist=["register"]).register(sub)  # train, eval, quantize, export
 
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")
     worlds.set_defaults(func=cmd_worlds)

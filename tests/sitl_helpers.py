@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from gatenav.config import load_config, DEFAULT_CONFIG
-from gatenav.hal.registry import build_hal
+from gatenav.hal.backends.registry import build_hal
 from gatenav.hal.types import HoverSetpoint
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gatenav.perception import augment as A
+from gatenav.perception.offline import augment as A
 
 H = W = 160
 CORNERS = np.array([[40.3, 35.7], [44.6, 120.2], [118.1, 124.9], [121.4, 38.2]])  # TL, BL, BR, TR
@@ -60,9 +60,9 @@ def test_hflip_relabels_left_and_right():
 
 def test_hflip_on_a_rendered_gate():
     """A rendered gate flipped: label 0 still sits at the gate's top-left corner in the flipped image."""
-    from gatenav.perception.datasets.spec import DatasetConfig
-    from gatenav.perception.datasets.generate import ShardGenerator
-    from gatenav.perception.datasets.domains import lab_scene
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+    from gatenav.perception.offline.datasets.generate import ShardGenerator
+    from gatenav.perception.offline.datasets.domains import lab_scene
 
     gen = ShardGenerator(DatasetConfig(domain="lab"))
     try:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gatenav.hal.cpx import (
+from gatenav.hal.aideck.cpx import (
     CPX_CTS,
     CPX_MAX_DATA,
     CpxDecoder,

@@ -124,7 +124,7 @@ def test_gate_mission_over_crazyflie_passes_gates():
 
 
 def test_silent_link_posts_link_lost_and_invalidates_the_estimate():
-    from gatenav.hal.registry import build_hal
+    from gatenav.hal.backends.registry import build_hal
 
     with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.sensors.camera.enabled": False,
                                "sitl.crtp.silence_after_s": 3.0}) as sitl:
@@ -147,7 +147,7 @@ def test_silent_link_posts_link_lost_and_invalidates_the_estimate():
 
 
 def test_crazyflie_backend_fails_cleanly_when_nobody_answers():
-    from gatenav.hal.registry import build_hal
+    from gatenav.hal.backends.registry import build_hal
 
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))  # a port that swallows everything and never answers

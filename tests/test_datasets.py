@@ -10,11 +10,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gatenav.perception.datasets import format as fmt
-from gatenav.perception.datasets.domains import HELD_OUT, UNSEEN_FAMILIES, SYNTH_ROOM_FAMILIES, lab_scene, synthetic_scene, unseen_scene
-from gatenav.perception.datasets.generate import ShardGenerator, generate_dataset
-from gatenav.perception.datasets.poses import grid_sweep_poses
-from gatenav.perception.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan
+from gatenav.perception.offline.datasets import format as fmt
+from gatenav.perception.offline.datasets.domains import HELD_OUT, UNSEEN_FAMILIES, SYNTH_ROOM_FAMILIES, lab_scene, synthetic_scene, unseen_scene
+from gatenav.perception.offline.datasets.generate import ShardGenerator, generate_dataset
+from gatenav.perception.offline.datasets.poses import grid_sweep_poses
+from gatenav.perception.offline.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan
 from gatenav.sitl.camera import render_raw
 from gatenav.sitl.world import build_world
 
@@ -91,7 +91,7 @@ def test_back_view_swaps_left_and_right():
         scene = lab_scene()
         world = gen._build(scene)
         gate = world.gate("gate_a")
-        from gatenav.perception.datasets.labels import confirm_with_mask, geometric_label
+        from gatenav.perception.offline.datasets.labels import confirm_with_mask, geometric_label
         from gatenav.sitl.camera import camera_pose
 
         for x, yaw, front in ((0.0, 0.0, True), (3.0, math.pi, False)):
@@ -149,7 +149,7 @@ def test_grid_sweep_is_the_papers():
 
 def test_poses_may_stand_just_past_another_gate_but_not_in_its_frame():
     """The view after the mission's turn (just behind gate_a, looking at gate_b) must be in the data."""
-    from gatenav.perception.datasets.poses import PoseSampler
+    from gatenav.perception.offline.datasets.poses import PoseSampler
     from gatenav.sitl.camera import camera_intrinsics
 
     cfg = DatasetConfig(domain="lab")
@@ -169,9 +169,9 @@ def test_poses_may_stand_just_past_another_gate_but_not_in_its_frame():
 
 def test_a_view_is_labelled_with_the_nearest_gate_in_view():
     """The oracle's rule, so the CNN learns what the mission servoes on (a random target made views ambiguous)."""
-    from gatenav.perception.datasets.generate import labelled_gate
+    from gatenav.perception.offline.datasets.generate import labelled_gate
     from gatenav.sitl.camera import camera_intrinsics, camera_pose
-    from gatenav.perception.datasets.poses import BodyPose
+    from gatenav.perception.offline.datasets.poses import BodyPose
 
     cfg = DatasetConfig(domain="lab")
     intr = camera_intrinsics(cfg.camera)
@@ -296,8 +296,8 @@ def test_checksums_detect_a_corrupted_shard(reference, tmp_path):
 def test_torch_reader(reference):
     import torch
 
-    from gatenav.perception.augment import Augmenter
-    from gatenav.perception.datasets.reader import GateShardDataset
+    from gatenav.perception.offline.augment import Augmenter
+    from gatenav.perception.offline.datasets.reader import GateShardDataset
 
     _, d, _ = reference
     ds = GateShardDataset(d)
@@ -316,7 +316,7 @@ def test_torch_reader(reference):
 
 def _run(argv):
     from gatenav.config import ConfigError
-    from gatenav.perception.datasets.cli import register
+    from gatenav.perception.offline.datasets.cli import register
 
     parser = argparse.ArgumentParser(prog="gatenav")
     register(parser.add_subparsers(dest="command", required=True))

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gatenav.hal.cpx import CPX_CTS, CpxFunction, CpxRoute, CpxTarget, encode_packet
-from gatenav.hal.gate_protocol import (
+from gatenav.hal.aideck.cpx import CPX_CTS, CpxFunction, CpxRoute, CpxTarget, encode_packet
+from gatenav.hal.aideck.gate_protocol import (
     CORNER_ORDER,
     DETECTION_PAYLOAD_SIZE,
     GATE_ROUTE,

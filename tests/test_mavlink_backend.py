@@ -12,7 +12,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before mavutil: MAVLink 2 (signing)
 from pymavlink import mavutil  # noqa: E402
 
 from gatenav.config import REPO_ROOT, load_config  # noqa: E402
-from gatenav.hal.registry import build_hal  # noqa: E402
+from gatenav.hal.backends.registry import build_hal  # noqa: E402
 from gatenav.mission.runner import run_mission  # noqa: E402
 from gatenav.sitl.serve import ServeProcess  # noqa: E402
 

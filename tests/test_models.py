@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from gatenav.perception.counting import count, receptive_field
-from gatenav.perception.evaluate import metrics, rmse_px
-from gatenav.perception.export import fold_batchnorm
+from gatenav.perception.offline.counting import count, receptive_field
+from gatenav.perception.offline.evaluate import metrics, rmse_px
+from gatenav.perception.offline.export import fold_batchnorm
 from gatenav.perception.models import MODEL_IDS, build_model, canonical_name
 from gatenav.perception.models.decode import decode, gaussian_heatmaps, heatmap_argmax
 

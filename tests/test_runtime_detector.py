@@ -7,18 +7,18 @@ import torch
 from gatenav.config import ConfigError, Gap8Config
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector
-from gatenav.perception.export import export_onnx
+from gatenav.perception.offline.export import export_onnx
 from gatenav.perception.models import build_model
-from gatenav.perception.quantize import quantize_onnx
+from gatenav.perception.offline.quantize import quantize_onnx
 from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector, load_detector
 
 
 @pytest.fixture(scope="module")
 def lab_frames(tmp_path_factory):
     """Lab frames rendered by the SITL camera in the two-gate world (the dataset generator drives it)."""
-    from gatenav.perception.data import load_arrays
-    from gatenav.perception.datasets.generate import generate_dataset
-    from gatenav.perception.datasets.spec import DatasetConfig
+    from gatenav.perception.offline.data import load_arrays
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
 
     d = tmp_path_factory.mktemp("lab")
     generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=24, seed=7, visibility_mix=(1, 0, 0, 0, 0)), d)

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from gatenav.cli import main
-from gatenav.perception.data import TorchAugmenter, images_to_input
+from gatenav.perception.offline.data import TorchAugmenter, images_to_input
 from gatenav.perception.models import build_model
-from gatenav.perception.train import TrainConfig, loss_fn, train
+from gatenav.perception.offline.train import TrainConfig, loss_fn, train
 
 
 def _toy_set(n=16, seed=0):
@@ -59,7 +59,7 @@ def test_batched_augmentation_moves_labels_with_pixels():
     cs = torch.tensor([[40.0, 50.0], [45, 120], [110, 115], [120, 40]]).expand(6, 4, 2).clone()
     for k in range(4):
         img[:, 0, int(cs[0, k, 1]), int(cs[0, k, 0])] = 1.0
-    from gatenav.perception.data import TorchAugmentConfig
+    from gatenav.perception.offline.data import TorchAugmentConfig
 
     aug = TorchAugmenter(TorchAugmentConfig(p_flip=0.5, p_affine=1.0, p_erase=0, p_gamma=0, p_vignette=0, p_blur=0,
                                             p_noise=0))
@@ -79,8 +79,8 @@ def test_batched_augmentation_moves_labels_with_pixels():
 
 @pytest.fixture(scope="module")
 def tiny_lab(tmp_path_factory):
-    from gatenav.perception.datasets.generate import generate_dataset
-    from gatenav.perception.datasets.spec import DatasetConfig
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
 
     d = tmp_path_factory.mktemp("lab")
     generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=12, seed=3), d, workers=1)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import serial
 
-from gatenav.hal.gate_link import GateLinkReader
-from gatenav.hal.gate_protocol import Gap8Status, GateDetection, GateLinkDecoder, encode_message
-from gatenav.hal.serial_link import PtyPair, TcpFanout, line_budget, open_stream
-from gatenav.hal.uart_tools import load_capture, record, replay, sniff
+from gatenav.hal.aideck.gate_link import GateLinkReader
+from gatenav.hal.aideck.gate_protocol import Gap8Status, GateDetection, GateLinkDecoder, encode_message
+from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, line_budget, open_stream
+from gatenav.hal.aideck.uart_tools import load_capture, record, replay, sniff
 from gatenav.sitl.camera import camera_pose, project_points
 
 from sitl_helpers import sitl_hal, takeoff
@@ -74,7 +74,7 @@ def test_pty_pyserial_on_both_ends():
             for m in sent:
                 gap8.write(encode_message(m))
             gap8.write(encode_message(Gap8Status(1, 1.0, 7, 30.0, 33.0, 0, 0)))
-            from gatenav.hal.serial_link import SerialStream
+            from gatenav.hal.aideck.serial_link import SerialStream
 
             got = read_until(SerialStream(flight), GateLinkDecoder(), 21)
         finally:
@@ -277,7 +277,7 @@ def test_cli_uart_bad_url_is_a_usage_error(capsys):
 
 
 def test_flight_side_follows_a_rebooted_gap8():
-    from gatenav.hal.bytepipe import pipe_pair
+    from gatenav.hal.aideck.bytepipe import pipe_pair
 
     a, b = pipe_pair()
     now = [0.0]

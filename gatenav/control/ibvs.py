@@ -36,34 +36,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gatenav.config import FlightCameraConfig, IbvsConfig
+from gatenav.control.config import FlightCameraConfig, IbvsConfig
+from gatenav.hal.camera_model import camera_twist_from_body
 
-# camera axes (x right, y down, z forward) as columns in the body frame FLU, before the mount pitch;
-# the same convention as gatenav/sitl/camera.py (kept separate: control does not import the SITL)
-_R_BODY_FROM_CAM0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 _COMMAND_COLUMNS = (0, 1, 2, 5)  # vx, vy, vz, yaw rate of the body twist (vx, vy, vz, p, q, r)
 
 
 def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(R_body_from_cam, camera position in the body frame)."""
-    a = math.radians(cam.mount_pitch_up_deg)
-    ry = np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0], [math.sin(a), 0.0, math.cos(a)]])
-    return ry @ _R_BODY_FROM_CAM0, np.asarray(cam.mount_position_m, dtype=float)
-
-
-def _skew(v) -> np.ndarray:
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def camera_twist_from_body(R_body_from_cam: np.ndarray, t_cam_body: np.ndarray) -> np.ndarray:
-    """W (6, 6) with [v_c; w_c] = W [v_b; w_b] for a camera rigidly mounted at t with orientation R."""
-    Rt = R_body_from_cam.T
-    W = np.zeros((6, 6))
-    W[:3, :3] = Rt
-    W[:3, 3:] = -Rt @ _skew(t_cam_body)
-    W[3:, 3:] = Rt
-    return W
+    """(R_body_from_cam, camera position in the body frame) of the flight side's calibration."""
+    m = cam.camera_model()
+    return m.R_body_from_cam, m.t_body
 
 
 def interaction_matrix(uv: np.ndarray, depth_m: float, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
@@ -89,11 +71,7 @@ def interaction_matrix(uv: np.ndarray, depth_m: float, fx: float, fy: float, cx:
 
 def project_body_points(cam: FlightCameraConfig, points_body: np.ndarray) -> np.ndarray:
     """Pinhole projection (pixels) of points given in the body frame."""
-    R, t = body_from_camera(cam)
-    pc = (np.atleast_2d(points_body) - t) @ R  # rows: R^T (p - t)
-    f = cam.focal_px
-    cx, cy = cam.principal_point_px
-    return np.column_stack([f * pc[:, 0] / pc[:, 2] + cx, f * pc[:, 1] / pc[:, 2] + cy])
+    return cam.camera_model().project_body(points_body)
 
 
 def gate_corners_body(distance_m: float, opening_m: tuple[float, float], height_offset_m: float = 0.0) -> np.ndarray:
@@ -126,7 +104,8 @@ class Ibvs:
     def __init__(self, cfg: IbvsConfig, cam: FlightCameraConfig) -> None:
         self.cfg = cfg
         self.cam = cam
-        self.R_body_cam, self.t_cam_body = body_from_camera(cam)
+        self.model = cam.camera_model()
+        self.R_body_cam, self.t_cam_body = self.model.R_body_from_cam, self.model.t_body
         self.W = camera_twist_from_body(self.R_body_cam, self.t_cam_body)
         self.p_star = desired_features(cam, cfg)
         w, h = cam.image_size
@@ -204,12 +183,10 @@ class Ibvs:
         if len(edges) < 2:
             return None
         depths = self.corner_depths(c, mask, edges)
-        f = self.cam.focal_px
-        cx, cy = self.cam.principal_point_px
         pts = []
         for (_side, (a, b)), z in zip(self._EDGES, (depths[0], depths[3])):
             u, v = (c[a] + c[b]) / 2.0
-            pts.append(self.R_body_cam @ np.array([(u - cx) * z / f, (v - cy) * z / f, z]) + self.t_cam_body)
+            pts.append(self.model.ray_body(u, v, z))
         right = pts[1] - pts[0]
         return math.atan2(right[0], -right[1])  # passage direction = up x right = (-right_y, right_x)
 

@@ -1,12 +1,13 @@
 """Hardware abstraction layer: the vehicle as the flight software sees it.
 
-Interfaces (``interfaces``), plain data types (``types``), the backend
-registry (``registry``) and in-memory byte pipes (``bytepipe``). Nothing in
-here imports a backend.
+The contracts every layer above builds on: interfaces (``interfaces``), plain data
+types (``types``), the geometry and camera model (``geometry``, ``camera_model``), the config
+schema's base (``config_base``) and the AI-deck link (``aideck``). The backends that implement
+the interfaces live in ``backends`` (the SITL adapter, cflib, pymavlink) and nothing outside
+that folder imports them; ``backends.registry`` picks one by name.
 """
 
 from .interfaces import ByteStream, Camera, Clock, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator, TruthSource
-from .registry import available_backends, build_hal, register_backend
 from .types import (
     CameraIntrinsics,
     FlowDeckSample,

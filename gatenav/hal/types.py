@@ -44,13 +44,26 @@ class CameraIntrinsics:
 
 
 @dataclass(frozen=True, slots=True)
+class Pose:
+    """A rigid body's pose in the world frame: position (m) and attitude quaternion (x, y, z, w)."""
+
+    position: Vec3
+    quaternion: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
 class Frame:
-    """One greyscale frame: ``image`` is uint8 of shape (height, width)."""
+    """One greyscale frame: ``image`` is uint8 of shape (height, width).
+
+    ``capture_pose`` is the body's pose when the frame was taken, where the backend knows it (the
+    SITL's ground truth, or a motion-capture system); None on a plain camera. Flight code must not
+    steer by it: it is for judges, ground-truth labels and drawings."""
 
     image: np.ndarray
     timestamp: float  # capture time (middle of exposure), HAL clock
     intrinsics: CameraIntrinsics
     seq: int = 0
+    capture_pose: Pose | None = None
 
 
 @dataclass(frozen=True, slots=True)

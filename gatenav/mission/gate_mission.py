@@ -38,9 +38,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gatenav.config import MissionConfig
+from gatenav.mission.config import MissionConfig
 from gatenav.control.ibvs import Ibvs, IbvsCommand
-from gatenav.hal.gate_link import GateLinkReader
+from gatenav.hal.aideck.gate_link import GateLinkReader
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
 
 from .phases import PhaseMachine

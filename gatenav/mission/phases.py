@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gatenav.config import MissionConfig
+from gatenav.mission.config import MissionConfig
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint, VelocityWorldSetpoint
 
 # Below this estimated height the landing is finished and the motors stop; the Crazyflie's own

@@ -8,7 +8,7 @@ the loop, the clock and the logging.
 
 from __future__ import annotations
 
-from gatenav.config import MissionConfig
+from gatenav.mission.config import MissionConfig
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
 
 from .phases import PhaseMachine, smooth_step

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gatenav.hal.camera_model import CORNER_ORDER  # noqa: F401 (re-exported)
 from gatenav.hal.types import Frame
 
-CORNER_ORDER = ("TL", "BL", "BR", "TR")
 
 
 @dataclass(frozen=True)

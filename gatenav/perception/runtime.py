@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gatenav.config import ConfigError
+from gatenav.hal.config_base import ConfigError
 from gatenav.hal.types import Frame
 
 from .detector import GateDetector, GateEstimate
@@ -98,7 +98,7 @@ class OnnxDetector(_NetworkDetector):
         import onnx
         import onnxruntime as ort
 
-        from .export import read_metadata
+        from .model_files import read_metadata
 
         meta = read_metadata(onnx.load(str(path), load_external_data=False))
         name = meta.get("model", "network")
@@ -149,7 +149,7 @@ def load_detector(name: str, weights: str | Path | None = None, precision: str =
         if weights is None and precision == "int8" and det.precision != "int8":
             raise ConfigError(f"detector error: {path} is not int8")
         return det
-    from .export import load_torch_model
+    from .model_files import load_torch_model
 
     try:
         model = load_torch_model(name, path)

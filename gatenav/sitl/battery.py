@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gatenav.config import BatteryConfig
+from gatenav.sitl.config import BatteryConfig
 from gatenav.hal.types import BatteryState
 
 # remaining charge -> open-circuit voltage of one LiPo cell (typical curve; 4.2 V full, 3.0 V empty)

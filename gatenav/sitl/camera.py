@@ -16,7 +16,7 @@ Conventions
   y down (body -z); then pitched up by ``mount_pitch_up_deg`` about the body
   y axis; origin at ``mount_position_m`` in the body frame (FLU).
   ``R_world_from_cam`` has the camera axes as columns.
-* ``project_points`` is the pinhole truth; the renderer's view and
+* ``project_points`` (``gatenav.hal.camera_model``) is the pinhole truth; the renderer's view and
   projection matrices are built (and tested) so that a point projected to
   (u, v) renders in pixel (round(u), round(v)). TinyRenderer samples pixel
   column k at window x = k and image row r at window y = H - 1 - r (row 0 is
@@ -50,7 +50,12 @@ from dataclasses import astuple, dataclass, replace
 import numpy as np
 import pybullet as p
 
-from gatenav.config import CameraConfig
+from gatenav.sitl.config import CameraConfig
+from gatenav.hal.camera_model import CameraModel, CameraMount, in_image, project_points, sensor_window  # noqa: F401
+from gatenav.hal.camera_model import body_from_camera_rotation as _body_from_camera_rotation
+from gatenav.hal.camera_model import camera_pose as _camera_pose
+from gatenav.hal.camera_model import vignetting_gain as _vignetting_gain
+from gatenav.hal.geometry import quat_to_matrix
 from gatenav.hal.types import CameraIntrinsics
 
 from .world import WorldSpec, build_world
@@ -76,97 +81,46 @@ class Lighting:
 
 DEFAULT_LIGHTING = Lighting()
 
-# camera axes (x right, y down, z forward) as columns, in the body frame (FLU), before the pitch
-_R_BODY_FROM_CAM0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0])  # OpenGL camera: x right, y up, z backwards
 
 
-# --------------------------------------------------------------------------- geometry
+# --------------------------------------------------------------------------- geometry (gatenav.hal.camera_model)
+
+
+def _window(cfg: CameraConfig):
+    full = cfg.output == "full"
+    w, h = cfg.sensor_size if full else cfg.crop_size
+    return sensor_window(cfg.sensor_size, cfg.focal_px, None if full else cfg.crop_size,
+                         name=f"himax_hm01b0_{cfg.output}_{w}x{h}")
 
 
 def crop_offset(cfg: CameraConfig) -> tuple[int, int]:
     """(x0, y0): the output image's pixel (0, 0) is sensor pixel (x0, y0)."""
-    sw, sh = cfg.sensor_size
-    if cfg.output == "full":
-        return 0, 0
-    cw, ch = cfg.crop_size
-    if not (0 < cw <= sw and 0 < ch <= sh):
-        raise ValueError(f"camera crop_size {cfg.crop_size} does not fit the sensor {cfg.sensor_size}")
-    return (sw - cw) // 2, (sh - ch) // 2
+    return _window(cfg)[1]
 
 
 def camera_intrinsics(cfg: CameraConfig) -> CameraIntrinsics:
     """Pinhole intrinsics of the image actually produced (crop or full sensor)."""
-    sw, sh = cfg.sensor_size
-    x0, y0 = crop_offset(cfg)
-    w, h = (sw, sh) if cfg.output == "full" else cfg.crop_size
-    f = float(cfg.focal_px)
-    return CameraIntrinsics(
-        width=int(w),
-        height=int(h),
-        fx=f,
-        fy=f,
-        cx=(sw - 1) / 2.0 - x0,
-        cy=(sh - 1) / 2.0 - y0,
-        name=f"himax_hm01b0_{cfg.output}_{w}x{h}",
-    )
+    return _window(cfg)[0]
+
+
+def camera_mount(cfg: CameraConfig) -> CameraMount:
+    return CameraMount(tuple(cfg.mount_position_m), cfg.mount_pitch_up_deg)
+
+
+def camera_model(cfg: CameraConfig) -> CameraModel:
+    """The simulated camera as the shared model: intrinsics of the output image and the mount."""
+    return CameraModel(camera_intrinsics(cfg), camera_mount(cfg))
 
 
 def body_from_camera_rotation(cfg: CameraConfig) -> np.ndarray:
     """R_body_from_cam (3, 3): camera axes as columns in FLU, pitched up by mount_pitch_up_deg."""
-    a = math.radians(cfg.mount_pitch_up_deg)
-    # pitching up is a rotation about body +y by -a (positive pitch is nose down)
-    ry = np.array([[math.cos(a), 0.0, -math.sin(a)], [0.0, 1.0, 0.0], [math.sin(a), 0.0, math.cos(a)]])
-    return ry @ _R_BODY_FROM_CAM0
-
-
-def quat_to_matrix(q_xyzw) -> np.ndarray:
-    x, y, z, w = (float(c) for c in q_xyzw)
-    n = x * x + y * y + z * z + w * w
-    s = 2.0 / n if n > 0 else 0.0
-    return np.array(
-        [
-            [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
-            [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
-            [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
-        ]
-    )
+    return _body_from_camera_rotation(cfg.mount_pitch_up_deg)
 
 
 def camera_pose(cfg: CameraConfig, body_pos, body_quat_xyzw) -> tuple[np.ndarray, np.ndarray]:
     """(cam_pos (3,), R_world_from_cam (3, 3)) for a body pose (position, quaternion xyzw)."""
-    r_wb = quat_to_matrix(body_quat_xyzw)
-    cam_pos = np.asarray(body_pos, dtype=float) + r_wb @ np.asarray(cfg.mount_position_m, dtype=float)
-    return cam_pos, r_wb @ body_from_camera_rotation(cfg)
-
-
-def project_points(
-    intrinsics: CameraIntrinsics, cam_pos, R_world_from_cam, points_world
-) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of world points.
-
-    Returns ``uv`` (N, 2) in pixels (conventions in the module docstring) and
-    ``in_front`` (N,) bool (depth > 0). ``uv`` is NaN where not in front.
-    Points inside the image satisfy -0.5 <= u < W - 0.5, -0.5 <= v < H - 0.5.
-    """
-    pts = np.atleast_2d(np.asarray(points_world, dtype=float))
-    pc = (pts - np.asarray(cam_pos, dtype=float)) @ np.asarray(R_world_from_cam, dtype=float)  # rows: R^T (p - t)
-    z = pc[:, 2]
-    in_front = z > 0.0
-    uv = np.full((len(pts), 2), np.nan)
-    zf = z[in_front]
-    uv[in_front, 0] = intrinsics.fx * pc[in_front, 0] / zf + intrinsics.cx
-    uv[in_front, 1] = intrinsics.fy * pc[in_front, 1] / zf + intrinsics.cy
-    return uv, in_front
-
-
-def in_image(intrinsics: CameraIntrinsics, uv: np.ndarray) -> np.ndarray:
-    """(N,) bool: the projected point falls on a pixel of the image."""
-    uv = np.asarray(uv, dtype=float)
-    with np.errstate(invalid="ignore"):
-        return (
-            (uv[:, 0] >= -0.5) & (uv[:, 0] < intrinsics.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < intrinsics.height - 0.5)
-        )
+    return _camera_pose(camera_mount(cfg), body_pos, body_quat_xyzw)
 
 
 def view_matrix(cam_pos, R_world_from_cam) -> list[float]:
@@ -249,18 +203,8 @@ def render_raw(
 
 def vignetting_gain(cfg: CameraConfig) -> np.ndarray:
     """(H, W) float32 gain of the output image: 1 at the sensor centre, 1 - vignetting at its corners."""
-    intr = camera_intrinsics(cfg)
     sw, sh = cfg.sensor_size
-    x0, y0 = crop_offset(cfg)
-    us = np.arange(intr.width) + x0 - (sw - 1) / 2.0
-    vs = np.arange(intr.height) + y0 - (sh - 1) / 2.0
-    r2 = vs[:, None] ** 2 + us[None, :] ** 2
-    f2 = cfg.focal_px**2
-    cos4 = (f2 / (f2 + r2)) ** 2  # cos^4 of the angle off-axis
-    r2c = ((sw - 1) / 2.0) ** 2 + ((sh - 1) / 2.0) ** 2
-    cos4c = (f2 / (f2 + r2c)) ** 2
-    falloff = (1.0 - cos4) / (1.0 - cos4c)
-    return (1.0 - cfg.vignetting * falloff).astype(np.float32)
+    return _vignetting_gain(camera_intrinsics(cfg), cfg.vignetting, ((sw - 1) / 2.0) ** 2 + ((sh - 1) / 2.0) ** 2)
 
 
 def blur_vector(

@@ -28,8 +28,9 @@ from collections import deque
 import numpy as np
 import pybullet as p
 
-from gatenav.config import CameraConfig
-from gatenav.hal.types import Frame
+from gatenav.sitl.config import CameraConfig
+from gatenav.hal.geometry import to_body
+from gatenav.hal.types import Frame, Pose
 
 from .camera import HimaxCamera, band_intrinsics, render_raw, split_rows
 from .world import WorldSpec, build_world
@@ -70,8 +71,7 @@ class CameraPipeline:
             self.next_capture += self.period
             seq = self.seq
             self.seq += 1
-            R = p.getMatrixFromQuaternion(quat)
-            w_body = tuple(R[i] * omega_world[0] + R[i + 3] * omega_world[1] + R[i + 6] * omega_world[2] for i in range(3))
+            w_body = to_body(p.getMatrixFromQuaternion(quat), omega_world)
             if not self._render:
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
                 return
@@ -88,7 +88,7 @@ class CameraPipeline:
     def _deliver(self, item) -> None:
         seq, _due, t_capture, pos, quat, vel, w_body, raw = item
         if raw is None:
-            self._latest = Frame(self._blank, t_capture, self.intrinsics, seq)
+            self._latest = Frame(self._blank, t_capture, self.intrinsics, seq, Pose(pos, quat))
             self.latest_pose = (pos, quat)
             self.frames += 1
             return
@@ -99,7 +99,7 @@ class CameraPipeline:
         w0 = time.perf_counter()
         img = self.camera.postprocess(raw, quat, vel, w_body)
         self.post_s += time.perf_counter() - w0
-        self._latest = Frame(img, t_capture, self.intrinsics, seq)
+        self._latest = Frame(img, t_capture, self.intrinsics, seq, Pose(pos, quat))
         self.latest_pose = (pos, quat)  # the body pose at capture: ground truth, for the oracle and judges
         self.frames += 1
 

@@ -51,10 +51,10 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from gatenav.config import EstimatorConfig, FlowConfig
+from gatenav.sitl.config import EstimatorConfig, FlowConfig
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
+from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat  # noqa: F401 (GRAVITY re-exported)
 
-GRAVITY = 9.81  # m/s^2
 FLOW_RESOLUTION = 0.1  # mm_flow.c: px per raw count
 FLOW_MIN_Z_M = 0.1  # mm_flow.c floors z at 0.1 m
 MIN_R22 = 0.1  # mm_tof.c: no ToF update when the drone is tilted past ~84 deg
@@ -113,31 +113,6 @@ ROTOR_DRAG_PER_S = 0.0
 # kalman_core.c state indices
 KC_X, KC_Y, KC_Z, KC_PX, KC_PY, KC_PZ, KC_D0, KC_D1, KC_D2 = range(9)
 _I3 = np.eye(3)
-
-
-def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
-
-
-def _rot(qx: float, qy: float, qz: float, qw: float) -> tuple[float, ...]:
-    """R (body -> world) of a unit quaternion, row major."""
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    wx, wy, wz = qw * qx, qw * qy, qw * qz
-    return (
-        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
-    )  # fmt: skip
 
 
 def _skew(x: float, y: float, z: float) -> np.ndarray:
@@ -254,7 +229,7 @@ class OnboardEstimator:
         self._t_flow: float | None = None  # last flow update (kalman mode: flow-loss fallback)
 
     def _set_attitude(self, roll: float, pitch: float, yaw: float) -> None:
-        self._qx, self._qy, self._qz, self._qw = _quat_from_rpy(roll, pitch, yaw)
+        self._qx, self._qy, self._qz, self._qw = quat_from_rpy(roll, pitch, yaw)
         self._rpy = None
 
     def _finish_calibration(self) -> None:
@@ -433,7 +408,7 @@ class OnboardEstimator:
         if abs(dt - self._dt) > 1e-9:
             self._build_model_mahony(dt)
         bx, by, bz = self._acc_last
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(self._qx, self._qy, self._qz, self._qw)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
         u = self._u
         u[0, 0] = r00 * bx + r01 * by + r02 * bz
         u[1, 0] = r10 * bx + r11 * by + r12 * bz
@@ -479,7 +454,7 @@ class OnboardEstimator:
             qx, qy, qz, qw = mx * rn, my * rn, mz * rn, mw * rn
         else:  # no IMU sample since the last prediction: nothing rotated, and nothing to integrate
             wx = wy = wz = 0.0
-        R = _rot(qx, qy, qz, qw)
+        R = rowmajor_from_quat(qx, qy, qz, qw)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
 
         ekf = self._ekf
@@ -720,7 +695,7 @@ class OnboardEstimator:
         if not dt > 0.0:
             self.rejected["flow"] += 1
             return
-        R = _rot(self._qx, self._qy, self._qz, self._qw)
+        R = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
         r22 = R[8]
         if r22 < MIN_R22:
             self.rejected["flow"] += 1
@@ -827,7 +802,7 @@ class OnboardEstimator:
         x = self._ekf.x[3:6, 0].tolist()
         if self._kalman:
             return (x[0], x[1], x[2])
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(self._qx, self._qy, self._qz, self._qw)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
         return (
             r00 * x[0] + r10 * x[1] + r20 * x[2],
             r01 * x[0] + r11 * x[1] + r21 * x[2],
@@ -838,7 +813,7 @@ class OnboardEstimator:
         x = self._ekf.x[0:6, 0].tolist()
         vx, vy, vz = x[3], x[4], x[5]
         if self._kalman:  # body -> world
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(self._qx, self._qy, self._qz, self._qw)
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
             vx, vy, vz = (
                 r00 * x[3] + r01 * x[4] + r02 * x[5],
                 r10 * x[3] + r11 * x[4] + r12 * x[5],

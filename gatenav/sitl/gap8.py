@@ -8,7 +8,7 @@ STM32, where the IBVS runs. Here, on the simulated clock:
 2. if the GAP8 is idle it starts an inference, else the frame is dropped
    (one inference at a time, as on the 8-core cluster running one network);
 3. ``inference_latency_s`` later the result is encoded (CPX frame with the
-   gate-detection payload, ``gatenav.hal.gate_protocol``);
+   gate-detection payload, ``gatenav.hal.aideck.gate_protocol``);
 4. the bytes go out on the UART once their time on the wire at ``baud`` has
    passed, so the flight side sees them ``latency + inference + wire`` after
    capture.
@@ -26,10 +26,10 @@ from collections import deque
 
 import numpy as np
 
-from gatenav.config import Gap8Config
-from gatenav.hal.gate_protocol import Gap8Status, GateDetection, encode_message
+from gatenav.sitl.config import Gap8Config
+from gatenav.hal.aideck.gate_protocol import Gap8Status, GateDetection, encode_message
 from gatenav.hal.interfaces import ByteStream
-from gatenav.hal.serial_link import BITS_PER_BYTE_8N1
+from gatenav.hal.aideck.serial_link import BITS_PER_BYTE_8N1
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector
 

@@ -16,15 +16,15 @@ a mission that fails with the oracle fails in control.
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
-from gatenav.config import CameraConfig, OracleConfig
+from gatenav.sitl.config import CameraConfig, OracleConfig
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector, GateEstimate
 
-from .camera import camera_intrinsics, camera_pose, in_image, project_points
+from gatenav.hal.camera_model import in_image, project_points
+
+from .camera import camera_intrinsics, camera_pose
 from .world import GateInfo
 
 ORACLE_MODEL_ID = 0
@@ -39,7 +39,6 @@ class OracleDetector(GateDetector):
         cfg: OracleConfig,
         camera_cfg: CameraConfig,
         gates: list[GateInfo],
-        pose_of: Callable[[Frame], tuple | None],
         rng: np.random.Generator,
     ) -> None:
         self.cfg = cfg
@@ -47,7 +46,6 @@ class OracleDetector(GateDetector):
         self.intrinsics = camera_intrinsics(camera_cfg)
         self.image_size = (self.intrinsics.width, self.intrinsics.height)
         self.gates = list(gates)
-        self.pose_of = pose_of
         self.rng = rng
         self.last_gate: str | None = None  # which gate the last detection was of (for logs and judges)
 
@@ -71,11 +69,10 @@ class OracleDetector(GateDetector):
         return best
 
     def detect(self, frame: Frame) -> GateEstimate:
-        pose = self.pose_of(frame)
+        pose = frame.capture_pose
         if pose is None:
             return GateEstimate.none()
-        pos, quat = pose
-        cam_pos, R = camera_pose(self.camera_cfg, pos, quat)
+        cam_pos, R = camera_pose(self.camera_cfg, pose.position, pose.quaternion)
         gate, uv, inside = self.truth(cam_pos, R)
         rng = self.rng
         # draw every random number every frame, so the streams do not shift with what is in view

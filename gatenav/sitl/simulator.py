@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import pybullet as p
 
-from gatenav.config import ConfigError, GatenavConfig
+from gatenav.hal.config_base import ConfigError
+from gatenav.hal.geometry import GRAVITY, rpy_from_rowmajor, to_body
 from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
@@ -35,8 +36,11 @@ from .firmware.controller import PidCascade
 from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
-from .vehicle import GRAVITY, Vehicle
+from .vehicle import Vehicle
 from .world import build_world, load_world, start_blocked_by
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
 
 # independent random streams, so adding a consumer never shifts another one's noise
 _STREAMS = ("imu", "tof", "flow", "camera", "gap8")
@@ -112,6 +116,7 @@ class Simulation:
 
             self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec)
         self.gap8 = None
+        self.truth_oracle = None  # set with the GAP8: the noise-free oracle that scores it
         if self.camera is not None and sc.gap8.enabled and gap8_uart is not None:
             self.gap8 = self._build_gap8(sc, gap8_uart, rngs["gap8"])
 
@@ -144,19 +149,13 @@ class Simulation:
         from .gap8 import SimulatedGap8
         from .oracle import OracleDetector
 
-        cam = self.camera
-
-        def pose_of(frame: Frame):
-            latest = cam.latest()
-            return cam.latest_pose if latest is not None and latest.seq == frame.seq else None
-
         g8 = sc.gap8
         # the oracle's noise-free projection is also the ground truth that the GIF draws and that scores
         # a network in flight; its own random stream is separate, so adding it changes no other draw
-        self.truth_oracle = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of,
+        self.truth_oracle = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates,
                                            np.random.default_rng(0))
         if g8.detector == "oracle":
-            return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, pose_of, rng),
+            return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, rng),
                                  uart, sc.uart.baud)
         # a trained network on the rendered frame (ConfigError if its weights are missing)
         from gatenav.perception.runtime import load_detector
@@ -169,11 +168,10 @@ class Simulation:
         truth for the onboard GIF and the in-flight score, never for control."""
         from .camera import camera_pose
 
-        cam = self.camera
-        if cam is None or cam.latest() is None or cam.latest().seq != frame.seq:
+        pose = frame.capture_pose
+        if pose is None or self.truth_oracle is None:
             return None
-        pos, quat = cam.latest_pose
-        gate, uv, inside = self.truth_oracle.truth(*camera_pose(self.sc.sensors.camera, pos, quat))
+        gate, uv, inside = self.truth_oracle.truth(*camera_pose(self.sc.sensors.camera, pose.position, pose.quaternion))
         return None if gate is None else (uv, inside)
 
     # ------------------------------------------------------------------ state
@@ -187,12 +185,7 @@ class Simulation:
 
     def truth(self) -> TruthState:
         pos, quat, vel, omega, R = self._state
-        w_body = (
-            R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2],
-            R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
-            R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2],
-        )
-        return TruthState(self.t, tuple(pos), tuple(vel), _rpy_from_R(R), w_body)
+        return TruthState(self.t, tuple(pos), tuple(vel), rpy_from_rowmajor(R), to_body(R, omega))
 
     def estimate(self) -> StateEstimate:
         return self.estimator.estimate()
@@ -210,17 +203,8 @@ class Simulation:
         tick = self.tick
         t = self.t
         pos, quat, vel, omega, R = self._state
-        # body-frame velocity and rates: R^T v
-        v_body = (
-            R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2],
-            R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2],
-            R[2] * vel[0] + R[5] * vel[1] + R[8] * vel[2],
-        )
-        w_body = (
-            R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2],
-            R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
-            R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2],
-        )
+        v_body = to_body(R, vel)
+        w_body = to_body(R, omega)
         est = self.estimator
         if tick % self.imu_every == 0:
             # specific force: the acceleration over the last step, plus gravity, in the body frame
@@ -229,11 +213,7 @@ class Simulation:
             ax = (vel[0] - vp[0]) * inv_dt
             ay = (vel[1] - vp[1]) * inv_dt
             az = (vel[2] - vp[2]) * inv_dt + GRAVITY
-            acc_body = (
-                R[0] * ax + R[3] * ay + R[6] * az,
-                R[1] * ax + R[4] * ay + R[7] * az,
-                R[2] * ax + R[5] * ay + R[8] * az,
-            )
+            acc_body = to_body(R, (ax, ay, az))
             self.last_imu = s = self.imu.sample(t, w_body, acc_body)
             est.on_imu(s)
         self._v_prev = vel
@@ -368,11 +348,3 @@ class Simulation:
             except p.error:
                 pass
             self.client = None
-
-
-def _rpy_from_R(R) -> tuple[float, float, float]:
-    """ZYX Euler angles of a row-major rotation matrix (see gatenav.hal.types)."""
-    pitch = math.asin(max(-1.0, min(1.0, -R[6])))
-    roll = math.atan2(R[7], R[8])
-    yaw = math.atan2(R[3], R[0])
-    return (roll, pitch, yaw)

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import pybullet as p
 
-from gatenav.config import VehicleConfig
+from gatenav.sitl.config import VehicleConfig
+from gatenav.hal.geometry import GRAVITY, to_world  # noqa: F401 (GRAVITY re-exported)
 
-GRAVITY = 9.81
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 # Deck placement used for the inertia budget (Bitcraze mechanical drawings, rounded): the AI-deck
@@ -155,16 +155,8 @@ class Vehicle:
     def apply(self, pos, R: tuple, v_body) -> None:
         """Compute the wrench and hand it to PyBullet for the next step."""
         (fx, fy, fz), (tx, ty, tz) = self.wrench_body(R, pos[2], v_body)
-        force = (
-            R[0] * fx + R[1] * fy + R[2] * fz,
-            R[3] * fx + R[4] * fy + R[5] * fz,
-            R[6] * fx + R[7] * fy + R[8] * fz,
-        )
-        torque = (
-            R[0] * tx + R[1] * ty + R[2] * tz,
-            R[3] * tx + R[4] * ty + R[5] * tz,
-            R[6] * tx + R[7] * ty + R[8] * tz,
-        )
+        force = to_world(R, (fx, fy, fz))
+        torque = to_world(R, (tx, ty, tz))
         c = self.client
         p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
         p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)

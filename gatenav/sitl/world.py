@@ -33,7 +33,7 @@ A world file (``gatenav/sitl/worlds/<name>.yaml``) holds::
                contrast: pattern contrast around its mean (default 1 = the generator's own)}
 
 The families ``bricks``, ``gradient``, ``planks`` and ``cells`` were added
-for the randomized gate datasets (``gatenav/perception/datasets``); the
+for the randomized gate datasets (``gatenav/perception/offline/datasets``); the
 first four families and their cache names are unchanged by them (a
 ``contrast`` of 1 leaves every texture byte-identical).
 
@@ -81,7 +81,7 @@ import pybullet as p
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from gatenav.config import ConfigError
+from gatenav.hal.config_base import ConfigError
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 TEXTURE_PX = 128  # texture images are TEXTURE_PX square: small, for render speed

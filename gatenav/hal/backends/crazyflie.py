@@ -31,11 +31,12 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gatenav.config import ConfigError, CrazyflieConfig, GatenavConfig
+from gatenav.hal.backends.config import CrazyflieConfig
+from gatenav.hal.config_base import ConfigError
 from gatenav.hal.interfaces import Battery, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator
-from gatenav.hal.serial_link import open_stream
+from gatenav.hal.aideck.serial_link import open_stream
 from gatenav.hal.types import (
     BatteryState,
     FlowDeckSample,
@@ -47,10 +48,13 @@ from gatenav.hal.types import (
     StateEstimate,
     VelocityWorldSetpoint,
 )
+from gatenav.hal.geometry import GRAVITY
 
-from . import EventBridge, StaleWatch, WallClock
+from .assembly import EventBridge, StaleWatch, WallClock
 
-GRAVITY = 9.81
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
+
 PM_LOW_POWER, PM_SHUTDOWN = 3, 4
 _NAN = float("nan")
 

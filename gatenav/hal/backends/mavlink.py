@@ -28,11 +28,12 @@ import math
 import os
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gatenav.config import ConfigError, GatenavConfig, MavlinkConfig
+from gatenav.hal.backends.config import MavlinkConfig
+from gatenav.hal.config_base import ConfigError
 from gatenav.hal.interfaces import Battery, ByteStream, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator
-from gatenav.hal.serial_link import open_stream
+from gatenav.hal.aideck.serial_link import open_stream
 from gatenav.hal.types import (
     BatteryState,
     FlowDeckSample,
@@ -45,7 +46,10 @@ from gatenav.hal.types import (
     VelocityWorldSetpoint,
 )
 
-from . import EventBridge, StaleWatch, WallClock
+from .assembly import EventBridge, StaleWatch, WallClock
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
 
 GATE_TUNNEL_PAYLOAD_TYPE = 0x8C50  # the SITL endpoint's private TUNNEL payload type
 MASK_VELOCITY_YAWRATE = 0x05C7

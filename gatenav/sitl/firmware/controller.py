@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from gatenav.config import FirmwareConfig
+from .config import FirmwareConfig
 
 from .commander import ABS, DISABLE, VELOCITY, ControlSetpoint
 from .pid import Pid

@@ -8,7 +8,7 @@ setpoint step does not kick.
 
 from __future__ import annotations
 
-from gatenav.config import PidGains
+from .config import PidGains
 
 
 class Pid:

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from gatenav.config import FlowConfig
+from .config import FlowConfig
 from gatenav.hal.types import FlowSample, Vec3
 
 NOISE_BLOCK = 4096

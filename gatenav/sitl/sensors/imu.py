@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from gatenav.config import ImuConfig
+from .config import ImuConfig
 from gatenav.hal.types import ImuSample, Vec3
 
 NOISE_BLOCK = 4096  # rows of pre-drawn noise per rng call

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from gatenav.config import ToFConfig
+from .config import ToFConfig
 from gatenav.hal.types import RangeSample
 
 NOISE_BLOCK = 4096

@@ -1,0 +1,49 @@
+"""The hardware backends' config sections: ``crazyflie`` (cflib) and ``mavlink`` (pymavlink)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from gatenav.hal.config_base import Section as _Section
+
+
+class CrazyflieConfig(_Section):
+    """backend: crazyflie -- a Crazyflie through cflib (radio, USB, or the SITL's CRTP server)."""
+
+    uri: str = "radio://0/80/2M/E7E7E7E7E7"  # SITL: udp://127.0.0.1:19850
+    # the AI-deck's detections: a pyserial URL (USB-UART on the GAP8's UART: /dev/ttyUSB0; SITL: socket://...)
+    aideck_uart_url: str | None = None
+    aideck_uart_baud: int = Field(576000, gt=0)
+    log_period_ms: int = Field(10, ge=10, le=2540)  # cflib log periods are in 10 ms units
+    connect_timeout_s: float = Field(20.0, gt=0)
+    link_timeout_s: float = Field(0.5, gt=0)  # no log packet for this long: link_lost, estimate invalid
+    reset_estimator: bool = True  # kalman.resetEstimation before flight, as the cflib examples do
+    max_position_variance: float = Field(0.01, gt=0)  # kalman.varP{X,Y,Z} below this: estimate valid
+    low_battery_v: float = Field(3.3, gt=0)  # or pm.state == lowPower
+    params: dict[str, float] = Field(default_factory=dict)  # set through cflib after connecting
+    rw_cache: str | None = None  # cflib TOC cache folder
+
+
+class MavlinkConfig(_Section):
+    """backend: mavlink -- a MAVLink 2 vehicle through pymavlink."""
+
+    connection: str = "udpout:127.0.0.1:14560"  # any pymavlink string: udpin:, udpout:, tcp:, /dev/ttyACM0
+    baud: int = Field(57600, gt=0)  # serial links only
+    source_system: int = Field(255, ge=1, le=255)  # a ground station
+    source_component: int = Field(190, ge=0, le=255)  # MAV_COMP_ID_MISSIONPLANNER
+    target_system: int = Field(1, ge=1, le=255)
+    target_component: int = Field(1, ge=0, le=255)
+    frame: Literal["body_ned", "body_frd"] = "body_ned"  # SET_POSITION_TARGET_LOCAL_NED frame (8 or 12)
+    heartbeat_rate_hz: float = Field(1.0, gt=0)
+    heartbeat_timeout_s: float = Field(1.5, gt=0)  # no vehicle heartbeat for this long: link_lost, estimate invalid
+    telemetry_timeout_s: float = Field(0.5, gt=0)  # LOCAL_POSITION_NED older than this: estimate invalid
+    connect_timeout_s: float = Field(20.0, gt=0)
+    signing_key_file: str | None = None
+    auto_arm: bool = True  # arm with MAV_CMD_COMPONENT_ARM_DISARM before the first setpoint
+    # the hover setpoint's absolute height becomes a vertical speed on this side: vz = kp (z* - z)
+    height_kp: float = Field(1.5, gt=0)
+    max_vz_mps: float = Field(0.5, gt=0)
+    aideck_uart_url: str | None = None  # detections over a pyserial URL, as for crazyflie
+    aideck_uart_baud: int = Field(576000, gt=0)

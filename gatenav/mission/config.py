@@ -1,0 +1,78 @@
+"""The missions' config section (``mission.*``): the scripted flight and the gate-to-gate state machine."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from gatenav.hal.config_base import Section as _Section
+
+
+# --------------------------------------------------------------------------- mission
+
+
+class ScriptSegment(_Section):
+    name: str
+    duration_s: float = Field(gt=0)
+    vx: float = 0.0  # m/s, yaw-aligned body frame
+    vy: float = 0.0
+    climb_m: float = 0.0  # height change spread over the segment
+    yaw_rate_dps: float = 0.0
+
+
+def _default_script() -> tuple[ScriptSegment, ...]:
+    return (
+        ScriptSegment(name="hover", duration_s=3.0),
+        ScriptSegment(name="forward", duration_s=4.0, vx=0.5),
+        ScriptSegment(name="hover", duration_s=1.5),
+        ScriptSegment(name="sideways", duration_s=2.0, vy=0.5),
+        ScriptSegment(name="hover", duration_s=1.5),
+        ScriptSegment(name="up", duration_s=2.0, climb_m=0.3),
+        ScriptSegment(name="yaw", duration_s=1.0, yaw_rate_dps=90.0),
+        ScriptSegment(name="hover", duration_s=2.0),
+    )
+
+
+class GateMissionConfig(_Section):
+    """The paper's gate-to-gate state machine (Sec. IV-B), plus search, failsafes and a time limit."""
+
+    duration_s: float = Field(600.0, gt=0)  # land after this long in the air (the battery usually ends it first)
+    ibvs_done_px: float = Field(8.0, gt=0)  # paper: servo until the IBVS error is under 8 px
+    # open-loop "move forward, then turn" (paper: 1.0 m from its 0.5 m standoff, i.e. 0.5 m past the
+    # gate). Ours: 1.4 m from the 1.1 m standoff, 0.3 m past: after the turn the passed gate's corners
+    # stay out of the crop up to 0.27 m off its axis (0.17 m from 0.5 m past), and from 45 deg the drone
+    # is up to ~0.3 m off when it turns (docs/ibvs.md, "The two-gate circuit")
+    traverse_distance_m: float = Field(1.4, gt=0)
+    traverse_speed_mps: float = Field(0.5, gt=0)
+    turn_deg: float = 180.0  # paper
+    # add the passed gate's yaw (measured from its edges at the standoff) to the turn, so the drone
+    # ends facing back along the gate's axis; at most align_max_deg. Off: the paper's fixed turn
+    align_turn: bool = True
+    align_max_deg: float = Field(30.0, ge=0)
+    turn_rate_dps: float = Field(90.0, gt=0)
+    min_confidence: float = Field(0.5, ge=0, le=1)  # a detection below this is "no gate"
+    detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
+    search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one
+    search_yaw_rate_dps: float = Field(30.0, gt=0)
+    # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
+    recentre_gain_dps_per_px: float = Field(0.5, gt=0)
+    link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
+    # a planned landing (mission time, battery) waits for the next standoff in front of a gate, so the
+    # drone does not land on a gate it is passing through (it did, on gate_b's bottom bar); at most this
+    # long (the battery's low flag leaves ~5 %, ~12 s of hover)
+    land_defer_max_s: float = Field(10.0, ge=0)
+    min_height_m: float = Field(0.4, gt=0)  # IBVS height commands are kept within these
+    max_height_m: float = Field(1.8, gt=0)
+
+
+class MissionConfig(_Section):
+    kind: Literal["scripted", "gates"] = "scripted"
+    control_rate_hz: float = Field(100.0, gt=0)
+    takeoff_height_m: float = Field(1.0, gt=0)
+    takeoff_speed_mps: float = Field(0.5, gt=0)
+    takeoff_settle_s: float = Field(1.0, ge=0)
+    land_speed_mps: float = Field(0.3, gt=0)
+    script: tuple[ScriptSegment, ...] = Field(default_factory=_default_script)
+    gates: GateMissionConfig = GateMissionConfig()
+    progress_every_s: float = Field(1.0, gt=0)

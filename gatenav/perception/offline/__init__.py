@@ -1,0 +1,8 @@
+"""Perception work done on a workstation, never on the drone.
+
+Synthetic datasets rendered with the SITL's renderer (``datasets``), augmentations (``augment``),
+array loading (``data``), training (``train``), Table II evaluation (``evaluate``), MAC / parameter
+counts (``counting``), ONNX export (``export``), GAP8-style int8 quantization (``quantize``) and
+their command line (``cli``). The onboard side (models, runtime detector) is one folder up and
+never imports this one.
+"""

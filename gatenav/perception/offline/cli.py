@@ -1,0 +1,167 @@
+"""``gatenav train | eval | quantize | export``: ``register(subparsers)`` adds them to the gatenav parser.
+
+Usage errors raise ``ConfigError`` (gatenav's ``main`` prints one line and
+exits 2). See docs/models.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gatenav.hal.config_base import ConfigError
+
+from .datasets.cli import _positive_int
+
+MODEL_CHOICES = ("frontnet", "cnn", "fcnn", "crupi", "dummy")
+
+
+def _dataset_dir(d: str) -> str:
+    p = Path(d)
+    if not (p / "manifest.json").is_file():
+        raise ConfigError(f"dataset error: {d} is not a gate dataset (no manifest.json)")
+    return d
+
+
+def _file(path: str, what: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what} error: no such file {path}")
+    return p
+
+
+def cmd_train(args) -> int:
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(model=args.model, train=[_dataset_dir(d) for d in args.train],
+                      val=[_dataset_dir(d) for d in (args.val or [])], out=args.out,
+                      init=str(_file(args.init, "weights")) if args.init else None, epochs=args.epochs,
+                      patience=args.patience, lr=args.lr, lr_schedule=args.lr_schedule, batch_size=args.batch_size, augment=not args.no_augment,
+                      seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
+                      limit=args.limit)
+    r = train(cfg)
+    h = r["history"][-1] if r["history"] else {}
+    print(f"stopped: {r['stopped']}; best weights {r['best']}; last val RMSE {h.get('val_rmse_px', float('nan')):.2f} px")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .evaluate import build_table, table_markdown, write_json
+
+    splits = {"lab": _dataset_dir(args.lab_test)}
+    if args.unseen:
+        splits["unseen"] = _dataset_dir(args.unseen)
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    from gatenav.perception.models import canonical_name
+
+    try:
+        models = [canonical_name(m) for m in models]
+    except KeyError as err:
+        raise ConfigError(f"eval error: {err.args[0]}") from None
+    table = build_table(splits, models, args.weights_dir, args.limit, log=sys.stderr)
+    print(table_markdown(table))
+    if args.json:
+        write_json(table, args.json)
+        print(f"written {args.json}", file=sys.stderr)
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .export import export_onnx, load_torch_model
+
+    w = _file(args.weights, "weights")
+    try:
+        m = load_torch_model(args.model, w)
+    except (RuntimeError, KeyError) as err:
+        raise ConfigError(f"export error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
+    p = export_onnx(m, args.out, args.model)
+    print(f"float ONNX written to {p} ({p.stat().st_size / 1024:.0f} KiB)")
+    return 0
+
+
+def cmd_quantize(args) -> int:
+    import tempfile
+
+    from .data import load_arrays
+    from .export import export_onnx, load_torch_model
+    from .quantize import quantize_onnx
+
+    w = _file(args.weights, "weights")
+    calib = load_arrays(_dataset_dir(args.calib), args.n_calib)["image"]
+    with tempfile.TemporaryDirectory() as td:
+        src = w
+        if w.suffix == ".pt":
+            try:
+                m = load_torch_model(args.model, w)
+            except (RuntimeError, KeyError) as err:
+                raise ConfigError(f"quantize error: {w} does not hold {args.model} weights") from None
+            src = export_onnx(m, Path(td) / "float.onnx", args.model)
+        elif w.suffix != ".onnx":
+            raise ConfigError(f"quantize error: --weights must be a .pt or a float .onnx, got {w.name}")
+        p = quantize_onnx(src, args.out, calib)
+    print(f"int8 ONNX (QDQ, per-tensor, calibrated on {len(calib)} images of {args.calib}) written to {p} "
+          f"({p.stat().st_size / 1024:.0f} KiB)")
+    return 0
+
+
+def _pos_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+def register(subparsers) -> None:
+    tr = subparsers.add_parser("train", help="train a gate-detection model (paper recipe, resumable)",
+                               description="Train frontnet / fcnn / crupi (Adam, early stopping; L1 or heatmap "
+                                           "MSE) or fit the dummy. Rerun with the same --out to resume.")
+    tr.add_argument("model", choices=MODEL_CHOICES)
+    tr.add_argument("--train", nargs="+", required=True, metavar="DIR", help="training dataset directories")
+    tr.add_argument("--val", nargs="+", metavar="DIR", help="validation datasets (default: last 5%% of --train)")
+    tr.add_argument("--out", required=True, help="run directory (checkpoint.pt, best.pt, history.json, loss.png)")
+    tr.add_argument("--init", metavar="PT", help="start from these weights (fine-tuning)")
+    tr.add_argument("--epochs", type=_positive_int, default=100, help="max epochs (100; fine-tuning: 20)")
+    tr.add_argument("--patience", type=_positive_int, default=10, help="early-stopping patience (10; fine-tuning: 5)")
+    tr.add_argument("--lr", type=_pos_float, default=1e-3)
+    tr.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                    help="constant (the paper's) or cosine decay to 0 over --epochs")
+    tr.add_argument("--batch-size", type=_positive_int, default=64)
+    tr.add_argument("--time-budget", type=_pos_float, metavar="S", help="stop after the epoch that passes S seconds")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--threads", type=_positive_int, help="torch CPU threads")
+    tr.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    tr.add_argument("--limit", type=_positive_int, help="use at most N training images")
+    tr.add_argument("--no-augment", action="store_true")
+    tr.set_defaults(func=cmd_train)
+
+    ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8",
+                               description="Evaluate the models on the lab test split (and the unseen room); "
+                                           "print Markdown, write JSON.")
+    ev.add_argument("--lab-test", required=True, metavar="DIR")
+    ev.add_argument("--unseen", metavar="DIR")
+    ev.add_argument("--models", default="frontnet,fcnn,crupi,dummy", help="comma-separated (default all)")
+    ev.add_argument("--weights-dir", metavar="DIR", help="where NAME.pt / NAME_int8.onnx are (default shipped)")
+    ev.add_argument("--json", metavar="FILE", help="write the table as JSON")
+    ev.add_argument("--limit", type=_positive_int, help="at most N images per split")
+    ev.set_defaults(func=cmd_eval)
+
+    qz = subparsers.add_parser("quantize", help="int8 ONNX (QDQ, per-tensor) calibrated on lab images",
+                               description="Post-training static int8 quantization with onnxruntime, the GAP8 "
+                                           "toolchain's scheme: per-tensor int8 weights, uint8 activations, BN folded.")
+    qz.add_argument("model", choices=MODEL_CHOICES[:-1])
+    qz.add_argument("--weights", required=True, metavar="PT|ONNX", help="float .pt or float .onnx")
+    qz.add_argument("--calib", required=True, metavar="DIR", help="calibration dataset (lab training split)")
+    qz.add_argument("--n-calib", type=_positive_int, default=256, help="calibration images (256)")
+    qz.add_argument("--out", required=True, metavar="ONNX")
+    qz.set_defaults(func=cmd_quantize)
+
+    ex = subparsers.add_parser("export", help="float ONNX export (BN folded)",
+                               description="Export trained torch weights to a float ONNX file that onnxruntime runs.")
+    ex.add_argument("model", choices=MODEL_CHOICES)
+    ex.add_argument("--weights", required=True, metavar="PT")
+    ex.add_argument("--out", required=True, metavar="ONNX")
+    ex.set_defaults(func=cmd_export)

@@ -1,0 +1,262 @@
+"""Training the detectors with the paper's recipe, resumable, on CUDA when present.
+
+Recipe (paper, Sec. III): Adam, lr 1e-3; up to 100 epochs with early stopping
+(patience 10) when pretraining on synthetic data, up to 20 epochs (patience 5)
+when fine-tuning on the lab domain (``--init`` the pretrained weights). Losses:
+
+* regression (Frontnet): L1 in pixels on the coordinates of the *visible*
+  corners only, plus binary cross-entropy on the 4 visibility logits and the
+  gate-present logit (our heads; weight ``aux_weight``, default 1);
+* heatmap (FCNN, Crupi): MSE against Gaussian maps (sigma 1 cell, peak 1) at
+  each visible corner, all-zero maps for the others (so the peak is the
+  visibility score);
+* dummy: no training, ``fit`` on the training labels.
+
+Every epoch writes ``OUT/checkpoint.pt`` (model, optimizer, epoch, history,
+best state, patience counter); a run started again with the same ``OUT``
+resumes from it. ``OUT/best.pt`` holds the best weights by validation loss,
+``OUT/history.json`` the curves and ``OUT/loss.png`` the plot. ``time_budget_s``
+stops a run at the end of the epoch that crosses it (the budgets of this
+machine are far below 100 epochs); the history says why a run stopped. A run
+stopped by its time budget or epoch cap continues when resumed with a larger
+one; an early-stopped run stays stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
+from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
+from gatenav.perception.model_files import load_weights, save_weights  # noqa: F401 (re-exported)
+from gatenav.perception.models import build_model, canonical_name
+
+
+@dataclass
+class TrainConfig:
+    model: str = "frontnet"
+    train: list[str] = field(default_factory=list)
+    val: list[str] = field(default_factory=list)  # empty: the last val_fraction of train
+    val_fraction: float = 0.05
+    out: str = "runs/train"
+    init: str | None = None  # weights to start from (fine-tuning)
+    epochs: int = 100
+    patience: int = 10
+    lr: float = 1e-3
+    lr_schedule: str = "constant"  # constant (paper) | cosine (to 0 over ``epochs``: short CPU budgets)
+    batch_size: int = 64
+    aux_weight: float = 1.0
+    augment: bool = True
+    seed: int = 0
+    time_budget_s: float | None = None
+    threads: int | None = None
+    device: str | None = None  # None: cuda if available
+    limit: int | None = None  # use at most this many training images
+
+
+def pick_device(name: str | None = None) -> torch.device:
+    if name:
+        return torch.device(name)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: torch.Tensor,
+            present: torch.Tensor, aux_weight: float = 1.0, targets: torch.Tensor | None = None):
+    """(total loss, corner-loss part) for one batch."""
+    if model_kind == "regression":
+        pred = out[:, :8].view(-1, 4, 2) * SCALE + CENTRE
+        vis = visible.to(out.dtype)
+        n = vis.sum().clamp_min(1.0)
+        l1 = ((pred - corners).abs().sum(-1) * vis).sum() / (2 * n)
+        bce = F.binary_cross_entropy_with_logits(out[:, 8:12], vis) + \
+            F.binary_cross_entropy_with_logits(out[:, 12], present.to(out.dtype))
+        return l1 + aux_weight * bce, l1
+    if model_kind == "heatmap":
+        if targets is None:
+            targets = torch.from_numpy(gaussian_heatmaps(corners.cpu().numpy(), visible.cpu().numpy(),
+                                                         size=out.shape[-1])).to(out.device)
+        mse = F.mse_loss(out, targets)
+        return mse, mse
+    raise ValueError(model_kind)
+
+
+def _split(cfg: TrainConfig):
+    train = load_arrays(cfg.train, cfg.limit)
+    if cfg.val:
+        val = load_arrays(cfg.val)
+    else:
+        n = len(train["image"])
+        k = max(1, int(round(n * cfg.val_fraction)))
+        val = {key: v[n - k:] for key, v in train.items()}
+        train = {key: v[: n - k] for key, v in train.items()}
+    return train, val
+
+
+@torch.no_grad()
+def evaluate_loss(model, kind, data: dict, device, batch_size: int = 256, aux_weight: float = 1.0) -> dict:
+    """Validation loss and RMSE (px over visible corners) of a torch model on in-memory tensors."""
+    from gatenav.perception.models.decode import decode
+
+    model.eval()
+    tot = part = 0.0
+    n = len(data["image"])
+    se = cnt = 0.0
+    for i in range(0, n, batch_size):
+        x = images_to_input(data["image"][i:i + batch_size]).to(device)
+        c, v, p = (data[k][i:i + batch_size].to(device) for k in ("corners", "visible", "gate_present"))
+        out = model(x)
+        lt, lp = loss_fn(kind, out, c, v, p, aux_weight)
+        tot += float(lt) * len(x)
+        part += float(lp) * len(x)
+        pc, _, _ = decode(out.cpu().numpy(), kind)
+        vv = v.cpu().numpy()
+        d2 = ((pc - c.cpu().numpy()) ** 2).sum(-1)
+        se += float((d2 * vv).sum())
+        cnt += float(vv.sum())
+    return {"loss": tot / n, "corner_loss": part / n, "rmse_px": math.sqrt(se / (2 * cnt)) if cnt else float("nan")}
+
+
+def plot_history(history: list[dict], path: str | Path, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax[0].plot(ep, [h["train_loss"] for h in history], label="train")
+    ax[0].plot(ep, [h["val_loss"] for h in history], label="val")
+    ax[0].set_xlabel("epoch"), ax[0].set_ylabel("loss"), ax[0].set_yscale("log"), ax[0].legend()
+    ax[1].plot(ep, [h["val_rmse_px"] for h in history], "g")
+    ax[1].set_xlabel("epoch"), ax[1].set_ylabel("val RMSE (px)"), ax[1].set_yscale("log")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, log=sys.stdout) -> dict:
+    """Train (or resume) per ``cfg``; returns the final history and paths."""
+    name = canonical_name(cfg.model)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    model = build_model(name)
+    kind = model.kind
+    t_load = time.time()
+    train_np, val_np = _split(cfg)
+    print(f"[train] {name} on {device}: {len(train_np['image'])} train / {len(val_np['image'])} val images "
+          f"(loaded in {time.time() - t_load:.1f} s)", file=log, flush=True)
+    if name == "dummy":
+        model.fit(train_np["corners"], train_np["visible"], train_np["gate_present"])
+        val = evaluate_loss(model, kind, to_tensors(val_np), device)
+        save_weights(model, out / "best.pt", {"model": name, "config": asdict(cfg), "val": val})
+        hist = [{"epoch": 1, "train_loss": val["loss"], "val_loss": val["loss"], "val_rmse_px": val["rmse_px"],
+                 "time_s": 0.0}]
+        (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": hist, "stopped": "fitted"},
+                                                     indent=1))
+        print(f"[train] dummy fitted: val RMSE {val['rmse_px']:.2f} px", file=log, flush=True)
+        return {"history": hist, "best": str(out / "best.pt"), "stopped": "fitted"}
+    if cfg.init:
+        load_weights(model, cfg.init)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    tr, va = to_tensors(train_np), to_tensors(val_np)
+    history: list[dict] = []
+    best_loss, bad, start_epoch, elapsed0 = float("inf"), 0, 0, 0.0
+    ck_path = out / "checkpoint.pt"
+    if ck_path.exists():
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        if ck.get("model_name") != name:
+            raise ValueError(f"{ck_path} is a {ck.get('model_name')} checkpoint, not {name}")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        history, best_loss, bad, start_epoch = ck["history"], ck["best_loss"], ck["bad_epochs"], ck["epoch"]
+        elapsed0 = ck.get("elapsed_s", 0.0)
+        torch.set_rng_state(ck["torch_rng"])
+        print(f"[train] resumed from {ck_path} at epoch {start_epoch} (best val loss {best_loss:.4g})", file=log,
+              flush=True)
+    aug = TorchAugmenter() if cfg.augment else None
+    n = len(tr["image"])
+    stopped = "max epochs"
+    t0 = time.time() - elapsed0
+    if history and history[-1].get("stop", "").startswith("early stopping"):
+        stopped = history[-1]["stop"]
+        start_epoch = cfg.epochs
+    for epoch in range(start_epoch, cfg.epochs):
+        if cfg.time_budget_s is not None and time.time() - t0 >= cfg.time_budget_s:
+            stopped = f"time budget {cfg.time_budget_s:.0f} s"
+            break
+        if cfg.lr_schedule == "cosine":
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * epoch / cfg.epochs))
+        elif cfg.lr_schedule != "constant":
+            raise ValueError(f"lr_schedule must be constant or cosine, got {cfg.lr_schedule!r}")
+        model.train()
+        g = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
+        perm = torch.randperm(n, generator=g)
+        run_loss, seen, te = 0.0, 0, time.time()
+        nb = math.ceil(n / cfg.batch_size)
+        for bi in range(nb):
+            idx = perm[bi * cfg.batch_size:(bi + 1) * cfg.batch_size]
+            x = images_to_input(tr["image"][idx])
+            c, v, p = tr["corners"][idx], tr["visible"][idx], tr["gate_present"][idx]
+            if aug is not None:
+                x, c, v = aug(x, c, v, g)
+            x, c, v, p = x.to(device), c.to(device), v.to(device), p.to(device)
+            loss, _ = loss_fn(kind, model(x), c, v, p, cfg.aux_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            run_loss += loss.item() * len(idx)
+            seen += len(idx)
+            if log is not None and (bi + 1) % max(1, nb // 10) == 0:
+                print(f"\r[train] epoch {epoch + 1}/{cfg.epochs} {100 * (bi + 1) // nb:3d}% "
+                      f"loss {run_loss / seen:.4g}  {seen / (time.time() - te):.0f} img/s", end="", file=log,
+                      flush=True)
+        val = evaluate_loss(model, kind, va, device, aux_weight=cfg.aux_weight)
+        rec = {"epoch": epoch + 1, "train_loss": run_loss / seen, "val_loss": val["loss"],
+               "val_corner_loss": val["corner_loss"], "val_rmse_px": val["rmse_px"],
+               "images_per_s": seen / (time.time() - te), "time_s": time.time() - t0,
+               "lr": opt.param_groups[0]["lr"]}
+        improved = val["loss"] < best_loss
+        if improved:
+            best_loss, bad = val["loss"], 0
+            save_weights(model, out / "best.pt", {"model": name, "epoch": epoch + 1, "val": val,
+                                                   "config": asdict(cfg)})
+        else:
+            bad += 1
+        if bad >= cfg.patience:
+            rec["stop"] = f"early stopping (patience {cfg.patience})"
+        elif cfg.time_budget_s is not None and rec["time_s"] >= cfg.time_budget_s:
+            rec["stop"] = f"time budget {cfg.time_budget_s:.0f} s"
+        history.append(rec)
+        print(f"\r[train] epoch {epoch + 1}/{cfg.epochs}: train {rec['train_loss']:.4g} val {val['loss']:.4g} "
+              f"val RMSE {val['rmse_px']:.2f} px{' *' if improved else ''}  ({rec['images_per_s']:.0f} img/s, "
+              f"{rec['time_s']:.0f} s)", file=log, flush=True)
+        torch.save({"model_name": name, "model": model.state_dict(), "optimizer": opt.state_dict(),
+                    "history": history, "best_loss": best_loss, "bad_epochs": bad, "epoch": epoch + 1,
+                    "elapsed_s": time.time() - t0, "torch_rng": torch.get_rng_state(), "config": asdict(cfg)},
+                   ck_path.with_suffix(".tmp"))
+        ck_path.with_suffix(".tmp").replace(ck_path)
+        (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": history}, indent=1))
+        plot_history(history, out / "loss.png", f"{name}: {', '.join(map(str, cfg.train))}")
+        if "stop" in rec:
+            stopped = rec["stop"]
+            break
+    (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": history, "stopped": stopped},
+                                                 indent=1))
+    return {"history": history, "best": str(out / "best.pt"), "stopped": stopped}

@@ -1,0 +1,81 @@
+"""The simulated sensors' config sections (``sitl.sensors.*``): IMU, ToF, optical flow, camera.
+
+Defaults carry their sources (datasheets, firmware drivers).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from gatenav.hal.config_base import Section as _Section
+
+
+class ImuConfig(_Section):
+    rate_hz: float = Field(500.0, gt=0)  # the firmware's attitude loop consumes the BMI088 at 500 Hz
+    # BMI088 datasheet: gyro 0.014 dps/sqrt(Hz), accel 175 ug/sqrt(Hz), ~250 Hz bandwidth
+    gyro_noise_std_dps: float = Field(0.2, ge=0)
+    acc_noise_std_mps2: float = Field(0.03, ge=0)
+    # turn-on bias; the simulated firmware removes the gyro's at start-up as sensors_bmi088 does
+    gyro_bias_std_dps: float = Field(0.5, ge=0)
+    acc_bias_std_mps2: float = Field(0.03, ge=0)
+    gyro_bias_walk_dps_sqrt_s: float = Field(0.002, ge=0)
+
+
+class ToFConfig(_Section):
+    rate_hz: float = Field(40.0, gt=0)  # zranger2.c
+    max_range_m: float = Field(4.0, gt=0)  # zranger2.c: readings past 4 m are flagged out of range
+    # zranger2.c: std = a * (1 + exp(k (d - d0))), k = ln(0.2/0.0025)/1.5
+    noise_a_m: float = Field(0.0025, ge=0)
+    noise_d0_m: float = 2.5
+    noise_scale: float = Field(1.0, ge=0)  # multiplies the firmware's std for the simulated noise
+
+
+class FlowConfig(_Section):
+    rate_hz: float = Field(100.0, gt=0)  # flowdeck_v1v2.c task period 10 ms
+    npix: float = 35.0  # mm_flow.c
+    thetapix: float = 0.71674  # mm_flow.c, 42 deg aperture
+    # raw counts: one count is 0.1 px (FLOW_RESOLUTION). The accumulator keeps sub-count motion,
+    # so quantisation does not drift; on top, white noise (our choice, gives a few cm/min drift).
+    count_noise_std: float = Field(0.25, ge=0)
+    outlier_limit_counts: float = 100.0  # flowdeck_v1v2.c drops |counts| >= 100
+    min_height_m: float = 0.1  # mm_flow.c floors z at 0.1 m
+    squal_textured: int = 60
+    squal_threshold: int = 10
+
+
+class CameraConfig(_Section):
+    """Himax HM01B0 on the AI-deck: 324x244 greyscale, forward looking."""
+
+    enabled: bool = True
+    rate_hz: float = Field(30.0, gt=0)  # CPX streaming rate, and the paper's closed loop
+    sensor_size: tuple[int, int] = (324, 244)
+    # f = 0.6 mm lens over 3.6 um pixels (HM01B0 datasheet, paper's Webots model): 166.7 px, ~88 deg HFOV
+    focal_px: float = Field(166.7, gt=0)
+    # what is rendered: the network's 160x160 centre crop, or the full sensor
+    output: Literal["crop", "full"] = "crop"
+    crop_size: tuple[int, int] = (160, 160)
+    # AI-deck camera ~2.5 cm ahead of the centre, ~1.5 cm above (Bitcraze mechanical drawing, rounded)
+    mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)
+    mount_pitch_up_deg: float = 0.0
+    noise_std_dn: float = Field(3.0, ge=0)  # read noise in digital numbers (0..255)
+    vignetting: float = Field(0.35, ge=0, le=1)  # brightness loss at the corners of the full sensor
+    motion_blur: bool = False
+    exposure_s: float = Field(0.01, gt=0)
+    shadows: bool = False
+    # frames reach the flight side this long after capture (HM01B0 readout + CPX transfer; our estimate)
+    latency_s: float = Field(0.02, ge=0)
+    # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
+    # gatenav/sitl/camera_pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
+    render_workers: int = Field(1, ge=0, le=8)
+    # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
+    # runs whose detector does not look at pixels (the oracle), ~5x faster
+    render: bool = True
+
+
+class SensorsConfig(_Section):
+    imu: ImuConfig = ImuConfig()
+    tof: ToFConfig = ToFConfig()
+    flow: FlowConfig = FlowConfig()
+    camera: CameraConfig = CameraConfig()

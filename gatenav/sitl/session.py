@@ -1,0 +1,127 @@
+"""One simulated vehicle and everything it is wired to: the simulation, the AI-deck UART, the link servers.
+
+``SitlSession(config)`` builds them in order and tears them down in reverse (also when a step
+fails half-way), and reports the figures only the simulator knows (collisions, the judge, the
+camera, the GAP8, the servers' counters). The HAL adapter (``gatenav.hal.backends.sitl``) and
+``python -m gatenav.sitl.serve`` both stand on it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Callable
+
+from gatenav.hal.aideck.bytepipe import pipe_pair
+from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, open_stream
+from gatenav.hal.types import VehicleEvent
+
+from .config import UartConfig
+from .simulator import Simulation
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
+
+
+class SitlSession:
+    """The simulation, both ends of its AI-deck UART and its enabled link servers."""
+
+    def __init__(self, config: "GatenavConfig", on_event: Callable[[VehicleEvent], None] | None = None) -> None:
+        self.config = config
+        self.uart = UartLink(config.sitl.uart)
+        try:
+            self.sim = Simulation(config, on_event=on_event, gap8_uart=self.uart.gap8_side)
+        except BaseException:
+            self.uart.close()
+            raise
+        try:
+            _start_link_servers(config, self.sim)
+        except BaseException:
+            for srv in self.sim.link_servers:
+                srv.close()
+            self.sim.close()
+            self.uart.close()
+            raise
+
+    def report(self) -> dict[str, Any]:
+        sim = self.sim
+        rep: dict[str, Any] = {
+            "crashed": sim.crashed,
+            "collisions": [
+                {"t": round(e.timestamp, 3), "what": e.detail, "speed_mps": e.data.get("speed_mps")} for e in sim.collisions
+            ],
+            "world": sim.sc.world,
+            "gates": [
+                {"name": g.name, "centre": [round(float(v), 4) for v in g.centre],
+                 "normal": [round(float(v), 4) for v in g.normal], "opening_m": list(g.opening), "bar_m": g.bar_m}
+                for g in sim.world.gates
+            ],
+            "room": {"min": [float(v) for v in sim.world.room_min], "max": [float(v) for v in sim.world.room_max]},
+            "estimator_dropped": dict(getattr(sim.estimator, "dropped", {}) or {}),
+        }
+        if sim.camera is not None:
+            rep["camera"] = sim.camera.report()
+        if sim.gap8 is not None:
+            rep["gap8"] = sim.gap8.report()
+        rep["judge"] = sim.judge.report()
+        if sim.battery is not None:
+            bs = sim.battery.read()
+            rep["battery"] = {"voltage": round(bs.voltage, 3), "remaining": round(bs.remaining, 4), "low": bs.low}
+        rep["uart"] = self.uart.describe()
+        for srv in sim.link_servers:
+            rep[srv.name] = srv.report()
+        return rep
+
+    def close(self) -> None:
+        try:
+            for srv in self.sim.link_servers:
+                srv.close()
+            self.sim.close()
+        finally:
+            self.uart.close()
+
+
+class UartLink:
+    """The two ends of the simulated AI-deck UART, per ``sitl.uart.transport``."""
+
+    def __init__(self, cfg: UartConfig) -> None:
+        self.cfg = cfg
+        self._closers: list[Any] = []
+        self.url: str | None = None
+        if cfg.transport == "pipe":
+            self.flight_side, self.gap8_side = pipe_pair()
+        elif cfg.transport == "pty":
+            pty = PtyPair()
+            self._closers.append(pty)
+            self.gap8_side = pty.master
+            self.flight_side = pty.open_slave(cfg.baud)
+            self._closers.insert(0, self.flight_side)
+            self.url = pty.slave_path
+        else:  # socket
+            server = TcpFanout(cfg.host, cfg.port)
+            self._closers.append(server)
+            self.gap8_side = server
+            self.flight_side = open_stream(server.url, cfg.baud)
+            self._closers.insert(0, self.flight_side)
+            self.url = server.url
+
+    def describe(self) -> dict[str, Any]:
+        return {"transport": self.cfg.transport, "url": self.url, "baud": self.cfg.baud}
+
+    def close(self) -> None:
+        for c in self._closers:
+            try:
+                c.close()
+            except OSError:
+                pass
+        self._closers = []
+
+
+def _start_link_servers(config: GatenavConfig, sim: Simulation) -> None:
+    """Bind the wire-protocol servers the config enables; the simulation polls them."""
+    if config.sitl.crtp.enabled:
+        from .links.crtp_server import CrtpServer
+
+        sim.link_servers.append(CrtpServer(sim, config.sitl.crtp))
+    if config.sitl.mavlink.enabled:
+        from .links.mavlink_endpoint import MavlinkEndpoint
+
+        sim.link_servers.append(MavlinkEndpoint(sim, config.sitl.mavlink, config))

@@ -32,19 +32,16 @@ def rate(cfg, workers: int, tmp: str) -> tuple[float, dict]:
 
 
 def render_only(domain: str, shadows: bool, n: int = 150) -> float:
-    """Images/s of TinyRenderer alone (grey + segmentation) over the poses of a small dataset."""
-    import pybullet as p
-
-    from gatenav.perception.offline.datasets.domains import fixed_scene, synthetic_scene
-    from gatenav.sitl.camera import camera_intrinsics, render_raw
-    from gatenav.sitl.world import build_world
+    """Images/s of the renderer alone (grey + segmentation) over the poses of a small dataset."""
     from gatenav.config import CameraConfig
+    from gatenav.perception.offline.datasets.domains import fixed_scene, synthetic_scene
+    from gatenav.sitl.camera import DEFAULT_RENDERER, camera_intrinsics, make_renderer
+    from gatenav.sitl.world import gate_geometry
 
-    c = p.connect(p.DIRECT)
     scene = fixed_scene(domain) or synthetic_scene(np.random.default_rng(0))
-    world = build_world(c, scene.world)
+    renderer = make_renderer(DEFAULT_RENDERER, scene.world, shadows=shadows, lighting=scene.lighting)
     intr = camera_intrinsics(CameraConfig())
-    g = world.gates[0]
+    g = gate_geometry(scene.world.gates[0])
     rng = np.random.default_rng(0)
     poses = []
     for _ in range(n):
@@ -57,9 +54,9 @@ def render_only(domain: str, shadows: bool, n: int = 150) -> float:
         poses.append((eye, np.column_stack([x, np.cross(z, x), z])))
     t = time.perf_counter()
     for eye, r in poses:
-        render_raw(c, intr, eye, r, shadows=shadows, segmentation=True, lighting=scene.lighting)
+        renderer.render(intr, eye, r, segmentation=True)
     dt = time.perf_counter() - t
-    p.disconnect(physicsClientId=c)
+    renderer.close()
     return n / dt
 
 

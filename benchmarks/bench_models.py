@@ -46,9 +46,9 @@ def main(argv=None) -> int:
 
     from gatenav.perception.offline.data import TorchAugmenter
     from gatenav.perception.offline.export import export_onnx
-    from gatenav.perception.models import build_model
+    from gatenav.perception.registry import build_detector, build_model
     from gatenav.perception.offline.quantize import quantize_onnx
-    from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector, load_detector
+    from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector
     from gatenav.perception.offline.train import loss_fn
 
     torch.set_num_threads(1)
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         for name in ("frontnet", "fcnn", "crupi", "dummy"):
             shipped = (WEIGHTS_DIR / f"{name}.pt").exists()
             if shipped:
-                dt = load_detector(name, precision="float", backend="torch", threads=1)
+                dt = build_detector(name, precision="float", runtime="torch", threads=1)
             else:
                 dt = TorchDetector(build_model(name), name, threads=1)
             cases = {"float torch": dt}

@@ -1,8 +1,9 @@
-"""Camera rendering cost: in-process TinyRenderer, and the RenderWorker pipeline.
+"""Camera rendering cost: a renderer in-process, and the RenderWorker pipeline.
 
-    python benchmarks/bench_render.py [--world two_gates] [--frames 100] [--busy-ms 6]
+    python benchmarks/bench_render.py [--world two_gates] [--frames 100] [--busy-ms 6] [--renderer tiny]
 
-Prints the median ms per frame of ``render_raw`` at 160x160 (crop) and
+Prints the median ms per frame of the renderer (``gatenav.sitl.camera.make_renderer``, TinyRenderer
+by default) at 160x160 (crop) and
 324x244 (full sensor), with and without shadows, the cost of the
 post-processing, and the throughput of the RenderWorker pipeline: one main
 thread that submits frame i+1, does ``--busy-ms`` of other work (standing in
@@ -22,8 +23,8 @@ import numpy as np
 import pybullet as p
 
 from gatenav.config import CameraConfig
-from gatenav.sitl.camera import HimaxCamera, RenderWorker
-from gatenav.sitl.world import build_world, load_world
+from gatenav.sitl.camera import DEFAULT_RENDERER, HimaxCamera, RenderWorker, available_renderers, make_renderer
+from gatenav.sitl.world import load_world
 
 
 def poses(n: int, seed: int = 0):
@@ -58,43 +59,44 @@ def main() -> None:
     ap.add_argument("--world", default="two_gates")
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--busy-ms", type=float, default=6.0)
+    ap.add_argument("--renderer", default=DEFAULT_RENDERER, choices=available_renderers())
     args = ap.parse_args()
 
     spec = load_world(args.world)
-    c = p.connect(p.DIRECT)
-    build_world(c, spec)
     ps = poses(args.frames)
-    print(f"world {spec.name}, {args.frames} frames, pybullet TinyRenderer, pid {os.getpid()}")
+    print(f"world {spec.name}, {args.frames} frames, renderer {args.renderer}, pid {os.getpid()}")
 
-    print("\nin-process render_raw, median ms/frame")
-    for output, size in (("crop", "160x160"), ("full", "324x244")):
-        for shadows in (False, True):
-            cam = HimaxCamera(CameraConfig(output=output, shadows=shadows), np.random.default_rng(0), spec)
-            cam.render_raw(c, *ps[0])  # warm-up
-            ms = median_ms(lambda pq: cam.render_raw(c, *pq), ps)
-            print(f"  {size:8s} shadows={'on ' if shadows else 'off'}  {ms:6.2f} ms")
-
-    for output in ("crop", "full"):
-        cfg = CameraConfig(output=output, motion_blur=True)
-        cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
-        raw = cam.render_raw(c, *ps[0])
-        ms = median_ms(lambda pq: cam.postprocess(raw, pq[1], [0.5, 0.2, 0.0], [0.0, 0.0, 1.5]), ps)
-        print(f"  postprocess {output} (blur, vignetting, noise): {ms:.2f} ms")
+    print("\nin-process render, median ms/frame")
+    for shadows in (False, True):
+        with make_renderer(args.renderer, spec, shadows=shadows) as renderer:
+            for output, size in (("crop", "160x160"), ("full", "324x244")):
+                cam = HimaxCamera(CameraConfig(output=output, shadows=shadows), np.random.default_rng(0), spec)
+                cam.render_raw(renderer, *ps[0])  # warm-up
+                ms = median_ms(lambda pq: cam.render_raw(renderer, *pq), ps)
+                print(f"  {size:8s} shadows={'on ' if shadows else 'off'}  {ms:6.2f} ms")
 
     cfg = CameraConfig()
-    cam = HimaxCamera(cfg, np.random.default_rng(0), spec)
+    cam = HimaxCamera(cfg, np.random.default_rng(0), spec, renderer=args.renderer)
+    renderer = cam.make_renderer()
+    for output in ("crop", "full"):
+        post = HimaxCamera(CameraConfig(output=output, motion_blur=True), np.random.default_rng(0), spec)
+        raw = post.render_raw(renderer, *ps[0])
+        ms = median_ms(lambda pq: post.postprocess(raw, pq[1], [0.5, 0.2, 0.0], [0.0, 0.0, 1.5]), ps)
+        print(f"  postprocess {output} (blur, vignetting, noise): {ms:.2f} ms")
+
     n = args.frames
     print(f"\npipeline at 160x160, main loop busy {args.busy_ms:.1f} ms per frame (one main thread)")
 
     t = time.perf_counter()
     for pq in ps:
         busy(args.busy_ms)
-        cam.render_raw(c, *pq)
+        cam.render_raw(renderer, *pq)
     serial = (time.perf_counter() - t) / n * 1e3
     print(f"  in-process, serial:        {serial:6.2f} ms/frame  ({1000 / serial:6.1f} frames/s)")
+    renderer.close()
 
     t0 = time.perf_counter()
-    with RenderWorker(cfg, spec) as worker:
+    with RenderWorker(cfg, spec, renderer=args.renderer) as worker:
         worker.wait_ready()
         start = (time.perf_counter() - t0) * 1e3
         worker.submit(0, *ps[0])
@@ -117,7 +119,6 @@ def main() -> None:
                 f"median wait in collect {statistics.median(waits):.2f} ms"
             )
     print(f"  worker start-up (spawn + world build): {start:.0f} ms")
-    p.disconnect(physicsClientId=c)
 
 
 if __name__ == "__main__":  # required: the worker is started with the "spawn" method

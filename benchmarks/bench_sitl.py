@@ -1,13 +1,14 @@
 """Real-time factor of the SITL, with and without the camera, and where the time goes.
 
-    python benchmarks/bench_sitl.py [--seconds 20] [--profile]
+    python benchmarks/bench_sitl.py [--seconds 20] [--cases physics,inprocess] [--profile]
 
 Flies the default vehicle (every sensor model, the EKF and the firmware
 cascade running) in a hover-and-pattern loop through the HAL, and prints the
 real-time factor (simulated seconds per wall second) for: no camera; the
 160x160 camera at 30 Hz rendered in this process; and rendered by worker
 processes. With ``--profile`` it also breaks the no-camera run down by module
-(cProfile, own time), which is where the figures in docs/sitl.md come from.
+(cProfile, own time), which is where the figures in docs/sitl.md come from;
+the tick's dispatch (``gatenav/sitl/schedule.py``) is one of those modules.
 The SITL loop itself is single-threaded; render workers use other cores.
 """
 
@@ -65,24 +66,33 @@ def profile(seconds: float) -> None:
         print(f"  {100 * v / total:5.1f}%  {k}")
 
 
+_CAM = {"world": "two_gates", "camera": True}
+CASES = {
+    "physics": ("no camera (physics, IMU, ToF, flow, EKF, firmware)", {"world": "two_gates", "camera": False}),
+    "inprocess": ("camera 160x160 @30 Hz, rendered in-process", {**_CAM, "sitl.sensors.camera.render_workers": 0}),
+    "worker1": ("camera 160x160 @30 Hz, 1 render worker", {**_CAM, "sitl.sensors.camera.render_workers": 1}),
+    "worker2": ("camera 160x160 @30 Hz, 2 render workers (half each)",
+                {**_CAM, "sitl.sensors.camera.render_workers": 2}),
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per case")
     ap.add_argument("--repeat", type=int, default=3, help="runs per case; the median is printed")
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     ap.add_argument("--profile", action="store_true", help="also print where the time goes")
     args = ap.parse_args()
+    wanted = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = sorted(set(wanted) - set(CASES))
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     print(
         f"machine: {os.cpu_count()} cores; SITL loop single-threaded; world two_gates; "
         f"{args.seconds:.0f} s simulated per run, median of {args.repeat} runs"
     )
-    cam = {"world": "two_gates", "camera": True}
-    cases = [
-        ("no camera (physics, IMU, ToF, flow, EKF, firmware)", {"world": "two_gates", "camera": False}),
-        ("camera 160x160 @30 Hz, rendered in-process", {**cam, "sitl.sensors.camera.render_workers": 0}),
-        ("camera 160x160 @30 Hz, 1 render worker", {**cam, "sitl.sensors.camera.render_workers": 1}),
-        ("camera 160x160 @30 Hz, 2 render workers (half each)", {**cam, "sitl.sensors.camera.render_workers": 2}),
-    ]
-    for name, ov in cases:
+    for key in wanted:
+        name, ov = CASES[key]
         runs = [fly(args.seconds, **ov) for _ in range(max(1, args.repeat))]
         rtfs = sorted(sim / wall for sim, wall, _ in runs)
         rtf = statistics.median(rtfs)

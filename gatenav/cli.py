@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 
 from gatenav.config import DEFAULT_CONFIG, ConfigError, load_config
+from gatenav.sitl.config import gap8_detectors
 
 EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -158,7 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--no-outputs", action="store_true", help="write no run folder")
     fly.add_argument("--duration", type=float, metavar="S", help="gate mission: land after S seconds airborne")
     fly.add_argument("--world", metavar="NAME", help="SITL world (a name in gatenav/sitl/worlds/ or a path)")
-    fly.add_argument("--detector", metavar="NAME", help="the simulated GAP8's detector (oracle)")
+    # the config checks the name (one line naming sitl.gap8.detector), so a registered one is offered here too
+    fly.add_argument("--detector", metavar="NAME",
+                     help=f"the simulated GAP8's detector: {', '.join(gap8_detectors())} (default: the config's)")
     fly.set_defaults(func=cmd_fly)
 
     cfg = sub.add_parser("config", help="check or show a config", description="Validate or print a config file.")

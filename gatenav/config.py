@@ -23,7 +23,7 @@ from gatenav.control.config import ControlConfig
 from gatenav.hal.backends.config import *  # noqa: F401,F403
 from gatenav.hal.backends.config import CrazyflieConfig, MavlinkConfig
 from gatenav.hal.backends.registry import available_backends
-from gatenav.hal.config_base import ConfigError, Section
+from gatenav.hal.config_base import ConfigError, Section, registered
 from gatenav.mission.config import *  # noqa: F401,F403
 from gatenav.mission.config import MissionConfig
 from gatenav.sitl.config import *  # noqa: F401,F403
@@ -40,13 +40,12 @@ class GatenavConfig(_Section):
     mission: MissionConfig = MissionConfig()
     control: ControlConfig = ControlConfig()
     sitl: SitlConfig = SitlConfig()
-    crazyflie: CrazyflieConfig = CrazyflieConfig()  # issue 7: backend: crazyflie
-    mavlink: MavlinkConfig = MavlinkConfig()  # issue 7: backend: mavlink
+    crazyflie: CrazyflieConfig = CrazyflieConfig()  # backend: crazyflie
+    mavlink: MavlinkConfig = MavlinkConfig()  # backend: mavlink
 
     @model_validator(mode="after")
     def _known_backend(self) -> "GatenavConfig":
-        if self.backend not in available_backends():
-            raise ValueError(f"unknown backend {self.backend!r} (allowed: {', '.join(available_backends())})")
+        registered(self.backend, available_backends(), "backend")
         return self
 
 

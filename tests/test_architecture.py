@@ -152,6 +152,26 @@ def test_no_folder_imports_one_that_imports_it_back():
     assert not cycles, cycles
 
 
+def test_no_module_imports_one_that_imports_it_back():
+    """Within a folder too: the module graph (function-level imports included) has no cycle."""
+    graph = {m: {t for t in imports_of(m) if not (MODULES[m].name == "__init__.py" and t.startswith(m + "."))}
+             for m in MODULES}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(v: str, path: list[str]) -> None:
+        state[v] = 1
+        for w in graph[v]:
+            if state.get(w) == 1:
+                raise AssertionError(" -> ".join(path[path.index(w):] + [v, w]) if w in path else f"{v} -> {w}")
+            if w not in state:
+                visit(w, path + [v])
+        state[v] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+
+
 def test_the_checker_sees_a_violation():
     """The walker is not vacuous: known downward imports are found, with their layers."""
     ibvs = imports_of("gatenav.control.ibvs")

@@ -15,12 +15,14 @@ from gatenav.config import CameraConfig
 from gatenav.hal.types import CameraIntrinsics
 from gatenav.sitl.camera import (
     HimaxCamera,
+    Renderer,
     RenderWorker,
     band_intrinsics,
     blur_vector,
     camera_intrinsics,
     camera_pose,
     directional_box_blur,
+    available_renderers,
     in_image,
     postprocess,
     project_points,
@@ -201,10 +203,11 @@ def test_left_right_up_down(client):
     """An object to the camera's left appears at small u, one above at small v, in the grey image too."""
     cfg = CameraConfig()
     cam = HimaxCamera(cfg, np.random.default_rng(0))
+    tiny = cam.make_renderer(client=client)
     vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.05, 0.05, 0.05], rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     body_pos, body_q = [0, 0, 1], quat(yaw=0.3)
     cam_pos, r = cam.pose(body_pos, body_q)
-    empty = cam.render_raw(client, body_pos, body_q)
+    empty = cam.render_raw(tiny, body_pos, body_q)
     for offset, check in (
         (-0.4 * r[:, 0], lambda u, v: u < 50 and abs(v - 79.5) < 5),  # camera's left
         (0.4 * r[:, 0], lambda u, v: u > 110 and abs(v - 79.5) < 5),  # right
@@ -212,7 +215,7 @@ def test_left_right_up_down(client):
         (0.4 * r[:, 1], lambda u, v: v > 110 and abs(u - 79.5) < 5),  # down
     ):
         b = p.createMultiBody(0, -1, vis, basePosition=(cam_pos + 1.5 * r[:, 2] + offset).tolist(), physicsClientId=client)
-        grey = cam.render_raw(client, body_pos, body_q)
+        grey = cam.render_raw(tiny, body_pos, body_q)
         vs, us = np.nonzero(grey != empty)
         assert len(us) > 10
         assert check(us.mean(), vs.mean()), (offset, us.mean(), vs.mean())
@@ -241,7 +244,7 @@ def test_gate_corners_in_front_of_gate(two_gates):
             # image order: TL, BL, BR, TR
             tl, bl, br, tr = uv
             assert tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]
-            _, seg = cam.render_raw(c, body_pos, q, segmentation=True)
+            _, seg = cam.render_raw(cam.make_renderer(client=c), body_pos, q, segmentation=True)
             on_gate = np.isin(seg, ids)
             for u, v in uv:
                 iu, iv = int(round(u)), int(round(v))
@@ -343,7 +346,7 @@ def test_render_worker_matches_in_process(two_gates):
         # collected out of order
         for i in (2, 0, 1):
             img = worker.collect(i)
-            np.testing.assert_array_equal(img, cam.render_raw(c, *poses[i]))
+            np.testing.assert_array_equal(img, cam.render_raw(cam.make_renderer(client=c), *poses[i]))
             assert img.dtype == np.uint8 and img.shape == (160, 160)
         assert worker.pending == 0
         with pytest.raises(KeyError):
@@ -455,10 +458,173 @@ def test_textured_meshes_render_from_outside(client):
     world = build_world(client, spec)
     ids = {n: b for b, n in world.body_names.items()}
     cam = HimaxCamera(CameraConfig(), np.random.default_rng(0), spec)
-    grey, seg = cam.render_raw(client, [0, 0, 1.0], quat(), segmentation=True)
+    grey, seg = cam.render_raw(cam.make_renderer(client=client), [0, 0, 1.0], quat(), segmentation=True)
     for name, side in (("crate", "left"), ("drum", "right")):
         mask = seg == ids[name]
         assert mask.sum() > 300, name
         us = np.nonzero(mask)[1]
         assert (us.mean() < 79.5) == (side == "left")
         assert grey[mask].std() > 20, f"{name} shows no texture"
+
+
+# --------------------------------------------------------------------------- renderers
+
+
+def test_tiny_renderer_owns_its_world_or_draws_a_given_client(two_gates):
+    """TinyRenderer(spec) builds the world in a client of its own and draws what render_raw draws there."""
+    from gatenav.sitl.camera import Lighting, TinyRenderer
+
+    spec, c, world = two_gates
+    cfg = CameraConfig()
+    intr = camera_intrinsics(cfg)
+    cam_pos, r = camera_pose(cfg, [0.3, -0.2, 1.05], quat(0.04, -0.06, 0.15))
+    want_grey, want_seg = render_raw(c, intr, cam_pos, r, shadows=True, segmentation=True)
+    own = TinyRenderer(spec, shadows=True)
+    assert own.client != c and own.world.body_names == world.body_names
+    grey, seg = own.render(intr, cam_pos, r, segmentation=True)
+    np.testing.assert_array_equal(grey, want_grey)
+    np.testing.assert_array_equal(seg, want_seg)
+    np.testing.assert_array_equal(own.render(intr, cam_pos, r), want_grey)
+    # the renderer's own light is the one drawn
+    dim = TinyRenderer(client=c, shadows=True, lighting=Lighting(ambient=0.3)).render(intr, cam_pos, r)
+    assert dim.mean() < want_grey.mean() - 20
+    own.close()
+    own.close()  # idempotent
+    assert not p.isConnected(own.client)
+    with pytest.raises(RuntimeError, match="closed"):
+        own.render(intr, cam_pos, r)
+    with TinyRenderer(client=c) as borrowed:
+        assert borrowed.world is None
+    assert p.isConnected(c)  # a given client is the caller's: not disconnected
+    with pytest.raises(ValueError, match="world_spec"):
+        TinyRenderer()
+
+
+def test_make_renderer_by_name():
+    from gatenav.hal.config_base import ConfigError
+    from gatenav.sitl.camera import TinyRenderer, make_renderer
+
+    assert available_renderers()[0] == "tiny"
+    with make_renderer("tiny", load_world("empty_room"), shadows=True) as r:
+        assert isinstance(r, TinyRenderer) and r.shadows
+    with pytest.raises(ConfigError, match=r"unknown renderer 'nope' \(allowed: tiny"):
+        make_renderer("nope", load_world("empty_room"))
+
+
+class FlatRenderer(Renderer):
+    """A stand-in renderer (registered by name in a test): a constant image, and what it was asked."""
+
+    made: list = []
+
+    def __init__(self, world_spec, *, shadows, lighting, client=None):
+        self.world_spec, self.shadows, self.client = world_spec, shadows, client
+        self.calls: list = []
+        self.closed = False
+        FlatRenderer.made.append(self)
+
+    def render(self, intrinsics, cam_pos, R_world_from_cam, *, segmentation=False):
+        self.calls.append((intrinsics, np.array(cam_pos), np.array(R_world_from_cam)))
+        grey = np.full((intrinsics.height, intrinsics.width), 77, np.uint8)
+        return (grey, np.full(grey.shape, -1, np.int32)) if segmentation else grey
+
+    def close(self):
+        self.closed = True
+
+
+def test_the_pipeline_draws_with_the_named_renderer(monkeypatch):
+    """A renderer registered by name is what CameraPipeline draws with: the extension point works end to end."""
+    from gatenav.sitl.camera import CameraPipeline, registry
+
+    monkeypatch.setitem(registry._RENDERERS, "flat", f"{__name__}:FlatRenderer")
+    FlatRenderer.made.clear()
+    spec = load_world("empty_room")
+    cfg = CameraConfig(render_workers=0, noise_std_dn=0, vignetting=0, shadows=True)
+    pipe = CameraPipeline(cfg, np.random.default_rng(0), spec, renderer="flat")
+    try:
+        (flat,) = FlatRenderer.made
+        assert flat.world_spec is spec and flat.shadows and flat.client is None
+        pos, q = (0.5, 0.2, 1.0), quat(yaw=0.4)
+        pipe.on_tick(0.0, pos, q, (0, 0, 0), (0, 0, 0))
+        pipe.on_tick(cfg.latency_s, pos, q, (0, 0, 0), (0, 0, 0))
+        frame = pipe.latest()
+        assert frame is not None and (frame.image == 77).all() and frame.image.shape == (160, 160)
+        (intr, cam_pos, r), = flat.calls
+        want_pos, want_r = camera_pose(cfg, pos, q)
+        assert intr == camera_intrinsics(cfg)
+        np.testing.assert_array_equal(cam_pos, want_pos)
+        np.testing.assert_array_equal(r, want_r)
+    finally:
+        pipe.close()
+    assert flat.closed
+
+
+def _contract_world():
+    from gatenav.sitl.world import world_from_dict
+
+    return world_from_dict({
+        "room": {"size_m": [6, 5, 3]},
+        "gates": [{"name": "g", "position_m": [1.5, 0.0]}],
+        "objects": [{"name": "crate", "shape": "box", "position_m": [1.2, 1.0, 0.6], "size_m": [0.4, 0.3, 0.5],
+                     "yaw_deg": 25, "surface": {"color": [0.3, 0.5, 0.9], "texture": "tiles"}}],
+    })
+
+
+@pytest.mark.parametrize("name", available_renderers())
+def test_every_renderer_keeps_the_interface_contract(name):
+    """Projection geometry, build_world's body ids, same call same bytes: what any renderer must keep."""
+    from gatenav.sitl.camera import make_renderer
+    from gatenav.sitl.world import build_world
+
+    spec = _contract_world()
+    c = p.connect(p.DIRECT)
+    try:
+        ids = build_world(c, spec)
+    finally:
+        p.disconnect(physicsClientId=c)
+    crate = next(b for b, n in ids.body_names.items() if n == "crate")
+    gate_ids = np.array(ids.gate("g").body_ids)
+    o = spec.objects[0]
+    half = np.array(o.size_m) / 2
+    yaw = math.radians(o.yaw_deg)
+    rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    verts = np.array(o.position_m) + (signs * half) @ rot.T
+    intr = camera_intrinsics(CameraConfig())
+    vv, uu = np.mgrid[0 : intr.height, 0 : intr.width]
+    with make_renderer(name, spec) as r:
+        for eye in ([-0.8, 0.2, 1.0], [-0.3, -0.4, 1.3]):
+            cam_pos, rc = look_at_pose(eye, [1.3, 0.5, 0.8])
+            grey, seg = r.render(intr, cam_pos, rc, segmentation=True)
+            assert grey.dtype == np.uint8 and grey.shape == (intr.height, intr.width)
+            assert seg.dtype == np.int32 and seg.shape == grey.shape
+            uv, front = project_points(intr, cam_pos, rc, verts)
+            assert front.all()
+            d = _signed_inside(_convex_hull(uv), uu, vv)
+            mask = seg == crate
+            assert mask[d > 1.0].all() and not mask[d < -1.0].any() and mask.sum() > 100
+            # the gate's projected inner corners lie on the gate's pixels
+            g = ids.gate("g")
+            guv, _ = project_points(intr, cam_pos, rc, g.corners_seen_from(cam_pos))
+            on_gate = np.isin(seg, gate_ids)
+            for u, v in guv[in_image(intr, guv)]:
+                iu, iv = int(round(u)), int(round(v))
+                assert on_gate[max(0, iv - 1) : iv + 2, max(0, iu - 1) : iu + 2].any()
+            again_grey, again_seg = r.render(intr, cam_pos, rc, segmentation=True)
+            np.testing.assert_array_equal(again_grey, grey)
+            np.testing.assert_array_equal(again_seg, seg)
+            np.testing.assert_array_equal(r.render(intr, cam_pos, rc), grey)
+
+
+def test_the_config_picks_the_renderer_and_a_bad_name_is_a_config_error_naming_the_field():
+    from gatenav.config import ConfigError, load_config
+    from gatenav.sitl.simulator import Simulation
+
+    cfg = load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.renderer": "no_such_renderer"})
+    with pytest.raises(ConfigError, match=r"sitl\.sensors\.camera\.renderer: unknown renderer 'no_such_renderer' "
+                                          r"\(allowed: tiny"):
+        Simulation(cfg)
+    sim = Simulation(load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render_workers": 0}))
+    try:
+        assert type(sim.camera._renderer).__name__ == "TinyRenderer"
+    finally:
+        sim.close()

@@ -25,6 +25,10 @@ def test_default_config_loads_and_picks_sitl():
         ({"backend": "gazebo"}, "backend", "allowed: sitl"),
         ({"sitl": {"vehicle": {"bare_mass_kg": -0.01}}}, "sitl.vehicle.bare_mass_kg", "greater than 0"),
         ({"mission": {"script": [{"name": "x", "duration_s": 1, "vz": 1}]}}, "mission.script.0.vz", "unknown key"),
+        # checked against the mission and detector registries, not a list of the config's own
+        ({"mission": {"kind": "nope"}}, "mission.kind", "unknown mission kind 'nope' (allowed: scripted, gates)"),
+        ({"sitl": {"gap8": {"detector": "yolo"}}}, "sitl.gap8.detector",
+         "unknown detector 'yolo' (allowed: oracle, frontnet, cnn, fcnn, crupi, dummy)"),
     ],
 )
 def test_bad_config_is_one_line_naming_the_field(data, field, hint):
@@ -99,3 +103,15 @@ def test_an_inverted_ibvs_lateral_band_is_refused():
         load_config(None, {"control.ibvs.lateral_none_beyond_m": 1.0})
     cfg = load_config(None, {"control.ibvs.lateral_full_within_m": 9.0, "control.ibvs.lateral_none_beyond_m": 9.0})
     assert cfg.control.ibvs.lateral_full_within_m == 9.0  # equal: the 4-DOF law out to 9 m
+
+
+def test_config_show_prints_every_default_including_the_registry_checked_fields(capsys):
+    assert main(["config", "show"]) == 0
+    out = capsys.readouterr().out
+    import yaml
+
+    shown = yaml.safe_load(out)
+    assert shown["mission"]["kind"] == "gates" and shown["sitl"]["gap8"]["detector"] == "cnn"  # configs/sitl.yaml
+    assert shown == load_config(DEFAULT_CONFIG).model_dump(mode="json")
+    assert main(["config", "show", "--config", str(DEFAULT_CONFIG.parent / "scripted.yaml")]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["sitl"]["gap8"]["detector"] == "oracle"  # the field's default

@@ -165,7 +165,83 @@ def test_no_backend_specific_branches_above_the_hal():
     for pkg in ("mission", "control"):
         for f in (REPO_ROOT / "gatenav" / pkg).rglob("*.py"):
             text = f.read_text()
-            for word in ("cflib", "pymavlink", "gatenav.hal.backends", '"crazyflie"', "'crazyflie'", '"mavlink"',
-                         "'mavlink'", "backend =="):
+            words = ["cflib", "pymavlink", '"crazyflie"', "'crazyflie'", '"mavlink"', "'mavlink'", "backend =="]
+            if "runner" not in f.parts:  # the runner picks the backend, by name, through the registry
+                words.append("gatenav.hal.backends")
+            for word in words:
                 assert word not in text, f"{f}: {word}"
     assert os.path.exists(REPO_ROOT / "configs" / "mavlink_sitl.yaml")
+
+
+def test_crtp_server_serves_a_vehicle_it_sees_only_through_the_narrow_view():
+    """The server against a fake that is the SimulatedVehicle interface and nothing else (no simulation):
+    the TOCs, the start pose, an estimator reset, a motor test, a setpoint and a log block all work."""
+    from fake_vehicle import FakeVehicle
+
+    from gatenav.sitl.links.config import SitlCrtpConfig
+    from gatenav.sitl.links.crtp_server import CrtpServer
+
+    veh = FakeVehicle()
+    srv = CrtpServer(veh, SitlCrtpConfig(enabled=True, port=0))
+    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cli.settimeout(0.005)
+
+    def send(port: int, ch: int, payload: bytes) -> None:
+        cli.sendto(bytes([(port << 4) | 0x0C | ch]) + payload, (srv.host, srv.port))
+
+    def ask(port: int, ch: int, payload: bytes) -> bytes:
+        send(port, ch, payload)
+        for _ in range(400):
+            srv.poll()
+            try:
+                return cli.recv(64)
+            except socket.timeout:
+                pass
+        raise AssertionError(f"no answer on port {port} channel {ch}")
+
+    def toc(port: int) -> dict[str, int]:
+        n = struct.unpack("<H", ask(port, 0, bytes([3]))[2:4])[0]  # TOC info V2
+        ids = {}
+        for i in range(n):
+            group, name = ask(port, 0, bytes([2, i & 0xFF, i >> 8]))[5:].split(b"\0")[:2]
+            ids[f"{group.decode()}.{name.decode()}"] = i
+        return ids
+
+    try:
+        params, logs = toc(2), toc(5)
+        start = [struct.unpack("<f", ask(2, 1, struct.pack("<H", params[f"kalman.initial{k}"]))[4:8])[0]
+                 for k in ("X", "Y", "Z", "Yaw")]
+        assert start == pytest.approx(list(veh.start_pose))
+        assert struct.unpack("<H", ask(2, 1, struct.pack("<H", params["posCtlPid.thrustBase"]))[4:6])[0] == 36000
+        ask(2, 2, struct.pack("<HB", params["kalman.resetEstimation"], 1))
+        assert veh.estimator.resets == [((1.0, 2.0, pytest.approx(0.015)), 0.5)]
+        ask(2, 2, struct.pack("<HH", params["motorPowerSet.m1"], 1234))
+        ask(2, 2, struct.pack("<HB", params["motorPowerSet.enable"], 1))
+        assert veh.overrides == [None, (1234, 0, 0, 0)]
+        send(7, 0, bytes([10]) + struct.pack("<ffff", 0.1, 0.0, 5.0, 0.6))  # hover
+        for _ in range(400):
+            srv.poll()
+            if veh.submitted:
+                break
+            time.sleep(0.001)
+        (sp,) = veh.submitted
+        assert (sp.vx, sp.yaw_rate_dps, sp.z) == pytest.approx((0.1, 5.0, 0.6))
+        names = ["stateEstimate.z", "kalman.varPZ", "pm.vbat", "sitl.time", "gyro.z"]
+        spec = b"".join(bytes([7, logs[n] & 0xFF, logs[n] >> 8]) for n in names)
+        spec += bytes([2, logs["motor.m4"] & 0xFF, logs["motor.m4"] >> 8])
+        assert ask(5, 1, bytes([6, 1]) + spec) == bytes([0x5D, 6, 1, 0])  # create V2: accepted
+        assert ask(5, 1, bytes([3, 1, 1])) == bytes([0x5D, 3, 1, 0])  # start, every 10 ms
+        packets = []
+        for dt in (0.0, 0.25):  # due at once, then again once the vehicle's clock has moved on
+            veh.advance(dt)
+            packets.append(ask(5, 2, b""))  # the next datagram is the block's data (an empty packet is dropped)
+        for data, t_expected in zip(packets, (0.0, 0.25)):
+            assert data[0] == 0x5E and data[1] == 1
+            z, var_z, vbat, t, gz, m4 = struct.unpack("<fffffH", data[5:])
+            assert (z, var_z, vbat, t, m4) == pytest.approx((0.75, 0.003, 3.9, t_expected, 4000))
+            assert gz == pytest.approx(5.7296, abs=1e-3)  # 0.1 rad/s in deg/s
+        dropped = srv.report()["dropped"]
+        assert not any(k.startswith(("error_", "log_error_")) for k in dropped), dropped
+    finally:
+        cli.close()
+        srv.close()

@@ -15,7 +15,7 @@ from gatenav.perception.offline.datasets.domains import HELD_OUT, UNSEEN_FAMILIE
 from gatenav.perception.offline.datasets.generate import ShardGenerator, generate_dataset
 from gatenav.perception.offline.datasets.poses import grid_sweep_poses
 from gatenav.perception.offline.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan
-from gatenav.sitl.camera import render_raw
+from gatenav.sitl.camera import TinyRenderer, render_raw
 from gatenav.sitl.world import build_world
 
 
@@ -108,6 +108,38 @@ def test_back_view_swaps_left_and_right():
             assert lab.gate_in_cam[2] == pytest.approx(lab.distance, rel=0.02)
     finally:
         gen.close()
+
+
+class SpyRenderer(TinyRenderer):
+    """TinyRenderer that remembers every instance (registered by name in a test)."""
+
+    made: list = []
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        SpyRenderer.made.append(self)
+
+
+def test_the_generator_draws_each_scene_with_a_renderer_of_it(monkeypatch):
+    """ShardGenerator makes its renderer by name, per scene, on its own client (body ids and rays agree)."""
+    from gatenav.sitl.camera import registry
+
+    monkeypatch.setitem(registry._RENDERERS, "spy", f"{__name__}:SpyRenderer")
+    made = SpyRenderer.made
+    made.clear()
+    cfg = DatasetConfig(domain="synthetic", n=4, shard_size=4, shadows="on")
+    gen = ShardGenerator(cfg, renderer="spy")
+    try:
+        rng = np.random.default_rng(3)
+        first, second = synthetic_scene(rng), synthetic_scene(rng)
+        gen.sample(rng, first, 4)
+        gen.sample(rng, first, 4)
+        assert len(made) == 1 and made[0].client == gen.client and made[0].shadows and made[0].lighting == first.lighting
+        gen.sample(rng, second, 4)
+        assert len(made) == 2 and made[0]._closed and not made[1]._closed and made[1].lighting == second.lighting
+    finally:
+        gen.close()
+    assert made[1]._closed
 
 
 def test_domains_hold_out_what_they_say():

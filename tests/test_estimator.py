@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from gatenav.config import EstimatorConfig, FlowConfig, ImuConfig, ToFConfig
+from gatenav.hal.geometry import GRAVITY
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample
-from gatenav.sitl.estimator import GRAVITY, MAX_COVARIANCE, OnboardEstimator
+from gatenav.sitl.estimator import MAX_COVARIANCE, KalmanEstimator, MahonyEstimator, OnboardEstimator
 from gatenav.sitl.sensors import FlowModel, ImuModel, ToFModel
 
 IMU_HZ = 500
@@ -288,3 +289,33 @@ def test_pitch_sign_convention():
     for k in range(IMU_HZ):
         est2.on_imu(ImuSample(k / IMU_HZ, (0.1, 0.0, 0.0), (0.0, 0.0, GRAVITY)))
     assert est2.attitude_rpy()[0] == pytest.approx(0.1, abs=1e-3)
+
+
+@pytest.mark.parametrize(("attitude", "cls", "n"), [("kalman", KalmanEstimator, 9), ("mahony", MahonyEstimator, 6)])
+def test_attitude_picks_the_filter(attitude, cls, n):
+    est = OnboardEstimator(EstimatorConfig(attitude=attitude), FlowConfig(), IMU_HZ)
+    assert type(est) is cls and isinstance(est, OnboardEstimator) and est.mode == attitude
+    assert est.covariance.shape == (n, n)
+    with pytest.raises(ValueError, match="unknown filter"):
+        OnboardEstimator(EstimatorConfig.model_construct(attitude="madgwick"), FlowConfig(), IMU_HZ)
+
+
+@pytest.mark.parametrize("attitude", ["kalman", "mahony"])
+def test_position_variance_is_the_position_block_of_p(attitude):
+    """What the CRTP log's kalman.varPX/varPY/varPZ report: the x, y, z diagonal of P, as floats."""
+    est = OnboardEstimator(EstimatorConfig(attitude=attitude, gyro_calibration_s=0.0), FlowConfig(), IMU_HZ)
+    est.reset((0.0, 0.0, 0.5), 0.0)
+    v0 = est.position_variance()
+    assert v0 == pytest.approx((1e-4, 1e-4, 1e-4))  # INITIAL_POSITION_STD_M squared
+    for k in range(2 * IMU_HZ):  # hovering still at 0.5 m, ToF but no flow: x, y drift, z is held
+        t = k / IMU_HZ
+        est.on_imu(ImuSample(t, (0.0, 0.0, 0.0), (0.0, 0.0, GRAVITY)))
+        if k % PRED_EVERY == 0:
+            est.predict(t)
+        if k % 12 == 0:
+            est.on_range(RangeSample(t, 0.5, True, 0.0025))
+    var = est.position_variance()
+    assert all(type(v) is float for v in var)
+    assert var == tuple(np.diag(est.covariance)[:3].tolist())
+    assert var[0] > 10 * v0[0] and var[1] > 10 * v0[1]
+    assert var[2] < 0.0025**2 * 2

@@ -86,6 +86,8 @@ def test_gatenav_fly_scripted_flight_lands_and_reports(tmp_path):
     [
         (["--set", "sitl.world=no_such_world"], 2, "world"),
         (["--set", "mission.takeoff_height_m=high"], 2, "mission.takeoff_height_m"),
+        (["--set", "mission.kind=nope"], 2, "mission.kind: unknown mission kind 'nope' (allowed: scripted, gates)"),
+        (["--detector", "yolo"], 2, "sitl.gap8.detector: unknown detector 'yolo' (allowed: oracle, frontnet, cnn"),
         (["--set", "sitl.start.position_m=[-0.5,2.0]"], 2, "sitl.start.position_m [-0.5, 2.0] is on object 'cabinet'"),
     ],
 )

@@ -7,6 +7,8 @@ import os
 import socket
 import time
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil: MAVLink 2 (signing)
 
 from pymavlink import mavutil  # noqa: E402
@@ -132,3 +134,64 @@ def test_heartbeat_loss_makes_the_mission_land():
     mav = report["mavlink"]
     assert mav["failsafe"] == "link lost" and not mav["armed"]  # and the vehicle landed itself
     assert not report["crashed"] and report["n_collisions"] == 0
+
+
+def test_mavlink_endpoint_serves_a_vehicle_it_sees_only_through_the_narrow_view():
+    """The endpoint against a fake that is the SimulatedVehicle interface and nothing else (no simulation):
+    arming, a setpoint, the telemetry and the GAP8's bytes (a subscription, not a swapped UART) all work."""
+    from fake_vehicle import FakeVehicle
+
+    from gatenav.hal.aideck.gate_protocol import GateDetection, encode_message
+    from gatenav.hal.types import VelocityWorldSetpoint
+    from gatenav.sitl.links.config import SitlMavlinkConfig
+    from gatenav.sitl.links.mavlink_endpoint import GATE_TUNNEL_PAYLOAD_TYPE, MavlinkEndpoint
+
+    M = mavutil.mavlink
+    veh = FakeVehicle()
+    ep = MavlinkEndpoint(veh, SitlMavlinkConfig(enabled=True, port=0), load_config(CONFIG))
+    assert len(veh.listeners) == 1  # subscribed to the GAP8's bytes
+    conn = mavutil.mavlink_connection(ep.client_connection, source_system=255, source_component=190)
+    seen: dict[str, object] = {}
+
+    def pump(kind: str, steps: int = 400):
+        for _ in range(steps):
+            ep.poll()
+            veh.advance(0.01)
+            while (m := conn.recv_match(blocking=False)) is not None:
+                seen.setdefault(m.get_type(), m)
+            if kind in seen:
+                return seen.pop(kind)
+            time.sleep(0.001)
+        raise AssertionError(f"no {kind}; got {sorted(seen)}")
+
+    try:
+        conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert not pump("HEARTBEAT").base_mode & ARMED
+        conn.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert pump("COMMAND_ACK").result == M.MAV_RESULT_ACCEPTED
+        conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x05C7, 0, 0, 0,
+                                                    0.3, 0.0, -0.2, 0, 0, 0, 0, 0)
+        pump("POSITION_TARGET_LOCAL_NED")
+        sp = veh.submitted[-1]
+        assert isinstance(sp, VelocityWorldSetpoint) and (sp.vx, sp.vy, sp.vz) == pytest.approx((0.3, 0.0, 0.2))
+        pos = pump("LOCAL_POSITION_NED")
+        assert (pos.x, pos.y, pos.z) == pytest.approx((1.0, -2.0, -0.75))  # NED of the fake's estimate
+        att = pump("ATTITUDE")
+        assert (att.yaw, att.rollspeed, att.pitchspeed) == pytest.approx((-0.5, 0.1, 0.2))
+        dist = pump("DISTANCE_SENSOR")
+        assert (dist.current_distance, dist.max_distance) == (75, 400)
+        flow = pump("OPTICAL_FLOW_RAD")
+        assert (flow.integrated_x, flow.integrated_y) == pytest.approx((0.003, -0.002))
+        assert pump("BATTERY_STATUS").voltages[0] == 3900
+        det = GateDetection(7, veh.t, ((60.0, 60.0), (100.0, 60.0), (100.0, 100.0), (60.0, 100.0)),
+                            (True, True, True, True), 0.9, 3)
+        veh.listeners[0](encode_message(det))  # as the GAP8 puts it on its UART
+        tunnel = pump("TUNNEL")
+        assert tunnel.payload_type == GATE_TUNNEL_PAYLOAD_TYPE
+        target = pump("LANDING_TARGET")
+        assert abs(target.angle_x) < 0.05 and target.size_x > 0 and target.distance > 0
+        counts = ep.report()
+        assert counts["malformed"] == 0 and not any(k.startswith("error_") for k in counts), counts
+    finally:
+        conn.close()
+        ep.close()

@@ -1,4 +1,4 @@
-"""The detectors' sizes and costs (the paper's counts), output shapes and read-outs."""
+"""The detectors' sizes and costs (the paper's counts), output shapes and read-outs, and their registry."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,9 @@ import torch
 from gatenav.perception.offline.counting import count, receptive_field
 from gatenav.perception.offline.evaluate import metrics, rmse_px
 from gatenav.perception.offline.export import fold_batchnorm
-from gatenav.perception.models import MODEL_IDS, build_model, canonical_name
+from gatenav.perception import registry
+from gatenav.perception.registry import (DetectorSpec, build_model, canonical_name, detector_choices, detector_names,
+                                         detector_spec, model_id, register_detector)
 from gatenav.perception.models.decode import decode, gaussian_heatmaps, heatmap_argmax
 
 
@@ -39,7 +41,8 @@ def test_crupi_meets_the_papers_figures():
 def test_dummy_has_no_parameters_and_aliases():
     assert count(build_model("dummy"))["params"] == 0
     assert canonical_name("cnn") == "frontnet"
-    assert len(set(MODEL_IDS.values())) == len(MODEL_IDS) and 0 not in MODEL_IDS.values()  # 0 is the oracle
+    ids = [model_id(n) for n in detector_names()]
+    assert len(set(ids)) == len(ids) and 0 not in ids  # 0 is the oracle
     with pytest.raises(KeyError):
         canonical_name("resnet")
 
@@ -106,3 +109,54 @@ def test_folding_batchnorm_keeps_the_output(name):
     x = torch.rand(2, 1, 160, 160)
     with torch.no_grad():
         torch.testing.assert_close(f(x), m(x), rtol=1e-4, atol=1e-4)
+
+
+def test_the_registry_holds_names_aliases_ids_kinds_and_precisions():
+    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy")
+    assert detector_choices() == ("frontnet", "cnn", "fcnn", "crupi", "dummy")
+    assert detector_choices("int8") == ("frontnet", "cnn", "fcnn", "crupi")  # the dummy ships float only
+    assert [detector_spec(n).kind for n in detector_names()] == ["regression", "heatmap", "heatmap", "regression"]
+    assert all(build_model(n).kind == detector_spec(n).kind for n in detector_names())
+    assert model_id("cnn", "int8") == 0x101 and model_id("crupi") == 3
+    with pytest.raises(ValueError, match="taken"):
+        register_detector(DetectorSpec("cnn", 9, "gatenav.perception.models.dummy:DummyDetectorNet"))
+    with pytest.raises(ValueError, match="model_id 2 must be new"):
+        register_detector(DetectorSpec("other", 2, "gatenav.perception.models.dummy:DummyDetectorNet"))
+    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy")  # refused registrations leave no trace
+
+
+def _subparser(parser, name):
+    import argparse
+
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices[name]
+
+
+def _option(parser, dest):
+    return next(a for a in parser._actions if a.dest == dest)
+
+
+def _cli_offers():
+    from gatenav.cli import build_parser
+
+    p = build_parser()
+    return ({cmd: tuple(_option(_subparser(p, cmd), "model").choices) for cmd in ("train", "export", "quantize")},
+            _option(_subparser(p, "eval"), "models").default, _option(_subparser(p, "fly"), "detector").help)
+
+
+def test_the_cli_offers_exactly_the_registry(monkeypatch):
+    from gatenav.config import load_config
+
+    choices, eval_default, fly_help = _cli_offers()
+    assert choices == {"train": detector_choices(), "export": detector_choices(), "quantize": detector_choices("int8")}
+    assert eval_default == ",".join(detector_names())
+    assert fly_help.split(": ", 1)[1].startswith(", ".join(("oracle",) + detector_choices()) + " (")
+    # a network registered at run time is offered everywhere, and a config may fly it
+    monkeypatch.setattr(registry, "_DETECTORS", dict(registry._DETECTORS))
+    monkeypatch.setattr(registry, "_ALIASES", dict(registry._ALIASES))
+    register_detector(DetectorSpec("tiny", 9, "gatenav.perception.models.dummy:DummyDetectorNet", ("float",), ("t",)))
+    choices, eval_default, fly_help = _cli_offers()
+    assert choices["train"][-2:] == ("tiny", "t") and "tiny" not in choices["quantize"]
+    assert eval_default.endswith(",tiny") and "dummy, tiny, t (" in fly_help
+    assert load_config(None, {"sitl.gap8.detector": "t"}).sitl.gap8.detector == "t"
+    assert canonical_name("t") == "tiny" and model_id("t", "int8") == 0x109

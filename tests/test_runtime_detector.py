@@ -8,9 +8,9 @@ from gatenav.config import ConfigError, Gap8Config
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector
 from gatenav.perception.offline.export import export_onnx
-from gatenav.perception.models import build_model
+from gatenav.perception.registry import build_detector, build_model
 from gatenav.perception.offline.quantize import quantize_onnx
-from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector, load_detector
+from gatenav.perception.runtime import WEIGHTS_DIR, OnnxDetector, TorchDetector
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +51,9 @@ SHIPPED = [("frontnet", "float", "torch", 4.0), ("frontnet", "int8", "onnxruntim
            ("fcnn", "int8", "onnxruntime", 10.0)]
 
 
-@pytest.mark.parametrize("name,precision,backend,tol", SHIPPED)
-def test_shipped_weights_find_the_gate_on_rendered_lab_frames(name, precision, backend, tol, lab_frames):
-    det = load_detector(name, None, precision, backend)
+@pytest.mark.parametrize("name,precision,runtime,tol", SHIPPED)
+def test_shipped_weights_find_the_gate_on_rendered_lab_frames(name, precision, runtime, tol, lab_frames):
+    det = build_detector(name, None, precision, runtime)
     assert isinstance(det, GateDetector)
     errs, found = [], 0
     for i, (img, c) in enumerate(zip(lab_frames["image"], lab_frames["corners"])):
@@ -64,16 +64,16 @@ def test_shipped_weights_find_the_gate_on_rendered_lab_frames(name, precision, b
     assert found >= 0.8 * len(errs)
 
 
-def test_load_detector_errors_and_ids(tmp_path):
-    assert load_detector("cnn", precision="int8").model_id == 0x101
-    assert load_detector("fcnn", precision="float").model_id == 2
-    assert load_detector("dummy").name == "dummy"
+def test_build_detector_errors_and_ids(tmp_path):
+    assert build_detector("cnn", precision="int8").model_id == 0x101
+    assert build_detector("fcnn", precision="float").model_id == 2
+    assert build_detector("dummy").name == "dummy"
     with pytest.raises(ConfigError, match="int8 runs in onnxruntime"):
-        load_detector("cnn", precision="int8", backend="torch")
+        build_detector("cnn", precision="int8", runtime="torch")
     with pytest.raises(ConfigError, match="no weights"):
-        load_detector("fcnn", tmp_path / "missing.onnx")
+        build_detector("fcnn", tmp_path / "missing.onnx")
     with pytest.raises(ConfigError):
-        load_detector("resnet")
+        build_detector("resnet")
     assert (WEIGHTS_DIR / "frontnet.md").exists()
     assert all(p.stat().st_size < 2 * 2**20 for p in WEIGHTS_DIR.iterdir())
 

@@ -90,6 +90,26 @@ def test_flying_into_a_wall_is_a_crash():
         assert events[0].data["kind"] == "wall"
 
 
+def test_the_simulation_events_are_one_queue_that_the_hal_drains_in_order():
+    from gatenav.hal.types import VehicleEvent
+
+    with sitl_hal() as hal:
+        sim = hal.sim
+        takeoff(hal, 1.0, settle_s=0.2)
+        hal.poll_events()
+        hal.post_event(VehicleEvent(hal.clock.now(), "note", "posted by the flight side"))
+        assert len(sim.events) == 1  # the HAL posts to the simulation's own queue
+        hal.clock.sleep(3.0)  # no setpoint: the watchdog levels, stops the motors at 2 s; it drops to the floor
+        assert len(sim.events) >= 3
+        events = hal.poll_events()
+        assert len(sim.events) == 0 and hal.poll_events() == []
+        kinds = [e.kind for e in events]
+        assert kinds[:3] == ["note", "watchdog_levelled", "watchdog_shutdown"], kinds
+        assert "touchdown" in kinds or "crash" in kinds
+        stamps = [e.timestamp for e in events]
+        assert stamps == sorted(stamps) and all(abs(t * 500 - round(t * 500)) < 1e-6 for t in stamps[1:])
+
+
 def _trajectory(seed: int, camera: bool = False):
     with sitl_hal(camera=camera, seed=seed) as hal:
         rows = []

@@ -8,7 +8,7 @@ import torch
 
 from gatenav.cli import main
 from gatenav.perception.offline.data import TorchAugmenter, images_to_input
-from gatenav.perception.models import build_model
+from gatenav.perception.registry import build_model
 from gatenav.perception.offline.train import TrainConfig, loss_fn, train
 
 

@@ -35,7 +35,7 @@ def _state(v: Vehicle):
 def test_mass_inertia_and_thrust_to_weight():
     vp = vehicle_params(VehicleConfig())
     assert vp.mass == pytest.approx(0.033)
-    assert vp.max_thrust_n / (vp.mass * GRAVITY) == pytest.approx(1.83, abs=0.02)  # REFERENCE.md: ~1.8
+    assert vp.max_thrust_n / (vp.mass * GRAVITY) == pytest.approx(1.83, abs=0.02)  # docs/reference.md: ~1.8
     assert vp.inertia[0] > 1.4e-5 and vp.inertia[2] > 2.17e-5  # the decks add to the bare frame
 
 

@@ -264,3 +264,20 @@ def test_a_start_on_an_object_under_a_gate_or_outside_the_room_is_named():
     assert "gate_a" in start_blocked_by(spec, 1.5, 0.3)  # under the frame: the bottom bar is above
     assert start_blocked_by(spec, 1.5 + 0.2, 0.3) is None  # beside the frame's slab
     assert "outside the room" in start_blocked_by(spec, 3.95, 0.0)  # the +x wall is at x = 4
+
+
+def test_the_description_needs_no_pybullet():
+    """Schema, loading and gate geometry load without PyBullet; the builder's names still import from the package."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from gatenav.sitl.world import GateInfo, gate_geometry, load_world, make_texture, start_blocked_by\n"
+        "spec = load_world('two_gates')\n"
+        "assert gate_geometry(spec.gate('gate_a')).centre[0] == 1.5 and start_blocked_by(spec, 0, 0) is None\n"
+        "assert 'pybullet' not in sys.modules, 'the description imported pybullet'\n"
+        "from gatenav.sitl.world import BuiltWorld, build_world\n"
+        "assert 'pybullet' in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

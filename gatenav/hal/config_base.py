@@ -16,3 +16,11 @@ class ConfigError(ValueError):
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def registered(value: str, allowed, what: str) -> str:
+    """``value`` if a registry knows it; else the validation error a config names its field by."""
+    allowed = tuple(allowed)
+    if value not in allowed:
+        raise ValueError(f"unknown {what} {value!r} (allowed: {', '.join(allowed)})")
+    return value

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .types import (
     BatteryState,
@@ -26,6 +26,9 @@ from .types import (
     VehicleEvent,
     VelocityWorldSetpoint,
 )
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 class Clock(abc.ABC):
@@ -120,6 +123,12 @@ class TruthSource(abc.ABC):
 
     @abc.abstractmethod
     def read(self) -> TruthState: ...
+
+    def gate_corners(self, frame: Frame) -> tuple[np.ndarray, np.ndarray] | None:
+        """The true (4, 2) corners (network-input pixels) and (4,) in-image mask of the gate a detector
+        should report in ``frame``, drawn beside the predictions on the onboard GIF. None where this
+        source does not know the gates (the default: a mocap tracks the drone, not the course)."""
+        return None
 
 
 @dataclass

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator
 
 from gatenav.hal.config_base import Section as _Section
+from gatenav.hal.config_base import registered
+
+from .registry import mission_kinds
 
 
 # --------------------------------------------------------------------------- mission
@@ -67,7 +68,7 @@ class GateMissionConfig(_Section):
 
 
 class MissionConfig(_Section):
-    kind: Literal["scripted", "gates"] = "scripted"
+    kind: str = "scripted"  # a kind of the mission registry (gatenav/mission/registry.py)
     control_rate_hz: float = Field(100.0, gt=0)
     takeoff_height_m: float = Field(1.0, gt=0)
     takeoff_speed_mps: float = Field(0.5, gt=0)
@@ -76,3 +77,8 @@ class MissionConfig(_Section):
     script: tuple[ScriptSegment, ...] = Field(default_factory=_default_script)
     gates: GateMissionConfig = GateMissionConfig()
     progress_every_s: float = Field(1.0, gt=0)
+
+    @field_validator("kind")
+    @classmethod
+    def _registered_kind(cls, kind: str) -> str:
+        return registered(kind, mission_kinds(), "mission kind")

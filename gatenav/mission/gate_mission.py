@@ -31,19 +31,32 @@ current height. search: turn in place. traverse and turn are the paper's
 open-loop "move forward 1.0 m, then turn 180 deg", measured on the estimate
 (ours: traverse_distance_m from our standoff, and with align_turn the turn
 adds the passed gate's yaw as its edges showed it at the standoff).
+
+``build_gate_mission`` is its factory for ``mission.kind: gates``
+(``mission/registry.py``); the flight log gets what it saw and decided each
+tick (``VISION_LOG_COLUMNS``), the summary its landing reason, traversals and
+turn corrections.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from gatenav.mission.config import MissionConfig
 from gatenav.control.ibvs import Ibvs, IbvsCommand
 from gatenav.hal.aideck.gate_link import GateLinkReader
+from gatenav.hal.aideck.gate_protocol import GateDetection
+from gatenav.hal.config_base import ConfigError
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
 
+from .base import VISION_LOG_COLUMNS
 from .phases import PhaseMachine
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
+    from gatenav.hal.interfaces import Hal
 
 TRANSITIONS = (
     ("*", "estimate invalid", "land"),
@@ -76,6 +89,9 @@ class GateTick:
 
 
 class GateMission(PhaseMachine):
+    log_columns = VISION_LOG_COLUMNS
+    flies_gates = True
+
     def __init__(self, cfg: MissionConfig, ibvs: Ibvs, link: GateLinkReader, battery_low=None) -> None:
         super().__init__(cfg)
         self.g = cfg.gates
@@ -87,6 +103,7 @@ class GateMission(PhaseMachine):
         self._airborne_since: float | None = None
         self._last_gate_t = -math.inf
         self._seen_seq: int | None = None
+        self._cmd = None  # the IBVS command of the last detection, held until the next one
         self._start_xy = (0.0, 0.0)
         self._turned = 0.0
         self._yaw_prev = 0.0
@@ -96,6 +113,30 @@ class GateMission(PhaseMachine):
         self._link_heard_t = 0.0
         self.land_reason: str | None = None
         self._land_pending: tuple[str, float] | None = None
+
+    # ------------------------------------------------------------------ what the runner asks
+    def log_values(self) -> tuple[float, ...]:
+        tick = self.tick
+        c = tick.ibvs
+        cmd = (c.error_px, c.vx, c.vy, c.vz, c.yaw_rate_dps) if c is not None else (math.nan,) * 5
+        return (tick.detection_age_s, float(tick.n_visible), *cmd)
+
+    def summary_fields(self, summary: dict, report: dict) -> dict:
+        gap8 = report.get("gap8") or {}
+        return {
+            "detector": gap8.get("detector"),
+            "land_reason": self.land_reason,
+            "traversals": self.traversals,
+            "turn_corrections_deg": self.turn_corrections_deg,
+            # gate passages need a ground-truth judge (the SITL's); on hardware the success is unknown here
+            "mission_success": (
+                bool(self.outcome == "landed" and not summary["crashed"] and summary["gates_passed"] > 0)
+                if report.get("judge") is not None else None
+            ),
+        }
+
+    def latest_detection(self) -> GateDetection | None:
+        return self.link.latest
 
     # ------------------------------------------------------------------ helpers
     def _land(self, t: float, why: str) -> None:
@@ -186,7 +227,7 @@ class GateMission(PhaseMachine):
             if d.seq != self._seen_seq:  # one IBVS update per detection, held between them
                 self._seen_seq = d.seq
                 self._cmd = self.ibvs.command(d.corners_px, d.visible)
-            cmd = getattr(self, "_cmd", None)
+            cmd = self._cmd
             self.tick.ibvs = cmd
             if cmd is None:
                 # too few corners for the law: turn toward the ones in view until more come in
@@ -251,3 +292,17 @@ class GateMission(PhaseMachine):
         if ph == "land":
             return self._landing(t, est, dt)
         return StopSetpoint(t)  # pragma: no cover
+
+
+def build_gate_mission(config: GatenavConfig, hal: Hal) -> GateMission:
+    """``mission.kind: gates``: the IBVS of ``control.*``, the detections off the HAL's AI-deck UART,
+    and the battery's low flag where the HAL has a battery."""
+    if hal.aideck_uart is None:
+        raise ConfigError(f"mission.kind: gates needs the AI-deck UART, which backend {config.backend!r} does not have")
+    try:
+        ibvs = Ibvs(config.control.ibvs, config.control.camera)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    battery = hal.battery
+    low = (lambda: battery.read().low) if battery is not None else None
+    return GateMission(config.mission, ibvs, GateLinkReader(hal.aideck_uart, hal.clock.now), battery_low=low)

@@ -1,13 +1,15 @@
 """What every mission shares: named phases with their start times, abort, and the flight constants
-of taking off and landing. Written against the HAL only, like the missions."""
+of taking off and landing. Written against the HAL only, like the missions. ``Phase`` and the
+``Mission`` contract this implements are ``mission.base``'s."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from gatenav.mission.config import MissionConfig
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint, VelocityWorldSetpoint
+
+from .base import Mission, Phase
 
 # Below this estimated height the landing is finished and the motors stop; the Crazyflie's own
 # landing examples cut the motors a few centimetres above the floor for the same reason (the
@@ -22,15 +24,10 @@ def smooth_step(s: float) -> float:
     return 0.5 - 0.5 * math.cos(math.pi * min(1.0, max(0.0, s)))
 
 
-@dataclass
-class Phase:
-    name: str
-    start: float
-
-
-class PhaseMachine:
-    """The current phase, the ones before it, how the mission ended (``outcome``), and the take-off
-    and landing profiles every mission flies. ``_z_sp`` is the absolute height setpoint."""
+class PhaseMachine(Mission):
+    """The :class:`Mission` state (the current phase, the ones before it, how the mission ended),
+    ``abort``, and the take-off and landing profiles every mission flies. ``_z_sp`` is the absolute
+    height setpoint. A subclass writes ``step``."""
 
     def __init__(self, cfg: MissionConfig) -> None:
         self.cfg = cfg

@@ -2,16 +2,23 @@
 
 Written against the HAL only (setpoints in, estimate out), so the same
 script flies the SITL, a Crazyflie or a MAVLink vehicle. Each control tick
-``step`` returns the phase name and the setpoint to send; the runner owns
-the loop, the clock and the logging.
+``step`` returns the setpoint to send; the runner owns the loop, the clock
+and the logging. ``build_scripted_flight`` is its factory for
+``mission.kind: scripted`` (``mission/registry.py``).
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 from gatenav.mission.config import MissionConfig
 from gatenav.hal.types import HoverSetpoint, Setpoint, StateEstimate, StopSetpoint
 
 from .phases import PhaseMachine, smooth_step
+
+if TYPE_CHECKING:
+    from gatenav.config import GatenavConfig
+    from gatenav.hal.interfaces import Hal
 
 
 class ScriptedFlight(PhaseMachine):
@@ -59,3 +66,8 @@ class ScriptedFlight(PhaseMachine):
             return
         self._seg_z0 = self._z_sp
         self._enter(self.cfg.script[self._seg_index].name, t)
+
+
+def build_scripted_flight(config: GatenavConfig, hal: Hal) -> ScriptedFlight:
+    """``mission.kind: scripted``: it needs nothing beyond the setpoints and the estimate every HAL has."""
+    return ScriptedFlight(config.mission)

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .models import build_model
-
 INPUT_NAME, OUTPUT_NAME = "image", "output"
+WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights and their model cards
 
 
 def load_weights(model, path: str | Path) -> dict:
@@ -29,12 +28,6 @@ def save_weights(model, path: str | Path, meta: dict | None = None) -> None:
 
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     torch.save({"model": state, "meta": meta or {}}, path)
-
-
-def load_torch_model(name: str, weights: str | Path):
-    m = build_model(name)
-    load_weights(m, weights)
-    return m.eval()
 
 
 def set_metadata(onnx_model, **props) -> None:

@@ -1,19 +1,17 @@
 """The runtime gate detectors: the trained networks behind the ``GateDetector`` interface.
 
-``load_detector(name, weights=None, precision="int8", backend="onnxruntime")``
-gives a ``GateDetector`` (``detect(frame) -> GateEstimate``) and, for tools,
-``predict(images)`` on a uint8 batch. Backends:
+``registry.build_detector(name, weights=None, precision="int8", runtime="onnxruntime")``
+picks and builds one: a ``GateDetector`` (``detect(frame) -> GateEstimate``)
+and, for tools, ``predict(images)`` on a uint8 batch. Runtimes:
 
-* ``torch``: the float model from a ``.pt`` state dict (``precision="float"``
-  only; int8 runs through onnxruntime, as the GAP8 toolchain's graph would);
-* ``onnxruntime``: a float or int8 (QDQ) ``.onnx`` file, one intra-op thread
-  by default (the benchmark's setting).
+* ``torch`` (``TorchDetector``): the float model from a ``.pt`` state dict
+  (float only; int8 runs through onnxruntime, as the GAP8 toolchain's graph
+  would);
+* ``onnxruntime`` (``OnnxDetector``): a float or int8 (QDQ) ``.onnx`` file,
+  one intra-op thread by default (the benchmark's setting).
 
-``weights=None`` means the shipped file in ``gatenav/perception/weights/``:
-``{name}.pt`` (float torch), ``{name}.onnx`` (float ONNX),
-``{name}_int8.onnx`` (int8 ONNX). The dummy has only ``dummy.pt`` and always
-runs in torch. ``model_id``: frontnet 1, fcnn 2, crupi 3, dummy 4; int8
-versions + 0x100.
+This module holds the implementations only and knows no names: the registry
+(``registry.shipped_weights``, model ids) tells them which file and which id.
 
 What a detection says: ``corners_px`` (4, 2) in network-input pixels, TL, BL,
 BR, TR; ``visible`` a corner's probability >= 0.5 *and* the gate-present
@@ -28,23 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gatenav.hal.config_base import ConfigError
 from gatenav.hal.types import Frame
 
 from .detector import GateDetector, GateEstimate
-from .models import INT8_MODEL_ID_OFFSET, MODEL_IDS, canonical_name
 from .models.decode import VIS_THRESHOLD, decode
+from .model_files import WEIGHTS_DIR, read_metadata  # noqa: F401 (WEIGHTS_DIR re-exported)
 
-WEIGHTS_DIR = Path(__file__).parent / "weights"
-PRECISIONS = ("float", "int8")
-BACKENDS = ("torch", "onnxruntime")
-
-
-def shipped_weights(name: str, precision: str = "int8", backend: str = "onnxruntime") -> Path:
-    name = canonical_name(name)
-    if name == "dummy" or backend == "torch":
-        return WEIGHTS_DIR / f"{name}.pt"
-    return WEIGHTS_DIR / (f"{name}_int8.onnx" if precision == "int8" else f"{name}.onnx")
 
 
 class _NetworkDetector(GateDetector):
@@ -78,10 +65,10 @@ class _NetworkDetector(GateDetector):
 
 
 class TorchDetector(_NetworkDetector):
-    def __init__(self, model, name: str, threads: int | None = None) -> None:
+    def __init__(self, model, name: str, threads: int | None = None, model_id: int = 0) -> None:
         import torch
 
-        super().__init__(name, MODEL_IDS[name])
+        super().__init__(name, model_id)
         self.model = model.eval()
         self.kind = model.kind
         self._torch = torch
@@ -94,15 +81,14 @@ class TorchDetector(_NetworkDetector):
 
 
 class OnnxDetector(_NetworkDetector):
-    def __init__(self, path: str | Path, threads: int = 1) -> None:
+    def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0) -> None:
+        """``fallback_model_id``: for a file written before the id was in its metadata."""
         import onnx
         import onnxruntime as ort
 
-        from .model_files import read_metadata
-
         meta = read_metadata(onnx.load(str(path), load_external_data=False))
         name = meta.get("model", "network")
-        super().__init__(name, int(meta.get("model_id", MODEL_IDS.get(name, 0))))
+        super().__init__(name, int(meta.get("model_id", fallback_model_id)))
         self.kind = meta.get("kind", "regression")
         self.precision = meta.get("precision", "float")
         if self.precision == "int8":
@@ -116,47 +102,3 @@ class OnnxDetector(_NetworkDetector):
 
     def raw(self, x: np.ndarray) -> np.ndarray:
         return self.session.run(None, {self._input: np.ascontiguousarray(x, dtype=np.float32)})[0]
-
-
-def load_detector(name: str, weights: str | Path | None = None, precision: str = "int8",
-                  backend: str = "onnxruntime", threads: int | None = 1) -> _NetworkDetector:
-    """A ready ``GateDetector`` for model ``name`` (``cnn`` = ``frontnet``); see the module doc."""
-    try:
-        name = canonical_name(name)
-    except KeyError as err:
-        raise ConfigError(f"detector error: {err.args[0]}") from None
-    if precision not in PRECISIONS:
-        raise ConfigError(f"detector error: precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    if backend not in BACKENDS:
-        raise ConfigError(f"detector error: backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    path = Path(weights) if weights else shipped_weights(name, precision, backend)
-    if name == "dummy" and path.suffix != ".onnx":
-        backend = "torch"
-    elif path.suffix == ".onnx":
-        backend = "onnxruntime"
-    elif path.suffix == ".pt":
-        if precision == "int8":
-            raise ConfigError(f"detector error: {path.name} is float torch weights; int8 runs in onnxruntime "
-                              f"(give an int8 .onnx, or precision float)")
-        backend = "torch"
-    if not path.exists():
-        raise ConfigError(f"detector error: no weights at {path} (train with `gatenav train`, then "
-                          f"`gatenav export` / `gatenav quantize`)")
-    if backend == "onnxruntime":
-        det = OnnxDetector(path, threads=threads or 1)
-        if det.name.split("-")[0] != name:
-            raise ConfigError(f"detector error: {path} holds a {det.name} model, not {name}")
-        if weights is None and precision == "int8" and det.precision != "int8":
-            raise ConfigError(f"detector error: {path} is not int8")
-        return det
-    from .model_files import load_torch_model
-
-    try:
-        model = load_torch_model(name, path)
-    except (RuntimeError, KeyError) as err:
-        raise ConfigError(f"detector error: {path} does not hold {name} weights ({str(err).splitlines()[0]})") from None
-    return TorchDetector(model, name, threads=threads)
-
-
-def int8_model_id(name: str) -> int:
-    return MODEL_IDS[canonical_name(name)] + INT8_MODEL_ID_OFFSET

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from gatenav.hal.config_base import Section as _Section
+from gatenav.hal.config_base import registered
+from gatenav.perception.registry import detector_choices
 
 from .firmware.config import FirmwareConfig, PidGains  # noqa: F401 (sections of this tree)
 from .links.config import SitlCrtpConfig, SitlMavlinkConfig  # noqa: F401
@@ -96,13 +98,22 @@ class OracleConfig(_Section):
     min_visible_corners: int = Field(1, ge=1, le=4)  # fewer corners in the image: no detection
 
 
+# the SITL's own detector: ground truth made imperfect (gatenav/sitl/oracle.py), no network
+ORACLE_DETECTOR = "oracle"
+
+
+def gap8_detectors() -> tuple[str, ...]:
+    """What ``sitl.gap8.detector`` may name: the oracle, or a network of the detector registry
+    (gatenav/perception/registry.py, aliases included)."""
+    return (ORACLE_DETECTOR, *detector_choices())
+
+
 class Gap8Config(_Section):
     """The simulated GAP8: frames in at the camera rate, detections out on the UART."""
 
     enabled: bool = True  # needs the camera
-    # oracle: ground truth made imperfect (gatenav/sitl/oracle.py); cnn (= frontnet), fcnn, crupi, dummy: the
-    # trained networks of gatenav/perception (docs/models.md), run on each rendered frame
-    detector: Literal["oracle", "cnn", "frontnet", "fcnn", "crupi", "dummy"] = "oracle"
+    # the oracle, or a trained network of the detector registry (docs/models.md) run on each rendered frame
+    detector: str = ORACLE_DETECTOR
     precision: Literal["float", "int8"] = "int8"  # networks: int8 as the GAP8 runs them, or float32
     runtime: Literal["torch", "onnxruntime"] = "onnxruntime"  # int8 needs onnxruntime
     weights: str | None = None  # a .pt / .onnx file; None: the shipped weights of the model and precision
@@ -112,6 +123,11 @@ class Gap8Config(_Section):
     inference_latency_s: float = Field(0.030, ge=0)
     status_rate_hz: float = Field(1.0, ge=0)  # heartbeat; 0: none
     oracle: OracleConfig = OracleConfig()
+
+    @field_validator("detector")
+    @classmethod
+    def _known_detector(cls, detector: str) -> str:
+        return registered(detector, gap8_detectors(), "detector")
 
 
 class UartConfig(_Section):
@@ -153,7 +169,7 @@ class SitlConfig(_Section):
     @model_validator(mode="after")
     def _networks_need_pixels(self) -> "SitlConfig":
         cam = self.sensors.camera
-        if self.gap8.enabled and self.gap8.detector != "oracle" and cam.enabled and not cam.render:
+        if self.gap8.enabled and self.gap8.detector != ORACLE_DETECTOR and cam.enabled and not cam.render:
             raise ValueError(f"gap8.detector {self.gap8.detector!r} looks at pixels: it needs "
                              "sensors.camera.render true (only the oracle runs on blank frames)")
         return self

@@ -16,6 +16,8 @@ STM32, where the IBVS runs. Here, on the simulated clock:
 A status heartbeat goes out at ``status_rate_hz``. The detector runs in this
 process at step 2; its output is only *released* at step 3, so the latency
 the flight side sees is the configured one whatever the host's speed.
+Whoever else wants the bytes on the wire (the MAVLink endpoint tunnels them)
+subscribes with :meth:`SimulatedGap8.on_bytes`; the UART stays the GAP8's.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from typing import Callable
 
 import numpy as np
 
@@ -32,7 +35,6 @@ from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.aideck.serial_link import BITS_PER_BYTE_8N1
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector
-
 
 
 class SimulatedGap8:
@@ -50,6 +52,7 @@ class SimulatedGap8:
         self._missed_gate = 0
         self._frame_err: list[float] = []
         self.uart = uart
+        self._listeners: list[Callable[[bytes], None]] = []
         self.byte_time_s = BITS_PER_BYTE_8N1 / float(baud)
         self._last_frame_seq = -1
         self._busy_until = -math.inf
@@ -89,6 +92,12 @@ class SimulatedGap8:
             n = self.uart.write(data)
             self.bytes_sent += n
             self.write_shortfall += len(data) - n
+            for cb in self._listeners:
+                cb(data)  # every byte put on the wire, whether or not the transport took it
+
+    def on_bytes(self, callback: Callable[[bytes], None]) -> None:
+        """Call ``callback(data)`` with each chunk written to the UART, once it is on the wire."""
+        self._listeners.append(callback)
 
     def _infer(self, t: float, frame: Frame) -> None:
         w0 = time.perf_counter()

@@ -3,32 +3,39 @@
 ``SitlSession(config)`` builds them in order and tears them down in reverse (also when a step
 fails half-way), and reports the figures only the simulator knows (collisions, the judge, the
 camera, the GAP8, the servers' counters). The HAL adapter (``gatenav.hal.backends.sitl``) and
-``python -m gatenav.sitl.serve`` both stand on it.
+``python -m gatenav.sitl.serve`` both stand on it. The link servers see the simulation only
+through :class:`VehicleView`, the ``SimulatedVehicle`` interface of ``gatenav.sitl.links.vehicle``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any, Callable
 
 from gatenav.hal.aideck.bytepipe import pipe_pair
 from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, open_stream
-from gatenav.hal.types import VehicleEvent
+from gatenav.hal.types import BatteryState, Setpoint
 
 from .config import UartConfig
+from .links.vehicle import StartPose
 from .simulator import Simulation
 
 if TYPE_CHECKING:
     from gatenav.config import GatenavConfig
+    from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate
+
+    from .firmware.commander import ControlSetpoint
+    from .links.vehicle import VehicleEstimator
 
 
 class SitlSession:
     """The simulation, both ends of its AI-deck UART and its enabled link servers."""
 
-    def __init__(self, config: "GatenavConfig", on_event: Callable[[VehicleEvent], None] | None = None) -> None:
+    def __init__(self, config: "GatenavConfig") -> None:
         self.config = config
         self.uart = UartLink(config.sitl.uart)
         try:
-            self.sim = Simulation(config, on_event=on_event, gap8_uart=self.uart.gap8_side)
+            self.sim = Simulation(config, gap8_uart=self.uart.gap8_side)
         except BaseException:
             self.uart.close()
             raise
@@ -115,13 +122,93 @@ class UartLink:
         self._closers = []
 
 
+class VehicleView:
+    """The :class:`~gatenav.sitl.links.vehicle.SimulatedVehicle` over one :class:`Simulation`: all a
+    link server sees of it."""
+
+    __slots__ = ("_sim",)
+
+    def __init__(self, sim: Simulation) -> None:
+        self._sim = sim
+
+    @property
+    def t(self) -> float:
+        return self._sim.t
+
+    @property
+    def estimator(self) -> VehicleEstimator:
+        return self._sim.estimator
+
+    def estimate(self) -> StateEstimate:
+        return self._sim.estimator.estimate()
+
+    @property
+    def last_imu(self) -> ImuSample | None:
+        return self._sim.last_imu
+
+    @property
+    def last_range(self) -> RangeSample | None:
+        return self._sim.last_range
+
+    @property
+    def last_flow(self) -> FlowSample | None:
+        return self._sim.last_flow
+
+    @property
+    def tof_max_range_m(self) -> float:
+        return self._sim.sc.sensors.tof.max_range_m
+
+    @property
+    def flow_rad_per_count(self) -> float:
+        fc = self._sim.sc.sensors.flow
+        return 0.1 * fc.thetapix / fc.npix  # one count is 0.1 px
+
+    def battery(self) -> BatteryState | None:
+        b = self._sim.battery
+        return b.read() if b is not None else None
+
+    def setpoint(self) -> ControlSetpoint:
+        sim = self._sim
+        return sim.commander.current(sim.t)
+
+    def submit(self, sp: Setpoint) -> None:
+        sim = self._sim
+        sim.commander.submit(sp, sim.t)
+
+    def set_motor_override(self, pwm: tuple[int, int, int, int] | None) -> None:
+        self._sim.motor_override = pwm
+
+    @property
+    def thrust(self) -> float:
+        return self._sim.cascade.thrust
+
+    @property
+    def thrust_base(self) -> float:
+        return self._sim.cascade.thrust_base
+
+    @property
+    def pwm(self) -> tuple[int, int, int, int]:
+        return self._sim.pwm
+
+    @property
+    def start_pose(self) -> StartPose:
+        sim = self._sim
+        x0, y0 = sim.sc.start.position_m
+        return StartPose(x0, y0, sim.vehicle.rest_height(), math.radians(sim.sc.start.yaw_deg))
+
+    def on_gap8_bytes(self, callback: Callable[[bytes], None]) -> None:
+        if self._sim.gap8 is not None:
+            self._sim.gap8.on_bytes(callback)
+
+
 def _start_link_servers(config: GatenavConfig, sim: Simulation) -> None:
-    """Bind the wire-protocol servers the config enables; the simulation polls them."""
+    """Bind the wire-protocol servers the config enables, each over the vehicle's narrow view; the
+    simulation's "links" device polls them every tick."""
     if config.sitl.crtp.enabled:
         from .links.crtp_server import CrtpServer
 
-        sim.link_servers.append(CrtpServer(sim, config.sitl.crtp))
+        sim.add_link_server(CrtpServer(VehicleView(sim), config.sitl.crtp))
     if config.sitl.mavlink.enabled:
         from .links.mavlink_endpoint import MavlinkEndpoint
 
-        sim.link_servers.append(MavlinkEndpoint(sim, config.sitl.mavlink, config))
+        sim.add_link_server(MavlinkEndpoint(VehicleView(sim), config.sitl.mavlink, config))

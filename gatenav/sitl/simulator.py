@@ -1,16 +1,33 @@
 """The lockstep simulation: physics, sensors, estimator and firmware, tick by tick.
 
 One tick is one physics step at ``sitl.physics.rate_hz`` (500 Hz, the
-firmware's attitude-loop rate). In each tick, in the firmware's order:
+firmware's attitude-loop rate). Each simulated device is one entry on the
+simulation's :class:`~gatenav.sitl.schedule.Schedule`, which ``step()`` runs;
+with the default config, in the firmware's order:
 
-1. read the rigid-body state from PyBullet;
-2. sample the IMU; the estimator's attitude filter consumes it;
-3. every 10 ms: the estimator predicts, the flow deck and ToF report when due,
-   and the position/velocity loops run;
-4. the attitude and rate loops and the mixer produce four PWMs from the
-   commander's setpoint (after its watchdog);
-5. the motor model, drag and ground effect give a wrench; PyBullet steps;
-6. contacts are judged: a wall, gate or hard landing is a crash.
+==========  =================  ==========================  ======================
+stage       device             does                        when (500 Hz ticks)
+==========  =================  ==========================  ======================
+imu         imu                IMU sample -> attitude      every tick
+predict     estimator.predict  EKF prediction              every 5, from tick 5
+sensors     tof                ToF range -> EKF            every 25 ms (by time)
+sensors     flow               optical flow -> EKF         every 5, from tick 5
+commander   commander          setpoint, watchdog          every tick
+control     position           position/velocity loops     every 5
+control     attitude           attitude/rate loops, mixer  every tick
+payload     camera             capture and delivery        every tick (30 Hz own)
+payload     gap8               inference, UART bytes       every tick
+physics     physics            motors, battery, PyBullet   every tick
+contacts    contacts           crash / touchdown           every tick
+links       links              link servers polled         every tick
+judge       gates              gate passages               every tick
+==========  =================  ==========================  ======================
+
+(camera and gap8 only with the camera and the GAP8; links once a link server
+is added; gates only in a world with gates.) The ToF and the flow deck share
+one ray cast per tick. The simulation's events (crash, touchdown,
+gate_passed, watchdog_*) go, in the order they happen, to its one
+:class:`EventQueue` (``sim.events``), which the HAL adapter drains.
 
 Nothing here reads wall-clock time (except when ``realtime`` pacing is
 asked for), so a config and a seed give the same flight bit for bit.
@@ -20,7 +37,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pybullet as p
@@ -30,12 +47,14 @@ from gatenav.hal.geometry import GRAVITY, rpy_from_rowmajor, to_body
 from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
+from .config import ORACLE_DETECTOR
 from .estimator import OnboardEstimator
 from .firmware.commander import Commander
 from .firmware.controller import PidCascade
 from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
+from .schedule import Schedule
 from .vehicle import Vehicle
 from .world import build_world, load_world, start_blocked_by
 
@@ -46,25 +65,41 @@ if TYPE_CHECKING:
 _STREAMS = ("imu", "tof", "flow", "camera", "gap8")
 
 
-def _tick_period(rate_hz: float, physics_hz: float, what: str) -> int:
-    n = physics_hz / rate_hz
-    if abs(n - round(n)) > 1e-9 or round(n) < 1:
-        raise ValueError(f"sitl: {what} rate {rate_hz} Hz must divide the physics rate {physics_hz} Hz")
-    return int(round(n))
+class EventQueue:
+    """The simulation's events, in the order they happened, until someone drains them."""
+
+    def __init__(self) -> None:
+        self._items: list[VehicleEvent] = []
+
+    def post(self, event: VehicleEvent) -> None:
+        self._items.append(event)
+
+    def drain(self) -> list[VehicleEvent]:
+        """Every event since the last drain, oldest first."""
+        out, self._items = self._items, []
+        return out
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 class Simulation:
-    def __init__(
-        self,
-        config: GatenavConfig,
-        on_event: Callable[[VehicleEvent], None] | None = None,
-        gap8_uart: ByteStream | None = None,
-    ) -> None:
+    """Physics, sensors, estimator and firmware of one vehicle, run tick by tick by :attr:`schedule`
+    (the tick order is the table in this module's docstring); events go to :attr:`events`."""
+
+    def __init__(self, config: GatenavConfig, gap8_uart: ByteStream | None = None) -> None:
         sc = config.sitl
         self.config = config
         self.sc = sc
-        self.on_event = on_event or (lambda e: None)
+        self.events = EventQueue()
         self.dt = 1.0 / sc.physics.rate_hz
+        if sc.sensors.camera.enabled:  # before anything is built: a bad name leaves nothing open
+            from .camera.registry import renderer_class
+
+            try:
+                renderer_class(sc.sensors.camera.renderer)
+            except ConfigError as err:
+                raise ConfigError(f"config error: sitl.sensors.camera.{err}") from None
         self.client = p.connect(p.GUI if sc.gui else p.DIRECT)
         c = self.client
         p.resetSimulation(physicsClientId=c)
@@ -96,15 +131,6 @@ class Simulation:
         self.estimator.reset(position=(x0, y0, self.vehicle.rest_height()), yaw=yaw0)
 
         fw = sc.firmware
-        hz = sc.physics.rate_hz
-        self.imu_every = _tick_period(ss.imu.rate_hz, hz, "imu")
-        self.att_every = _tick_period(fw.attitude_rate_hz, hz, "attitude loop")
-        self.pos_every = _tick_period(fw.position_rate_hz, hz, "position loop")
-        self.est_every = _tick_period(sc.estimator.rate_hz, hz, "estimator")
-        self.flow_every = _tick_period(ss.flow.rate_hz, hz, "flow")
-        self.tof_period = 1.0 / ss.tof.rate_hz  # 40 Hz does not divide 500 Hz: scheduled by time
-        self.next_tof = 0.0
-
         thrust_base = fw.thrust_base if fw.thrust_base is not None else self.vehicle.params.hover_pwm
         self.commander = Commander(fw.watchdog_level_s, fw.watchdog_shutdown_s)
         self.cascade = PidCascade(fw, thrust_base)
@@ -112,9 +138,9 @@ class Simulation:
 
         self.camera = None
         if ss.camera.enabled:
-            from .camera_pipeline import CameraPipeline
+            from .camera import CameraPipeline
 
-            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec)
+            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer)
         self.gap8 = None
         self.truth_oracle = None  # set with the GAP8: the noise-free oracle that scores it
         if self.camera is not None and sc.gap8.enabled and gap8_uart is not None:
@@ -135,15 +161,53 @@ class Simulation:
         self.crashed = False
         self.collisions: list[VehicleEvent] = []
         self._watchdog_state = "idle"
-        self._v_prev = (0.0, 0.0, 0.0)
+        self._sp = None  # the commander's setpoint this tick (after its watchdog), for the loops
+        self._v_prev = (0.0, 0.0, 0.0)  # the velocity at the previous tick's start: the IMU's specific force
+        self._ray_tick = -1  # the tick the downward ray was cast on (ToF and flow share one cast)
+        self._ray_hit: tuple[float | None, bool] = (None, False)
         self._wall_start: float | None = None
         self._floor_ids = {b for b, k in self.world.body_kinds.items() if k == "floor"}
         self._in_contact: set[int] = set()
         self._state = None
-        # issue 7 hook: link servers (CRTP server, MAVLink endpoint) polled every tick; in realtime
-        # mode their sockets are waited on instead of sleeping. Each has poll() and sockets().
+        self._v_body = self._w_body = (0.0, 0.0, 0.0)
+        # link servers (CRTP server, MAVLink endpoint; add_link_server), polled every tick by the "links"
+        # device; in realtime mode their sockets are waited on instead of sleeping
         self.link_servers: list = []
         self._read_state()
+        try:
+            self.schedule = self._build_schedule()  # ValueError: a rate that does not divide the physics rate
+        except BaseException:
+            self.close()
+            raise
+
+    def _build_schedule(self) -> Schedule:
+        """Every device of this vehicle on one schedule, in the firmware's order (module docstring)."""
+        sc, ss, fw = self.sc, self.sc.sensors, self.sc.firmware
+        s = Schedule(sc.physics.rate_hz)
+        s.add("imu", "imu", self._imu_tick, rate_hz=ss.imu.rate_hz)
+        # from tick 1: the first prediction and flow sample need one period behind them
+        s.add("estimator.predict", "predict", self._predict_tick, rate_hz=sc.estimator.rate_hz, start_tick=1)
+        s.add("tof", "sensors", self._tof_tick, period_s=1.0 / ss.tof.rate_hz)  # 40 Hz does not divide 500 Hz
+        s.add("flow", "sensors", self._flow_tick, rate_hz=ss.flow.rate_hz, start_tick=1)
+        self._flow_dt = s.period("flow") * self.dt  # the interval one flow sample integrates
+        s.add("commander", "commander", self._commander_tick)
+        s.add("position", "control", self._position_tick, rate_hz=fw.position_rate_hz)
+        s.add("attitude", "control", self._attitude_tick, rate_hz=fw.attitude_rate_hz)
+        if self.camera is not None:
+            s.add("camera", "payload", self._camera_tick)
+            if self.gap8 is not None:
+                s.add("gap8", "payload", self._gap8_tick)
+        s.add("physics", "physics", self._physics_tick)  # motors, battery, rigid body
+        s.add("contacts", "contacts", self._judge_contacts)
+        if self.world.gates:
+            s.add("gates", "judge", self._gates_tick)
+        return s
+
+    def add_link_server(self, server) -> None:
+        """Poll ``server`` (``poll()``, ``sockets()``, ``close()``) every tick, after the contacts."""
+        self.link_servers.append(server)
+        if len(self.link_servers) == 1:
+            self.schedule.add("links", "links", self._links_tick)
 
     def _build_gap8(self, sc, uart: ByteStream, rng: np.random.Generator):
         from .gap8 import SimulatedGap8
@@ -154,13 +218,13 @@ class Simulation:
         # a network in flight; its own random stream is separate, so adding it changes no other draw
         self.truth_oracle = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates,
                                            np.random.default_rng(0))
-        if g8.detector == "oracle":
+        if g8.detector == ORACLE_DETECTOR:
             return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, rng),
                                  uart, sc.uart.baud)
         # a trained network on the rendered frame (ConfigError if its weights are missing)
-        from gatenav.perception.runtime import load_detector
+        from gatenav.perception.registry import build_detector
 
-        detector = load_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
+        detector = build_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
         return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self.true_corners)
 
     def true_corners(self, frame: Frame):
@@ -181,6 +245,8 @@ class Simulation:
         vel, omega = p.getBaseVelocity(self.body, physicsClientId=c)
         R = p.getMatrixFromQuaternion(quat)
         self._state = (pos, quat, vel, omega, R)
+        self._v_body = to_body(R, vel)
+        self._w_body = to_body(R, omega)
         return self._state
 
     def truth(self) -> TruthState:
@@ -194,78 +260,98 @@ class Simulation:
     def run_until(self, t_end: float) -> None:
         # ticks are counted, not accumulated, so long runs do not drift
         n_end = int(math.floor(t_end / self.dt + 1e-9))
+        run_tick = self.schedule.run  # step() without its call: this loop is the 500 Hz hot path
+        realtime = self.sc.realtime
         while self.tick < n_end:
-            self.step()
-            if self.sc.realtime:
+            run_tick(self.tick, self.t)
+            if realtime:
                 self._pace()
 
     def step(self) -> None:
-        tick = self.tick
-        t = self.t
-        pos, quat, vel, omega, R = self._state
-        v_body = to_body(R, vel)
-        w_body = to_body(R, omega)
+        """One physics tick: every device that is due, in the schedule's order."""
+        self.schedule.run(self.tick, self.t)
+
+    # ------------------------------------------------------------------ devices (one schedule entry each)
+    def _imu_tick(self) -> None:
+        # specific force: the acceleration over the last step, plus gravity, in the body frame
+        vel, R = self._state[2], self._state[4]
+        vp = self._v_prev
+        inv_dt = 1.0 / self.dt
+        ax = (vel[0] - vp[0]) * inv_dt
+        ay = (vel[1] - vp[1]) * inv_dt
+        az = (vel[2] - vp[2]) * inv_dt + GRAVITY
+        acc_body = to_body(R, (ax, ay, az))
+        self.last_imu = s = self.imu.sample(self.t, self._w_body, acc_body)
+        self.estimator.on_imu(s)
+
+    def _predict_tick(self) -> None:
         est = self.estimator
-        if tick % self.imu_every == 0:
-            # specific force: the acceleration over the last step, plus gravity, in the body frame
-            vp = self._v_prev
-            inv_dt = 1.0 / self.dt
-            ax = (vel[0] - vp[0]) * inv_dt
-            ay = (vel[1] - vp[1]) * inv_dt
-            az = (vel[2] - vp[2]) * inv_dt + GRAVITY
-            acc_body = to_body(R, (ax, ay, az))
-            self.last_imu = s = self.imu.sample(t, w_body, acc_body)
-            est.on_imu(s)
-        self._v_prev = vel
+        est.set_flying(self.cascade.thrust > 0.0)
+        est.predict(self.t)
 
-        if tick % self.est_every == 0 and tick > 0:
-            est.set_flying(self.cascade.thrust > 0.0)
-            est.predict(t)
-        flow_due = tick % self.flow_every == 0 and tick > 0
-        tof_due = t + 1e-12 >= self.next_tof
-        if flow_due or tof_due:
-            rng, textured = self._range_down(pos, R)
-            if tof_due:
-                self.next_tof += self.tof_period
-                self.last_range = s = self.tof.sample(t, rng)
-                est.on_range(s)
-            if flow_due:
-                self.last_flow = s = self.flow.sample(t, self.flow_every * self.dt, v_body, w_body, rng, textured)
-                est.on_flow(s)
+    def _ray(self) -> tuple[float | None, bool]:
+        """The downward ray of this tick, cast once for whichever of ToF and flow is due."""
+        if self._ray_tick != self.tick:
+            self._ray_tick = self.tick
+            self._ray_hit = self._range_down(self._state[0], self._state[4])
+        return self._ray_hit
 
-        sp = self.commander.current(t)
+    def _tof_tick(self) -> None:
+        self.last_range = s = self.tof.sample(self.t, self._ray()[0])
+        self.estimator.on_range(s)
+
+    def _flow_tick(self) -> None:
+        rng, textured = self._ray()
+        self.last_flow = s = self.flow.sample(self.t, self._flow_dt, self._v_body, self._w_body, rng, textured)
+        self.estimator.on_flow(s)
+
+    def _commander_tick(self) -> None:
+        self._sp = self.commander.current(self.t)
         if self.commander.state != self._watchdog_state:
             self._watchdog_transition(self.commander.state)
-        if tick % self.pos_every == 0:
-            e = est.estimate()
-            self.cascade.position_step(sp, e.position, e.velocity, e.attitude[2])
-        if tick % self.att_every == 0:
-            pwm = self.cascade.attitude_step(sp, est.attitude_rpy(), est.rates())
-            self.pwm = self.motor_override if self.motor_override is not None else pwm
 
-        if self.camera is not None:
-            self.camera.on_tick(t, pos, quat, vel, omega)
-            if self.gap8 is not None:
-                self.gap8.on_tick(t, self.camera.latest())
+    def _position_tick(self) -> None:
+        e = self.estimator.estimate()
+        self.cascade.position_step(self._sp, e.position, e.velocity, e.attitude[2])
 
-        self.vehicle.step_motors(self.pwm)
+    def _attitude_tick(self) -> None:
+        est = self.estimator
+        pwm = self.cascade.attitude_step(self._sp, est.attitude_rpy(), est.rates())
+        self.pwm = self.motor_override if self.motor_override is not None else pwm
+
+    def _camera_tick(self) -> None:
+        pos, quat, vel, omega, _ = self._state
+        self.camera.on_tick(self.t, pos, quat, vel, omega)
+
+    def _gap8_tick(self) -> None:
+        self.gap8.on_tick(self.t, self.camera.latest())
+
+    def _physics_tick(self) -> None:
+        """Motor lag (PWM -> rpm), the battery's draw, the wrench on the body, one PyBullet step, the
+        clock, the new state."""
+        vehicle = self.vehicle
+        vehicle.step_motors(self.pwm)
         if self.battery is not None:
-            self.battery.step(t, self.dt, self.vehicle.rpm)
-        self.vehicle.apply(pos, R, v_body)
+            self.battery.step(self.t, self.dt, vehicle.rpm)
+        state = self._state
+        self._v_prev = state[2]
+        vehicle.apply(state[0], state[4], self._v_body)
         p.stepSimulation(physicsClientId=self.client)
-        self.tick = tick + 1
+        self.tick += 1
         self.t = self.tick * self.dt
         self._read_state()
-        self._judge_contacts()
-        for srv in self.link_servers:  # issue 7 hook
+
+    def _links_tick(self) -> None:
+        for srv in self.link_servers:
             srv.poll()
-        if self.world.gates:
-            passage = self.judge.update(self.t, self._state[0])
-            if passage is not None:
-                self.on_event(
-                    VehicleEvent(self.t, "gate_passed", f"{passage.gate} {passage.direction}",
-                                 {"gate": passage.gate, "direction": passage.direction})
-                )
+
+    def _gates_tick(self) -> None:
+        passage = self.judge.update(self.t, self._state[0])
+        if passage is not None:
+            self.events.post(
+                VehicleEvent(self.t, "gate_passed", f"{passage.gate} {passage.direction}",
+                             {"gate": passage.gate, "direction": passage.direction})
+            )
 
     def _range_down(self, pos, R) -> tuple[float | None, bool]:
         """Ray-cast along body -z from just outside the body; range is from the centre of mass."""
@@ -303,12 +389,12 @@ class Simulation:
             if crash:
                 self.crashed = True
                 self.collisions.append(ev)
-            self.on_event(ev)
+            self.events.post(ev)
         self._in_contact = now
 
     def _watchdog_transition(self, state: str) -> None:
         if state in ("levelled", "shutdown"):
-            self.on_event(VehicleEvent(self.t, f"watchdog_{state}", "no setpoint from the commander"))
+            self.events.post(VehicleEvent(self.t, f"watchdog_{state}", "no setpoint from the commander"))
         self._watchdog_state = state
 
     def _pace(self) -> None:
@@ -316,7 +402,7 @@ class Simulation:
             self._wall_start = time.perf_counter() - self.t
         ahead = self.t - (time.perf_counter() - self._wall_start)
         if ahead > 0.005:
-            if self.link_servers:  # issue 7 hook: answer link packets while waiting for the wall clock
+            if self.link_servers:  # answer link packets while waiting for the wall clock
                 self._wait_links(self._wall_start + self.t)
             else:
                 time.sleep(ahead)

@@ -1,7 +1,7 @@
 """CPX UART framing codec (AI-deck), sans-IO: bytes in, packets out, and back.
 
 The AI-deck's CPX ("Crazyflie Packet eXchange") UART transport frames every
-CPX packet as (REFERENCE.md "AI-deck UART (CPX)"; Bitcraze
+CPX packet as (docs/reference.md "AI-deck UART (CPX)"; Bitcraze
 ``aideck-esp-firmware`` ``main/uart_transport.c``, ``uart_transport_packet_t``;
 ``crazyflie-firmware`` ``cpx_uart_transport``)::
 
@@ -98,7 +98,7 @@ CPX_MTU = 100  # route header + data per frame: UART_TRANSPORT_MTU / CPX_UART_TR
 CPX_HEADER_SIZE = 2  # CPX_ROUTING_PACKED_SIZE
 CPX_MAX_DATA = CPX_MTU - CPX_HEADER_SIZE  # 98
 CPX_MAX_FRAME = 1 + 1 + CPX_MTU + 1  # start + length + MTU + xor = 103
-CPX_VERSION = 0  # CPX_VERSION in cpx.h; REFERENCE.md: "version 0"
+CPX_VERSION = 0  # CPX_VERSION in cpx.h (docs/reference.md, "AI-deck UART (CPX)")
 CPX_CTS = bytes((CPX_START, 0x00))  # clear-to-send token: a "frame" of length 0
 
 _LAST_PACKET = 0x40  # route0 bit 6
@@ -107,7 +107,7 @@ _DEFAULT_MAX_PACKET = 4096  # our cap on one reassembled packet (CPX_MAX_PAYLOAD
 
 
 class CpxTarget(IntEnum):
-    """CPXTarget_t (REFERENCE.md, cpx.h)."""
+    """CPXTarget_t (cpx.h; docs/reference.md)."""
 
     STM32 = 1
     ESP32 = 2
@@ -116,7 +116,7 @@ class CpxTarget(IntEnum):
 
 
 class CpxFunction(IntEnum):
-    """CPXFunction_t (REFERENCE.md, cpx.h)."""
+    """CPXFunction_t (cpx.h; docs/reference.md)."""
 
     SYSTEM = 1
     CONSOLE = 2

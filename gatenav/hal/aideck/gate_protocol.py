@@ -6,7 +6,7 @@ validated messages. No serial port, socket or clock in here; the transports
 live elsewhere. Byte layout, hexdump and line budget: ``docs/uart.md``.
 
 Every message is one CPX packet on route GAP8 (source 4) -> STM32
-(destination 1), function APP (5), CPX version 0 (REFERENCE.md "AI-deck UART
+(destination 1), function APP (5), CPX version 0 (docs/reference.md "AI-deck UART
 (CPX)"), framed by :mod:`gatenav.hal.aideck.cpx` (no CTS flow control, see there).
 Both messages fit one CPX frame (<= 98 data bytes), so a detection never
 depends on reassembly.
@@ -17,7 +17,7 @@ newer peer from a corrupted frame)::
     u8 protocol_version | u8 msg_type | body ... | u32 crc32
 
 ``crc32`` = ``zlib.crc32`` of every payload byte before it, little-endian.
-The CPX XOR alone misses some double errors (REFERENCE.md); CRC-32 catches
+The CPX XOR alone misses some double errors (docs/reference.md); CRC-32 catches
 all burst errors up to 32 bits and leaves ~2**-32 of the rest. The CRC is
 checked first: a corrupted version byte counts as ``bad_crc``, a good CRC
 with a version or type this decoder does not know as ``unknown_version`` /
@@ -108,7 +108,7 @@ __all__ = [
 ]
 
 # As seen from the gate's front = image top-left, bottom-left, bottom-right,
-# top-right; the order of gatenav/sitl/world.py GateInfo.inner_corners_world.
+# top-right; the order of gatenav/sitl/world/layout.py GateInfo.inner_corners_world.
 
 PROTOCOL_VERSION = 1  # starts at 1: an all-zero payload is never valid
 GATE_ROUTE = CpxRoute(destination=int(CpxTarget.STM32), source=int(CpxTarget.GAP8), function=int(CpxFunction.APP))

@@ -30,7 +30,7 @@ import serial
 from gatenav.hal.interfaces import ByteStream
 
 # CPX UART between the ESP32 and the STM32 (aideck firmware, uart_transport.c); IDSIA's direct
-# GAP8 -> STM32 UART1 links ran at 115200 (REFERENCE.md, "AI-deck UART (CPX)")
+# GAP8 -> STM32 UART1 links ran at 115200 (docs/reference.md, "AI-deck UART (CPX)")
 CPX_UART_BAUD = 576000
 IDSIA_GAP8_BAUD = 115200
 BITS_PER_BYTE_8N1 = 10  # start + 8 data + stop

@@ -34,9 +34,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from gatenav.hal.backends.config import CrazyflieConfig
-from gatenav.hal.config_base import ConfigError
 from gatenav.hal.interfaces import Battery, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator
-from gatenav.hal.aideck.serial_link import open_stream
 from gatenav.hal.types import (
     BatteryState,
     FlowDeckSample,
@@ -50,7 +48,7 @@ from gatenav.hal.types import (
 )
 from gatenav.hal.geometry import GRAVITY
 
-from .assembly import EventBridge, StaleWatch, WallClock
+from .assembly import EventBridge, HardwareParts, StaleWatch, WallClock, assemble_hardware_hal
 
 if TYPE_CHECKING:
     from gatenav.config import GatenavConfig
@@ -178,7 +176,7 @@ class CrazyflieLink:
         with st.lock:
             return dict(st.values), dict(st.rx_t)
 
-    def fresh(self) -> bool:
+    def check(self) -> bool:
         """Checks the link (posting link_lost / link_restored); True while log data keeps coming."""
         st = self.state
         with st.lock:
@@ -249,7 +247,7 @@ class CfEstimator(StateEstimator):
         self._converged = False
 
     def read(self) -> StateEstimate:
-        fresh = self.link.fresh()
+        fresh = self.link.check()
         self.on_read()
         v, _rx = self.link.snapshot()
         g = v.get
@@ -340,43 +338,17 @@ class CfBattery(Battery):
 
 def build_crazyflie_hal(config: GatenavConfig) -> Hal:
     cfg = config.crazyflie
-    events: EventBridge
-    clock = WallClock()
-    events = EventBridge(clock)
-    uart = None
-    if cfg.aideck_uart_url:
-        try:
-            uart = open_stream(cfg.aideck_uart_url, cfg.aideck_uart_baud)
-        except ValueError as err:
-            raise ConfigError(f"crazyflie.aideck_uart_url: {err}") from None
-    try:
-        link = CrazyflieLink(cfg, clock, events)
-    except BaseException:
-        if uart is not None:
-            uart.close()
-        raise
-
-    def on_tick() -> None:
-        link.fresh()
-        events.drain()
-
-    clock.on_tick = on_tick
-    hal = Hal(
-        backend="crazyflie",
-        clock=clock,
-        commander=CfCommander(link),
-        estimator=CfEstimator(link, events.drain),
-        imu=CfImu(link),
-        flow_deck=CfFlowDeck(link),
-        motors=CfMotors(link),
-        camera=None,
-        aideck_uart=uart,
-        battery=CfBattery(link),
-        truth=None,
+    return assemble_hardware_hal(
+        "crazyflie",
+        uart_url=cfg.aideck_uart_url,
+        uart_baud=cfg.aideck_uart_baud,
+        open_link=lambda clock, events, _uart: CrazyflieLink(cfg, clock, events),
+        parts=lambda link, on_read: HardwareParts(
+            commander=CfCommander(link),
+            estimator=CfEstimator(link, on_read),
+            imu=CfImu(link),
+            flow_deck=CfFlowDeck(link),
+            motors=CfMotors(link),
+            battery=CfBattery(link),
+        ),
     )
-    events.hal = hal
-    hal._closers.append(link)
-    if uart is not None:
-        hal._closers.insert(0, uart)  # closed last (closers run in reverse)
-    hal.link = link  # for tests and tools; flight code must not use it
-    return hal

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 from gatenav.hal.backends.config import MavlinkConfig
 from gatenav.hal.config_base import ConfigError
 from gatenav.hal.interfaces import Battery, ByteStream, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator
-from gatenav.hal.aideck.serial_link import open_stream
+from gatenav.hal.mavlink_signing import read_signing_key
 from gatenav.hal.types import (
     BatteryState,
     FlowDeckSample,
@@ -46,7 +46,7 @@ from gatenav.hal.types import (
     VelocityWorldSetpoint,
 )
 
-from .assembly import EventBridge, StaleWatch, WallClock
+from .assembly import EventBridge, HardwareParts, StaleWatch, WallClock, assemble_hardware_hal
 
 if TYPE_CHECKING:
     from gatenav.config import GatenavConfig
@@ -66,21 +66,6 @@ def _mavutil():
     if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":  # imported before we set MAVLINK20
         mavutil.set_dialect(getattr(mavutil, "current_dialect", "ardupilotmega"))
     return mavutil
-
-
-def read_signing_key(path: str) -> bytes:
-    from pathlib import Path
-
-    data = Path(path).read_bytes()
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ConfigError(f"mavlink.signing_key_file: {path}: want 32 bytes or 64 hex digits, got {len(data)} bytes")
 
 
 class TunnelStream(ByteStream):
@@ -127,13 +112,19 @@ class MavlinkLink:
         self.counts = {"rx": 0, "tx_setpoints": 0, "tx_heartbeats": 0, "commands": 0, "statustext": 0}
         self.texts: list[str] = []
         self.watch = StaleWatch(events, cfg.heartbeat_timeout_s, "heartbeat from the vehicle")
+        key = None
+        if cfg.signing_key_file:  # read before connecting: a bad key file leaves nothing open
+            try:
+                key = read_signing_key(cfg.signing_key_file)
+            except (OSError, ValueError) as err:
+                raise ConfigError(f"mavlink.signing_key_file: {err}") from None
         try:
             self.conn = self.mavutil.mavlink_connection(cfg.connection, baud=cfg.baud, source_system=cfg.source_system,
                                                         source_component=cfg.source_component)
         except Exception as err:  # noqa: BLE001 - pymavlink raises many kinds
             raise ConnectionError(f"mavlink: cannot open {cfg.connection!r}: {err}") from None
-        if cfg.signing_key_file:
-            self.conn.setup_signing(read_signing_key(cfg.signing_key_file), sign_outgoing=True)
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
         self.M = self.conn.mav
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="gatenav-mavlink-rx", daemon=True)
@@ -207,7 +198,7 @@ class MavlinkLink:
         t = self.rx_t.get(kind)
         return math.inf if t is None else self.clock.now() - t
 
-    def alive(self) -> bool:
+    def check(self) -> bool:
         """Checks the heartbeat (posting link_lost / link_restored); True while it keeps coming."""
         return self.watch.check(self.age("HEARTBEAT"))
 
@@ -323,7 +314,7 @@ class MavEstimator(StateEstimator):
         self.on_read = on_read
 
     def read(self) -> StateEstimate:
-        alive = self.link.alive()
+        alive = self.link.check()
         self.on_read()
         lp = self.link.msgs.get("LOCAL_POSITION_NED")
         att = self.link.msgs.get("ATTITUDE")
@@ -416,45 +407,19 @@ class MavBattery(Battery):
 
 def build_mavlink_hal(config: GatenavConfig) -> Hal:
     cfg = config.mavlink
-    clock = WallClock()
-    events = EventBridge(clock)
-    uart: ByteStream | None = None
-    tunnel = None
-    if cfg.aideck_uart_url == "tunnel":
-        uart = tunnel = TunnelStream()
-    elif cfg.aideck_uart_url:
-        try:
-            uart = open_stream(cfg.aideck_uart_url, cfg.aideck_uart_baud)
-        except ValueError as err:
-            raise ConfigError(f"mavlink.aideck_uart_url: {err}") from None
-    try:
-        link = MavlinkLink(cfg, clock, events, tunnel)
-    except BaseException:
-        if uart is not None and hasattr(uart, "close"):
-            uart.close()
-        raise
-
-    def on_tick() -> None:
-        link.alive()
-        events.drain()
-
-    clock.on_tick = on_tick
-    hal = Hal(
-        backend="mavlink",
-        clock=clock,
-        commander=MavCommander(link),
-        estimator=MavEstimator(link, events.drain),
-        imu=MavImu(link),
-        flow_deck=MavFlowDeck(link),
-        motors=MavMotors(link),
-        camera=None,
-        aideck_uart=uart,
-        battery=MavBattery(link),
-        truth=None,
+    return assemble_hardware_hal(
+        "mavlink",
+        uart_url=cfg.aideck_uart_url,
+        uart_baud=cfg.aideck_uart_baud,
+        uart_sources={"tunnel": TunnelStream},  # the detections in the vehicle's TUNNEL messages
+        open_link=lambda clock, events, uart: MavlinkLink(
+            cfg, clock, events, uart if isinstance(uart, TunnelStream) else None),
+        parts=lambda link, on_read: HardwareParts(
+            commander=MavCommander(link),
+            estimator=MavEstimator(link, on_read),
+            imu=MavImu(link),
+            flow_deck=MavFlowDeck(link),
+            motors=MavMotors(link),
+            battery=MavBattery(link),
+        ),
     )
-    events.hal = hal
-    hal._closers.append(link)
-    if uart is not None and hasattr(uart, "close"):
-        hal._closers.insert(0, uart)
-    hal.link = link  # for tests and tools; flight code must not use it
-    return hal

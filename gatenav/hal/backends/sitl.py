@@ -3,10 +3,14 @@
 ``build_sitl_hal(config)`` is what the registry calls for ``backend: sitl``.
 The clock is the simulation's: ``hal.clock.sleep(dt)`` runs the physics,
 sensors, estimator and firmware for ``dt`` of simulated time (lockstep).
+The events are the simulation's too: :class:`SitlHal` posts to and drains the
+simulation's one event queue, so they come out in the order and with the
+timestamps the simulation gave them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from gatenav.hal.interfaces import Battery, Camera, Clock, Commander, FlowDeck, Hal, Imu, Motors, StateEstimator, TruthSource
@@ -20,6 +24,7 @@ from gatenav.hal.types import (
     StateEstimate,
     StopSetpoint,
     TruthState,
+    VehicleEvent,
     VelocityWorldSetpoint,
 )
 
@@ -144,11 +149,23 @@ class _SessionCloser:
         self.session.close()
 
 
+@dataclass
+class SitlHal(Hal):
+    """The HAL over a :class:`SitlSession`: its events are the simulation's own queue."""
+
+    sim: Simulation | None = None  # for tests and tools; flight code must not use it
+
+    def post_event(self, event: VehicleEvent) -> None:
+        self.sim.events.post(event)
+
+    def poll_events(self) -> list[VehicleEvent]:
+        return self.sim.events.drain()
+
+
 def build_sitl_hal(config: "GatenavConfig") -> Hal:
-    hal_ref: list[Hal] = []
-    session = SitlSession(config, on_event=lambda e: hal_ref[0].post_event(e) if hal_ref else None)
+    session = SitlSession(config)
     sim = session.sim
-    hal = Hal(
+    hal = SitlHal(
         backend="sitl",
         clock=SitlClock(sim),
         commander=SitlCommander(sim),
@@ -160,8 +177,7 @@ def build_sitl_hal(config: "GatenavConfig") -> Hal:
         aideck_uart=session.uart.flight_side,
         truth=SitlTruth(sim),
         battery=SitlBattery(sim) if sim.battery is not None else None,
+        sim=sim,
     )
     hal._closers.append(_SessionCloser(session))
-    hal.sim = sim  # for tests and tools; flight code must not use it
-    hal_ref.append(hal)
     return hal

@@ -5,6 +5,6 @@ user reads, ``outputs`` the trajectory plot and the onboard GIF. The missions th
 folder up) never import this package.
 """
 
-from .run import build_mission, fly, run_mission, write_run, write_summary
+from .run import fly, run_mission, write_run, write_summary
 
-__all__ = ["build_mission", "fly", "run_mission", "write_run", "write_summary"]
+__all__ = ["fly", "run_mission", "write_run", "write_summary"]

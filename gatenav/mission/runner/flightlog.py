@@ -1,7 +1,10 @@
 """One row per control tick, and the summary figures computed from it.
 
-Plots and summaries are made from logs, never from live state. Ground
-truth columns are NaN when the backend has no truth source.
+Plots and summaries are made from logs, never from live state. A row is the
+vehicle's columns (``VEHICLE_COLUMNS``: estimate, truth, setpoint) and then
+the mission's own (its ``log_columns``; by default the vision columns, NaN
+when it saw nothing). Ground truth columns are NaN when the backend has no
+truth source.
 """
 
 from __future__ import annotations
@@ -14,16 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from gatenav.hal.types import Setpoint, StateEstimate, TruthState
+from gatenav.mission.base import VISION_LOG_COLUMNS
 
-COLUMNS = (
+VEHICLE_COLUMNS = (
     "t", "phase",
     "est_x", "est_y", "est_z", "est_vx", "est_vy", "est_vz", "est_roll", "est_pitch", "est_yaw",
     "true_x", "true_y", "true_z", "true_vx", "true_vy", "true_vz", "true_roll", "true_pitch", "true_yaw",
     "sp_kind", "sp_vx", "sp_vy", "sp_z", "sp_yaw_rate_dps",
-    # what a vision mission saw and decided (NaN otherwise)
-    "det_age_s", "det_visible", "ibvs_error_px", "ibvs_vx", "ibvs_vy", "ibvs_vz", "ibvs_yaw_rate_dps",
 )
-_NO_EXTRA = (math.nan,) * 7
 # phases whose commanded height is meant to be held (the height figure is taken over these)
 LEVEL_PHASES = ("hover", "hold", "navigate", "traverse", "turn", "search")
 
@@ -34,9 +35,20 @@ HOVER_SETTLE_S = 1.0
 @dataclass
 class FlightLog:
     rows: list[tuple] = field(default_factory=list)
+    mission_columns: tuple[str, ...] = VISION_LOG_COLUMNS  # the mission's log_columns
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return VEHICLE_COLUMNS + self.mission_columns
 
     def append(self, t: float, phase: str, est: StateEstimate, truth: TruthState | None, sp: Setpoint | None,
-               extra: tuple = _NO_EXTRA) -> None:
+               extra: tuple | None = None) -> None:
+        """One tick; ``extra`` holds the values of ``mission_columns`` (None: NaN for each)."""
+        if extra is None:
+            extra = (math.nan,) * len(self.mission_columns)
+        elif len(extra) != len(self.mission_columns):
+            raise ValueError(f"{len(extra)} mission values for the {len(self.mission_columns)} mission columns "
+                             f"{self.mission_columns}")
         nan3 = (math.nan, math.nan, math.nan)
         tp, tv, ta = (truth.position, truth.velocity, truth.attitude) if truth is not None else (nan3, nan3, nan3)
         kind = type(sp).__name__ if sp is not None else ""
@@ -47,13 +59,13 @@ class FlightLog:
         self.rows.append((t, phase, *est.position, *est.velocity, *est.attitude, *tp, *tv, *ta, kind, *spv, *extra))
 
     def column(self, name: str) -> np.ndarray:
-        i = COLUMNS.index(name)
+        i = self.columns.index(name)
         return np.array([r[i] for r in self.rows])
 
     def write_csv(self, path: str | Path) -> None:
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(COLUMNS)
+            w.writerow(self.columns)
             w.writerows(self.rows)
 
     def summary(self) -> dict:

@@ -4,27 +4,30 @@ The loop is the same on every backend: read the estimate and the events,
 ask the mission for a setpoint, send it, log the tick, sleep on the HAL
 clock. Only the wall-clock figures (``wall_time_s``, the real-time factor)
 use ``time.perf_counter``; they describe the run, they never steer it.
+The mission is built by the mission registry from ``mission.kind`` and
+driven only through the ``Mission`` contract (``mission/base.py``): its
+hooks give the log's mission columns, its summary fields and the detection
+drawn on the onboard GIF.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, TextIO
 
-from gatenav.hal.config_base import ConfigError
 from gatenav.hal.interfaces import Hal
 from gatenav.hal.backends.registry import build_hal
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
+from gatenav.mission.base import Mission
+from gatenav.mission.registry import build_mission
 
 from .flightlog import FlightLog
 
 if TYPE_CHECKING:
     from gatenav.config import GatenavConfig
-from gatenav.mission.scripted import ScriptedFlight
 
 # a mission that is still flying after this much vehicle time has gone wrong
 _MAX_MISSION_S = 600.0
@@ -39,31 +42,25 @@ def _send(hal: Hal, sp) -> None:
         hal.commander.send_stop()
 
 
-def _extra(mission) -> tuple:
-    tick = getattr(mission, "tick", None)
-    if tick is None:
-        return (math.nan,) * 7
-    c = tick.ibvs
-    cmd = (c.error_px, c.vx, c.vy, c.vz, c.yaw_rate_dps) if c is not None else (math.nan,) * 5
-    return (tick.detection_age_s, float(tick.n_visible), *cmd)
-
-
 # the onboard-camera animation: one frame in GIF_EVERY (5 fps), at most GIF_MAX_FRAMES (the first 30 s)
 GIF_EVERY = 6
 GIF_MAX_FRAMES = 150
 
 
-def fly(hal: Hal, mission, control_rate_hz: float, out: TextIO | None = None,
+def fly(hal: Hal, mission: Mission, control_rate_hz: float, out: TextIO | None = None,
         progress_every_s: float = 1.0, log: FlightLog | None = None, frames: list | None = None) -> FlightLog:
     """Run ``mission`` on ``hal`` until it is done; returns the flight log. With ``frames`` (a list),
     camera frames are appended to it (with the mission's latest detection) for the onboard GIF."""
-    log = log if log is not None else FlightLog()
+    log = log if log is not None else FlightLog(mission_columns=mission.log_columns)
+    if log.mission_columns != mission.log_columns:
+        raise ValueError(f"the flight log's mission columns {log.mission_columns} are not the mission's "
+                         f"{mission.log_columns}")
     dt = 1.0 / control_rate_hz
     clock = hal.clock
     next_progress = 0.0
     last_phase = None
     t0 = clock.now()
-    passed = 0 if hasattr(mission, "traversals") else None
+    passed = 0 if mission.flies_gates else None
     while not mission.done:
         t = clock.now()
         est = hal.estimator.read()
@@ -83,14 +80,13 @@ def fly(hal: Hal, mission, control_rate_hz: float, out: TextIO | None = None,
         if frames is not None and hal.camera is not None and len(frames) < GIF_MAX_FRAMES:
             f = hal.camera.read()
             if f is not None and f.seq % GIF_EVERY == 0:
-                d = getattr(getattr(mission, "link", None), "latest", None)
-                true_corners = getattr(hal.truth, "gate_corners", None)
+                d = mission.latest_detection()
                 frames.append((f.image.copy(), None if d is None else d.corners_px, None if d is None else d.visible,
-                               true_corners(f) if true_corners is not None else None))
+                               hal.truth.gate_corners(f) if hal.truth is not None else None))
         if sp is not None:
             _send(hal, sp)
         truth = hal.truth.read() if hal.truth is not None else None
-        log.append(t, mission.phase.name, est, truth, sp, _extra(mission))
+        log.append(t, mission.phase.name, est, truth, sp, mission.log_values())
         if out is not None:
             if mission.phase.name != last_phase:
                 print(f"[{t:7.2f}s] phase: {mission.phase.name}", file=out)
@@ -106,26 +102,6 @@ def fly(hal: Hal, mission, control_rate_hz: float, out: TextIO | None = None,
     # let the vehicle settle after the motors stop, so the log ends at rest
     clock.sleep(0.2)
     return log
-
-
-def build_mission(config: GatenavConfig, hal: Hal):
-    """The mission of ``config.mission.kind``, wired to the HAL."""
-    if config.mission.kind == "scripted":
-        return ScriptedFlight(config.mission)
-    from gatenav.control.ibvs import Ibvs
-    from gatenav.hal.aideck.gate_link import GateLinkReader
-
-    from gatenav.mission.gate_mission import GateMission
-
-    if hal.aideck_uart is None:
-        raise ConfigError(f"mission.kind: gates needs the AI-deck UART, which backend {config.backend!r} does not have")
-    try:
-        ibvs = Ibvs(config.control.ibvs, config.control.camera)
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    battery = getattr(hal, "battery", None)
-    low = (lambda: battery.read().low) if battery is not None else None
-    return GateMission(config.mission, ibvs, GateLinkReader(hal.aideck_uart, hal.clock.now), battery_low=low)
 
 
 def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv: str | Path | None = None,
@@ -166,17 +142,11 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
         summary["gates_passed"] = judge["gates_passed"]
         summary["time_per_gate_s"] = judge["time_per_gate_s"]
     summary["collisions"] = len(report.get("collisions", []))
-    if config.mission.kind == "gates":
-        gap8 = report.get("gap8") or {}
-        summary["detector"] = gap8.get("detector")
-        summary["land_reason"] = mission.land_reason
-        summary["traversals"] = mission.traversals
-        summary["turn_corrections_deg"] = mission.turn_corrections_deg
-        # gate passages need a ground-truth judge (the SITL's); on hardware the success is unknown here
-        summary["mission_success"] = (
-            bool(mission.outcome == "landed" and not summary["crashed"] and summary["gates_passed"] > 0)
-            if judge is not None else None
-        )
+    own = mission.summary_fields(summary, report)
+    clash = sorted(set(own) & set(summary))
+    if clash:  # a mission adds figures; the runner's mean the same for every mission
+        raise ValueError(f"mission kind {config.mission.kind!r}: summary fields {clash} would replace the runner's")
+    summary.update(own)
     summary["backend_report"] = report
     if log_csv is not None:
         log.write_csv(log_csv)

@@ -1,5 +1,6 @@
 """``gatenav train | eval | quantize | export``: ``register(subparsers)`` adds them to the gatenav parser.
 
+The models they offer are the detector registry's (``perception/registry.py``).
 Usage errors raise ``ConfigError`` (gatenav's ``main`` prints one line and
 exits 2). See docs/models.md.
 """
@@ -11,10 +12,9 @@ import sys
 from pathlib import Path
 
 from gatenav.hal.config_base import ConfigError
+from gatenav.perception.registry import canonical_name, detector_choices, detector_names
 
 from .datasets.cli import _positive_int
-
-MODEL_CHOICES = ("frontnet", "cnn", "fcnn", "crupi", "dummy")
 
 
 def _dataset_dir(d: str) -> str:
@@ -53,8 +53,6 @@ def cmd_eval(args) -> int:
     if args.unseen:
         splits["unseen"] = _dataset_dir(args.unseen)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    from gatenav.perception.models import canonical_name
-
     try:
         models = [canonical_name(m) for m in models]
     except KeyError as err:
@@ -119,7 +117,7 @@ def register(subparsers) -> None:
     tr = subparsers.add_parser("train", help="train a gate-detection model (paper recipe, resumable)",
                                description="Train frontnet / fcnn / crupi (Adam, early stopping; L1 or heatmap "
                                            "MSE) or fit the dummy. Rerun with the same --out to resume.")
-    tr.add_argument("model", choices=MODEL_CHOICES)
+    tr.add_argument("model", choices=detector_choices())
     tr.add_argument("--train", nargs="+", required=True, metavar="DIR", help="training dataset directories")
     tr.add_argument("--val", nargs="+", metavar="DIR", help="validation datasets (default: last 5%% of --train)")
     tr.add_argument("--out", required=True, help="run directory (checkpoint.pt, best.pt, history.json, loss.png)")
@@ -143,7 +141,7 @@ def register(subparsers) -> None:
                                            "print Markdown, write JSON.")
     ev.add_argument("--lab-test", required=True, metavar="DIR")
     ev.add_argument("--unseen", metavar="DIR")
-    ev.add_argument("--models", default="frontnet,fcnn,crupi,dummy", help="comma-separated (default all)")
+    ev.add_argument("--models", default=",".join(detector_names()), help="comma-separated (default all: %(default)s)")
     ev.add_argument("--weights-dir", metavar="DIR", help="where NAME.pt / NAME_int8.onnx are (default shipped)")
     ev.add_argument("--json", metavar="FILE", help="write the table as JSON")
     ev.add_argument("--limit", type=_positive_int, help="at most N images per split")
@@ -152,7 +150,7 @@ def register(subparsers) -> None:
     qz = subparsers.add_parser("quantize", help="int8 ONNX (QDQ, per-tensor) calibrated on lab images",
                                description="Post-training static int8 quantization with onnxruntime, the GAP8 "
                                            "toolchain's scheme: per-tensor int8 weights, uint8 activations, BN folded.")
-    qz.add_argument("model", choices=MODEL_CHOICES[:-1])
+    qz.add_argument("model", choices=detector_choices("int8"))
     qz.add_argument("--weights", required=True, metavar="PT|ONNX", help="float .pt or float .onnx")
     qz.add_argument("--calib", required=True, metavar="DIR", help="calibration dataset (lab training split)")
     qz.add_argument("--n-calib", type=_positive_int, default=256, help="calibration images (256)")
@@ -161,7 +159,7 @@ def register(subparsers) -> None:
 
     ex = subparsers.add_parser("export", help="float ONNX export (BN folded)",
                                description="Export trained torch weights to a float ONNX file that onnxruntime runs.")
-    ex.add_argument("model", choices=MODEL_CHOICES)
+    ex.add_argument("model", choices=detector_choices())
     ex.add_argument("--weights", required=True, metavar="PT")
     ex.add_argument("--out", required=True, metavar="ONNX")
     ex.set_defaults(func=cmd_export)

@@ -9,7 +9,8 @@ visibility accuracy (per corner, our head vs the label) and the gate-present
 accuracy (images with >= 10 gate pixels).
 
 float32 runs the ``.pt`` weights in torch; int8 runs the ``_int8.onnx`` file in
-onnxruntime. The dummy has no int8 version (its int8 cells repeat float).
+onnxruntime. The models are the detector registry's (``perception/registry.py``);
+one it ships in float only (the dummy) has no int8 cells.
 """
 
 from __future__ import annotations
@@ -21,11 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from .counting import count, receptive_field
-from gatenav.perception.models import build_model
 from gatenav.perception.models.decode import VIS_THRESHOLD
+from gatenav.perception.registry import build_detector, build_model, detector_names, detector_spec
 
-TABLE_MODELS = ("frontnet", "fcnn", "crupi", "dummy")
-PAPER = {  # the paper's Table II (real lab images)
+PAPER = {  # the paper's Table II (real lab images), by registry name
     "frontnet": {"float": 1.40, "int8": 1.45},
     "fcnn": {"float": 6.28, "int8": 6.31},
     "crupi": {"float": 10.40, "int8": None},
@@ -65,22 +65,23 @@ def evaluate_detector(det, labels: dict) -> dict:
     return metrics(pred, vis, present, labels)
 
 
-def build_table(splits: dict[str, str], models=TABLE_MODELS, weights_dir: str | Path | None = None,
+def build_table(splits: dict[str, str], models=None, weights_dir: str | Path | None = None,
                 limit: int | None = None, log=None) -> dict:
-    """{model: {counts, results: {split: {float: metrics, int8: metrics}}}} for the given dataset dirs."""
+    """{model: {counts, results: {split: {float: metrics, int8: metrics}}}} for the given dataset dirs;
+    ``models``: registry names (default every registered one)."""
     from .data import load_arrays
-    from gatenav.perception.runtime import WEIGHTS_DIR, load_detector
+    from gatenav.perception.runtime import WEIGHTS_DIR
 
     wd = Path(weights_dir) if weights_dir else WEIGHTS_DIR
     data = {s: load_arrays(d, limit) for s, d in splits.items()}
     table = {"splits": {s: str(d) for s, d in splits.items()}, "models": {}}
-    for name in models:
+    for name in (detector_names() if models is None else models):
         m = build_model(name)
         row = {"counts": {**count(m), "params_with_aux": count(m, include_aux=True)["params"],
                           "receptive_field_px": receptive_field(m)}, "results": {}, "paper": PAPER.get(name)}
-        dets = {"float": load_detector(name, wd / f"{name}.pt", "float", "torch", threads=None)}
-        if name != "dummy" and (wd / f"{name}_int8.onnx").exists():
-            dets["int8"] = load_detector(name, wd / f"{name}_int8.onnx", "int8", "onnxruntime")
+        dets = {"float": build_detector(name, wd / f"{name}.pt", "float", "torch", threads=None)}
+        if "int8" in detector_spec(name).precisions and (wd / f"{name}_int8.onnx").exists():
+            dets["int8"] = build_detector(name, wd / f"{name}_int8.onnx", "int8", "onnxruntime")
         for s, lab in data.items():
             row["results"][s] = {p: evaluate_detector(d, lab) for p, d in dets.items()}
             if log:

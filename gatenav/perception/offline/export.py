@@ -19,8 +19,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from gatenav.perception.model_files import INPUT_NAME, OUTPUT_NAME, load_torch_model, read_metadata, set_metadata  # noqa: F401 (re-exported)
-from gatenav.perception.models import MODEL_IDS, canonical_name
+from gatenav.perception.model_files import INPUT_NAME, OUTPUT_NAME, read_metadata, set_metadata  # noqa: F401 (re-exported)
+from gatenav.perception.registry import load_torch_model  # noqa: F401 (re-exported)
+from gatenav.perception.registry import canonical_name, model_id
 
 
 def fold_batchnorm(model: nn.Module) -> nn.Module:
@@ -53,7 +54,7 @@ def export_onnx(model: nn.Module, path: str | Path, name: str, opset: int = 17, 
                           dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
                           do_constant_folding=True)
     om = onnx.load_from_string(buf.getvalue())
-    set_metadata(om, model=name, kind=model.kind, model_id=MODEL_IDS[name], precision="float")
+    set_metadata(om, model=name, kind=model.kind, model_id=model_id(name), precision="float")
     onnx.checker.check_model(om)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .export import INPUT_NAME, read_metadata, set_metadata
-from gatenav.perception.models import INT8_MODEL_ID_OFFSET
+from gatenav.perception.registry import INT8_MODEL_ID_OFFSET
 
 
 class _Reader:

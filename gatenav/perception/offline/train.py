@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
 from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
 from gatenav.perception.model_files import load_weights, save_weights  # noqa: F401 (re-exported)
-from gatenav.perception.models import build_model, canonical_name
+from gatenav.perception.registry import build_model, canonical_name
 
 
 @dataclass

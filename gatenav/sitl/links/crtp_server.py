@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .config import SitlCrtpConfig
+from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
 from gatenav.hal.geometry import GRAVITY
 
@@ -110,12 +111,13 @@ class _Counters:
 
 
 class CrtpServer:
-    """CRTP over UDP for one :class:`~gatenav.sitl.simulator.Simulation`; polled by the simulation."""
+    """CRTP over UDP for one simulated vehicle (seen through its :class:`SimulatedVehicle` view);
+    polled every tick by the simulation."""
 
     name = "crtp"
 
-    def __init__(self, sim, cfg: SitlCrtpConfig) -> None:
-        self.sim = sim
+    def __init__(self, vehicle: SimulatedVehicle, cfg: SitlCrtpConfig) -> None:
+        self.vehicle = vehicle
         self.cfg = cfg
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -158,10 +160,8 @@ class CrtpServer:
         return toc
 
     def _build_params(self) -> list[_Param]:
-        sim = self.sim
-        x0, y0 = sim.sc.start.position_m
-        z0 = sim.vehicle.rest_height()
-        yaw0 = math.radians(sim.sc.start.yaw_deg)
+        v = self.vehicle
+        x0, y0, z0, yaw0 = v.start_pose
         P = _Param
         params = [
             P("kalman", "resetEstimation", PARAM_CODE["uint8_t"], 0, on_write=self._reset_estimator),
@@ -179,8 +179,7 @@ class CrtpServer:
         params += [
             P("deck", "bcFlow2", PARAM_CODE["uint8_t"], 1, read_only=True),
             P("deck", "bcAI", PARAM_CODE["uint8_t"], 1, read_only=True),
-            P("posCtlPid", "thrustBase", PARAM_CODE["uint16_t"], float(getattr(sim.cascade, "thrust_base", 0.0) or 0.0),
-              read_only=True),
+            P("posCtlPid", "thrustBase", PARAM_CODE["uint16_t"], float(v.thrust_base or 0.0), read_only=True),
             P("firmware", "sitl", PARAM_CODE["uint8_t"], 1, read_only=True),  # this is gatenav's simulator
         ]
         self._param_by_name = {f"{p.group}.{p.name}": p for p in params}
@@ -192,19 +191,19 @@ class CrtpServer:
     def _reset_estimator(self, value: float) -> None:
         if not value:
             return
-        if self.sim.cascade.thrust > 0.0:  # the firmware resets in flight too; we refuse (and count)
+        if self.vehicle.thrust > 0.0:  # the firmware resets in flight too; we refuse (and count)
             self._drop("reset_in_flight")
             return
         g = self.param
-        self.sim.estimator.reset(position=(g("kalman.initialX"), g("kalman.initialY"), g("kalman.initialZ")),
+        self.vehicle.estimator.reset(position=(g("kalman.initialX"), g("kalman.initialY"), g("kalman.initialZ")),
                                  yaw=g("kalman.initialYaw"))
 
     def _motor_override(self) -> None:
         g = self.param
         if g("motorPowerSet.enable"):
-            self.sim.motor_override = tuple(int(g(f"motorPowerSet.m{i}")) for i in range(1, 5))
+            self.vehicle.set_motor_override(tuple(int(g(f"motorPowerSet.m{i}")) for i in range(1, 5)))
         else:
-            self.sim.motor_override = None
+            self.vehicle.set_motor_override(None)
 
     # ------------------------------------------------------------------ I/O
     def sockets(self) -> list[socket.socket]:
@@ -212,7 +211,7 @@ class CrtpServer:
 
     def _silenced(self) -> bool:
         s = self.cfg.silence_after_s
-        return s is not None and self.sim.t >= s
+        return s is not None and self.vehicle.t >= s
 
     def _drop(self, reason: str) -> None:
         self.c.dropped[reason] = self.c.dropped.get(reason, 0) + 1
@@ -340,7 +339,7 @@ class CrtpServer:
                 return self._send(P_LOG, 1, bytes([cmd, bid, ENOENT]))
             block.period_s = max(1, pl[2]) * 0.010  # units of 10 ms
             block.started = True
-            block.next_due = self.sim.t
+            block.next_due = self.vehicle.t
             return self._send(P_LOG, 1, bytes([cmd, bid, 0]))
         if cmd == LOG_STOP:
             if block is not None:
@@ -380,7 +379,7 @@ class CrtpServer:
         return 0
 
     def _emit_logs(self) -> None:
-        t = self.sim.t
+        t = self.vehicle.t
         due = [(bid, b) for bid, b in self.blocks.items() if b.started and b.items and t + 1e-9 >= b.next_due]
         if not due or self.peer is None:
             return
@@ -396,7 +395,7 @@ class CrtpServer:
 
     def _sample(self) -> list[float]:
         """Every log variable's value now, in TOC order."""
-        sim = self.sim
+        sim = self.vehicle
         e = sim.estimate()
         r2d = math.degrees
         roll, pitch, yaw = (r2d(a) for a in e.attitude)
@@ -407,21 +406,17 @@ class CrtpServer:
         zr = rng.range_m * 1000.0 if rng is not None and rng.valid and math.isfinite(rng.range_m) else 65535.0
         fl = sim.last_flow
         dx, dy, squal = (fl.dpixel_x, fl.dpixel_y, fl.squal) if fl is not None and fl.valid else (0.0, 0.0, 0)
-        if sim.battery is not None:
-            bs = sim.battery.read()
+        bs = sim.battery()
+        if bs is not None:
             vbat, level, state = bs.voltage, 100.0 * bs.remaining, 3.0 if bs.low else 0.0
         else:
             vbat, level, state = 4.1, 100.0, 0.0
         var = (100.0, 100.0, 100.0)
         if e.valid:
-            try:
-                P = sim.estimator._ekf.P
-                var = (float(P[0, 0]), float(P[1, 1]), float(P[2, 2]))
-            except (AttributeError, IndexError, TypeError):
-                var = (0.0, 0.0, 0.0)
-        sp = sim.commander.current(sim.t)
+            var = sim.estimator.position_variance()
+        sp = sim.setpoint()
         # the firmware's legacy stateEstimate.pitch / stabilizer.pitch are nose-up positive
-        out = [*e.position, *e.velocity, roll, -pitch, yaw, roll, -pitch, yaw, float(sim.cascade.thrust),
+        out = [*e.position, *e.velocity, roll, -pitch, yaw, roll, -pitch, yaw, float(sim.thrust),
                *gyro, *acc, zr, dx, dy, float(squal), vbat, level, state, *(float(v) for v in sim.pwm), *var,
                sp.vx, sp.vy, sp.vz, sp.z, sp.yaw_rate_dps, sim.t]
         return out
@@ -468,7 +463,7 @@ class CrtpServer:
     # commander ------------------------------------------------------------
     def _setpoint(self, kind: str, sp) -> None:
         self.c.setpoints[kind] = self.c.setpoints.get(kind, 0) + 1
-        self.sim.commander.submit(sp, self.sim.t)
+        self.vehicle.submit(sp)
 
     def _generic(self, ch: int, pl: bytes) -> None:
         if not pl:
@@ -479,7 +474,7 @@ class CrtpServer:
         if ch != 0:
             return self._drop("generic_channel")
         kind = pl[0]
-        t = self.sim.t
+        t = self.vehicle.t
         if kind == SP_STOP:
             return self._setpoint("stop", StopSetpoint(t))
         if kind in (SP_HOVER, SP_HOVER_LEGACY, SP_VELOCITY_WORLD, SP_VELOCITY_WORLD_LEGACY):
@@ -500,7 +495,7 @@ class CrtpServer:
     def _legacy_commander(self, ch: int, pl: bytes) -> None:
         # roll/pitch/yawrate/thrust: only the all-zero "unlock" packet is meaningful here (motors off)
         if ch == 0 and len(pl) == 14 and struct.unpack("<fffH", pl)[3] == 0:
-            return self._setpoint("stop", StopSetpoint(self.sim.t))
+            return self._setpoint("stop", StopSetpoint(self.vehicle.t))
         self._drop("rpyt_setpoint")
 
     # ------------------------------------------------------------------ lifetime

@@ -41,14 +41,14 @@ import math
 import socket
 import struct
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .config import SitlMavlinkConfig
+from .vehicle import SimulatedVehicle
 from gatenav.hal.aideck.gate_protocol import GateDetection, GateLinkDecoder
-from gatenav.hal.interfaces import ByteStream
+from gatenav.hal.mavlink_signing import read_signing_key
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
 
 if TYPE_CHECKING:
@@ -60,45 +60,9 @@ PEER_TIMEOUT_S = 5.0
 _EPOCH_2015 = 1420070400
 
 
-def read_signing_key(path: str | Path) -> bytes:
-    """A MAVLink 2 signing key file: 32 raw bytes, or 64 hex digits (whitespace ignored)."""
-    data = Path(path).read_bytes()
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ValueError(f"signing key {path}: want 32 bytes or 64 hex digits, got {len(data)} bytes")
-
-
 def signing_timestamp() -> int:
     """MAVLink signing time: 10 us units since 2015-01-01."""
     return int((max(time.time(), _EPOCH_2015) - _EPOCH_2015) * 100_000)
-
-
-class _UartTap(ByteStream):
-    """Sits between the simulated GAP8 and its UART: passes every byte on and keeps a copy."""
-
-    def __init__(self, inner: ByteStream) -> None:
-        self.inner = inner
-        self.copy = bytearray()
-
-    def write(self, data: bytes) -> int:
-        n = self.inner.write(data)
-        self.copy.extend(data)
-        if len(self.copy) > 65536:  # nobody drains it: keep the newest
-            del self.copy[:-4096]
-        return n
-
-    def read(self, max_bytes: int = 4096) -> bytes:
-        return self.inner.read(max_bytes)
-
-    @property
-    def in_waiting(self) -> int:
-        return self.inner.in_waiting
 
 
 class _Fanout:
@@ -112,10 +76,13 @@ class _Fanout:
 
 
 class MavlinkEndpoint:
+    """MAVLink 2 over UDP for one simulated vehicle (seen through its :class:`SimulatedVehicle` view);
+    polled every tick by the simulation."""
+
     name = "mavlink"
 
-    def __init__(self, sim, cfg: SitlMavlinkConfig, config: GatenavConfig) -> None:
-        self.sim = sim
+    def __init__(self, vehicle: SimulatedVehicle, cfg: SitlMavlinkConfig, config: GatenavConfig) -> None:
+        self.vehicle = vehicle
         self.cfg = cfg
         self.config = config
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -161,17 +128,15 @@ class MavlinkEndpoint:
         self.events: list[dict] = []
         self._last_sp_t = -math.inf
         self._last_gcs_hb_t = -math.inf
-        self._ground_z = sim.vehicle.rest_height()
+        self._ground_z = vehicle.start_pose.z  # it rests on the floor at the start
         self._z_target = 0.0
         self._z_ramp = 0.0
         self._hold_z = 0.0
         self._settled_since: float | None = None
         self._next_fast = self._next_slow = self._next_hb = self._next_auto = 0.0
-        self._tap: _UartTap | None = None
+        self._gate_bytes = bytearray()  # the GAP8's UART bytes since the last tunnel messages
         self._gate_decoder = GateLinkDecoder(restart_after=5)
-        if sim.gap8 is not None:
-            self._tap = _UartTap(sim.gap8.uart)
-            sim.gap8.uart = self._tap
+        vehicle.on_gap8_bytes(self._on_gate_bytes)
         self._camera = config.control.camera.camera_model()  # the flight side's calibration reads the corners
         self._f = self._camera.intrinsics.fx
         self._gate_w, self._gate_h = config.control.ibvs.gate_opening_m
@@ -182,12 +147,18 @@ class MavlinkEndpoint:
         return f"udpout:{self.host}:{self.port}"
 
     # ------------------------------------------------------------------ I/O
+    def _on_gate_bytes(self, data: bytes) -> None:
+        buf = self._gate_bytes
+        buf.extend(data)
+        if len(buf) > 65536:  # nobody drains it (no peer): keep the newest
+            del buf[:-4096]
+
     def sockets(self) -> list[socket.socket]:
         return [] if self._closed else [self.sock]
 
     def _silenced(self) -> bool:
         s = self.cfg.silence_after_s
-        return s is not None and self.sim.t >= s
+        return s is not None and self.vehicle.t >= s
 
     def _refuse_unsigned(self, _mav, msg_id: int) -> bool:
         cls = mavlink2.mavlink_map.get(msg_id)
@@ -197,7 +168,7 @@ class MavlinkEndpoint:
 
     def _send_raw(self, buf: bytes) -> None:
         self.counts["tx_messages"] += 1
-        now = self.sim.t
+        now = self.vehicle.t
         dests = [a for a, t in self.peers.items() if now - t < PEER_TIMEOUT_S] + self.outputs
         for addr in dests:
             try:
@@ -226,7 +197,7 @@ class MavlinkEndpoint:
             if self._silenced():
                 self.counts["silenced"] += 1
                 continue
-            self.peers[addr] = self.sim.t
+            self.peers[addr] = self.vehicle.t
             msgs = self._parse_datagram(data)
             for m in msgs:
                 try:
@@ -268,7 +239,7 @@ class MavlinkEndpoint:
         mine = (self.cfg.system_id, 0)
         if kind == "HEARTBEAT":
             if m.get_srcSystem() != self.cfg.system_id:
-                self._last_gcs_hb_t = self.sim.t
+                self._last_gcs_hb_t = self.vehicle.t
         elif kind == "COMMAND_LONG":
             if m.target_system in mine:
                 self._command(m)
@@ -280,11 +251,11 @@ class MavlinkEndpoint:
         self.mav.command_ack_send(command, result)
 
     def _text(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO) -> None:
-        self.events.append({"t": round(self.sim.t, 3), "text": text})
+        self.events.append({"t": round(self.vehicle.t, 3), "text": text})
         self.mav.statustext_send(severity, text.encode()[:50])
 
     def _flying(self) -> bool:
-        return self.sim.cascade.thrust > 0.0 and self.sim.estimate().position[2] > self._ground_z + 0.05
+        return self.vehicle.thrust > 0.0 and self.vehicle.estimate().position[2] > self._ground_z + 0.05
 
     def _command(self, m) -> None:
         self.counts["commands"] += 1
@@ -294,7 +265,7 @@ class MavlinkEndpoint:
             if m.param1 >= 0.5:
                 if not self.armed:
                     self.armed, self.mode, self.failsafe = True, "guided", None
-                    self._last_sp_t = self.sim.t
+                    self._last_sp_t = self.vehicle.t
                     self._text("armed")
                 return self._ack(cmd, M.MAV_RESULT_ACCEPTED)
             if self._flying() and int(m.param2) != 21196:
@@ -306,9 +277,9 @@ class MavlinkEndpoint:
                 return self._ack(cmd, M.MAV_RESULT_DENIED)
             alt = m.param7 if math.isfinite(m.param7) and m.param7 > 0 else 1.0
             self._z_target = self._ground_z + float(alt)
-            self._z_ramp = self.sim.estimate().position[2]
+            self._z_ramp = self.vehicle.estimate().position[2]
             self.mode = "takeoff"
-            self._last_sp_t = self.sim.t
+            self._last_sp_t = self.vehicle.t
             self._text(f"takeoff to {alt:.2f} m")
             return self._ack(cmd, M.MAV_RESULT_ACCEPTED)
         if cmd == M.MAV_CMD_NAV_LAND:
@@ -325,11 +296,11 @@ class MavlinkEndpoint:
         if self.armed:
             self._text(f"disarmed ({why})")
         self.armed, self.mode = False, "idle"
-        self.sim.commander.submit(StopSetpoint(self.sim.t), self.sim.t)
+        self.vehicle.submit(StopSetpoint(self.vehicle.t))
 
     def _set_target(self, m) -> None:
         M = mavlink2
-        sim = self.sim
+        veh = self.vehicle
         if not self.armed or self.mode == "land":
             self.counts["setpoints_ignored"] += 1
             return
@@ -342,7 +313,7 @@ class MavlinkEndpoint:
         use_vel = (mask & 0x38) != 0x38
         yr = -math.degrees(m.yaw_rate) if not mask & 0x800 else 0.0  # NED yaw rate is clockwise
         frame = m.coordinate_frame
-        e = sim.estimate()
+        e = veh.estimate()
         yaw = e.attitude[2]
         c, s = math.cos(yaw), math.sin(yaw)
         fx, fy, fup = m.vx, -m.vy, -m.vz  # FRD/NED -> FLU/our world
@@ -355,7 +326,7 @@ class MavlinkEndpoint:
         else:
             self.counts["setpoints_ignored"] += 1
             return
-        t = sim.t
+        t = veh.t
         if use_z and frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD):
             sp = HoverSetpoint(bx, by, yr, -m.z, t)
         elif use_vel and not use_z:
@@ -363,7 +334,7 @@ class MavlinkEndpoint:
         else:
             self.counts["setpoints_ignored"] += 1
             return
-        sim.commander.submit(sp, t)
+        veh.submit(sp)
         self.counts["setpoints"] += 1
         self._last_sp_t = t
         self.mode = "guided"
@@ -372,15 +343,15 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ the vehicle's own modes
     def _autopilot(self) -> None:
-        sim = self.sim
-        t = sim.t
+        veh = self.vehicle
+        t = veh.t
         if t + 1e-9 < self._next_auto:
             return
         dt = 0.01
         self._next_auto = t + dt
         if not self.armed:
             return
-        e = sim.estimate()
+        e = veh.estimate()
         z = e.position[2]
         gcs_alive = t - self._last_gcs_hb_t < self.cfg.offboard_timeout_s
         if self.mode == "guided" and t - self._last_sp_t > self.cfg.offboard_timeout_s:
@@ -401,11 +372,11 @@ class MavlinkEndpoint:
             if self._z_ramp >= self._z_target:
                 self.mode, self._hold_z = "hold", self._z_target
             else:
-                sim.commander.submit(VelocityWorldSetpoint(0.0, 0.0, v + 2.0 * (self._z_ramp - z), 0.0, t), t)
+                veh.submit(VelocityWorldSetpoint(0.0, 0.0, v + 2.0 * (self._z_ramp - z), 0.0, t))
         if self.mode == "hold":
-            sim.commander.submit(HoverSetpoint(0.0, 0.0, 0.0, self._hold_z, t), t)
+            veh.submit(HoverSetpoint(0.0, 0.0, 0.0, self._hold_z, t))
         elif self.mode == "land":
-            sim.commander.submit(VelocityWorldSetpoint(0.0, 0.0, -self.cfg.land_speed_mps, 0.0, t), t)
+            veh.submit(VelocityWorldSetpoint(0.0, 0.0, -self.cfg.land_speed_mps, 0.0, t))
             if z < self._ground_z + 0.03 and abs(e.velocity[2]) < 0.1:
                 self._settled_since = self._settled_since if self._settled_since is not None else t
                 if t - self._settled_since > 0.5:
@@ -416,8 +387,8 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ outgoing
     def _telemetry(self) -> None:
-        sim = self.sim
-        t = sim.t
+        veh = self.vehicle
+        t = veh.t
         M = mavlink2
         if not self.peers and not self.outputs:
             return
@@ -432,24 +403,23 @@ class MavlinkEndpoint:
             self.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base, custom, status)
         if t + 1e-9 >= self._next_fast:
             self._next_fast = t + 1.0 / self.cfg.telemetry_rate_hz
-            e = sim.estimate()
+            e = veh.estimate()
             roll, pitch, yaw = e.attitude
-            p, q, r = sim.estimator.rates()
+            p, q, r = veh.estimator.rates()
             self.mav.attitude_send(ms, roll, -pitch, -yaw, p, -q, -r)
             if e.valid:
                 x, y, z = e.position
                 vx, vy, vz = e.velocity
                 self.mav.local_position_ned_send(ms, x, -y, -z, vx, -vy, -vz)
-            rng = sim.last_range
+            rng = veh.last_range
             if rng is not None:
-                tof = sim.sc.sensors.tof
-                cm = int(round(rng.range_m * 100)) if rng.valid and math.isfinite(rng.range_m) else int(tof.max_range_m * 100) + 1
-                self.mav.distance_sensor_send(ms, 1, int(tof.max_range_m * 100), max(0, min(65535, cm)),
+                max_cm = int(veh.tof_max_range_m * 100)
+                cm = int(round(rng.range_m * 100)) if rng.valid and math.isfinite(rng.range_m) else max_cm + 1
+                self.mav.distance_sensor_send(ms, 1, max_cm, max(0, min(65535, cm)),
                                               M.MAV_DISTANCE_SENSOR_LASER, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255)
-            fl = sim.last_flow
+            fl = veh.last_flow
             if fl is not None:
-                fc = sim.sc.sensors.flow
-                rad_per_count = 0.1 * fc.thetapix / fc.npix  # one count is 0.1 px
+                rad_per_count = veh.flow_rad_per_count
                 dist = rng.range_m if rng is not None and rng.valid else -1.0
                 self.mav.optical_flow_rad_send(int(fl.timestamp * 1e6), 0, int(fl.dt * 1e6),
                                                fl.dpixel_x * rad_per_count, fl.dpixel_y * rad_per_count,
@@ -458,8 +428,8 @@ class MavlinkEndpoint:
         if t + 1e-9 >= self._next_slow:
             self._next_slow = t + 1.0 / self.cfg.slow_rate_hz
             volt, rem = 4.2, 100
-            if sim.battery is not None:
-                bs = sim.battery.read()
+            bs = veh.battery()
+            if bs is not None:
                 volt, rem = bs.voltage, int(round(100 * bs.remaining))
             sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | M.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION)
@@ -470,11 +440,10 @@ class MavlinkEndpoint:
         self._gate_out(t)
 
     def _gate_out(self, t: float) -> None:
-        tap = self._tap
-        if tap is None or not tap.copy:
+        if not self._gate_bytes:
             return
-        data = bytes(tap.copy)
-        tap.copy.clear()
+        data = bytes(self._gate_bytes)
+        self._gate_bytes.clear()
         for k in range(0, len(data), 128):
             chunk = data[k:k + 128]
             self.mav.tunnel_send(0, 0, GATE_TUNNEL_PAYLOAD_TYPE, len(chunk), list(chunk) + [0] * (128 - len(chunk)))

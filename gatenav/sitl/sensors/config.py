@@ -67,11 +67,14 @@ class CameraConfig(_Section):
     # frames reach the flight side this long after capture (HM01B0 readout + CPX transfer; our estimate)
     latency_s: float = Field(0.02, ge=0)
     # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
-    # gatenav/sitl/camera_pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
+    # gatenav/sitl/camera/pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
     render_workers: int = Field(1, ge=0, le=8)
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster
     render: bool = True
+    # who draws the frames: a name in gatenav/sitl/camera/registry.py ("tiny": PyBullet's TinyRenderer).
+    # Checked when the camera is built, so loading a config never imports a renderer's libraries
+    renderer: str = "tiny"
 
 
 class SensorsConfig(_Section):

@@ -3,7 +3,7 @@
 # (take off to 1 m, servo on the gate until the IBVS error is < 8 px, fly
 # 1.0 m forward and turn 180 deg, servo on the next gate).
 #
-# Gate convention (gatenav/sitl/world.py): yaw_deg is the passage direction;
+# Gate convention (gatenav/sitl/world/layout.py): yaw_deg is the passage direction;
 # a drone flying along it sees the gate's front.
 #
 #   x = -5 wall        gate_b (x=-2.5)    start (0,0)    gate_a (x=+1.5)      x = +4 wall

@@ -45,7 +45,7 @@ SYNTH_GATE_FINISHES = ("none", "noise", "stripes")
 UNSEEN_FAMILIES = ("planks", "cells")
 SYNTH_ROOM_M = ((6.0, 11.0), (5.0, 9.0), (2.6, 3.6))
 SYNTH_LIGHT = {"elevation_deg": (35.0, 85.0), "ambient": (0.45, 0.85), "diffuse": (0.15, 0.55), "specular": (0.0, 0.3)}
-# the gate model of the project (gatenav/sitl/world.py defaults): 0.8 m opening, 5 cm bars
+# the gate model of the project (gatenav/sitl/world/schema.py GateSpec defaults): 0.8 m opening, 5 cm bars
 GATE_OPENING_M = (0.8, 0.8)
 GATE_BAR_M = 0.05
 LAB_GATE_COLOR = (1.0, 0.75, 0.1)  # two_gates.yaml

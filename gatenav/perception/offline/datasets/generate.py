@@ -5,14 +5,18 @@ Each shard is a pure function of (config, shard index): its random stream is
 the bytes do not depend on the number of workers or on which worker drew it.
 Workers are "spawn" processes (``multiprocessing.get_context("spawn")``, never
 fork: a forked PyBullet client is not safe), each with its own PyBullet DIRECT
-client, writing their shards themselves (atomically, ``format.write_shard``);
+client holding the current scene (for the labels' rays and the gates' body ids)
+and a renderer of that scene (``gatenav.sitl.camera.make_renderer``; "tiny", the
+default, draws that very client), writing their shards themselves (atomically,
+``format.write_shard``);
 the parent collects (sha256, counts) and rewrites the manifest after each.
 ``workers=1`` generates in the calling process.
 
 Per sample: the class plan (``spec.class_plan``) fixes how many corners must be
 visible; poses are drawn (``poses.PoseSampler.draw``) until the geometric label
 (``labels.geometric_label``: projection + rays, ~30 us) agrees, then the view is
-rendered with its segmentation mask (``render_raw``) and confirmed
+rendered with its segmentation mask (the renderer's ``render(...,
+segmentation=True)``) and confirmed
 (``labels.confirm_with_mask``); if the mask disagrees (rare) the sample is
 redrawn, up to ``MASK_RETRIES`` times. A class that cannot be reached in
 ``max_tries`` draws is given up for that sample (the manifest's achieved
@@ -32,19 +36,21 @@ import shutil
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import pybullet as p
 
+from gatenav.hal.camera_model import CORNER_ORDER, in_image, project_points
 from gatenav.sitl.camera import (
+    DEFAULT_RENDERER,
     camera_intrinsics,
     camera_pose,
     crop_offset,
+    make_renderer,
     postprocess,
-    render_raw,
     vignetting_gain,
 )
 from gatenav.sitl.world import build_world
@@ -59,7 +65,7 @@ MASK_RETRIES = 3
 DEFAULT_POSE_SOURCE = {"synthetic": "random", "lab": "mixed", "unseen": "random"}
 
 LABEL_CONVENTIONS = {
-    "corners": "target gate inner corners on the frame mid-plane, order TL, BL, BR, TR as the viewer sees them "
+    "corners": f"target gate inner corners on the frame mid-plane, order {', '.join(CORNER_ORDER)} as the viewer sees them "
     "(GateInfo.corners_seen_from), (u, v) in network-input pixels, u right, v down, integer = pixel centre",
     "visible": "in the image and not hidden (corner_state 0); see gatenav/perception/offline/datasets/labels.py",
     "corner_state": {"0": "visible", "1": "behind the camera", "2": "outside the image", "3": "hidden (line of sight blocked)",
@@ -88,8 +94,6 @@ def labelled_gate(world, target, intr, cam_pos, R):
     least one in the image (``gatenav.sitl.oracle``'s rule), else the pose's target. Labelling the drawn
     target instead made two-gate views ambiguous: with a corner of the near gate and the far gate in view,
     some samples said one and some the other, and the CNN learnt to report a gate that is not there."""
-    from gatenav.sitl.camera import in_image, project_points
-
     best, best_d = None, np.inf
     for g in world.gates:
         d = float(np.linalg.norm(g.centre - cam_pos))
@@ -102,21 +106,29 @@ def labelled_gate(world, target, intr, cam_pos, R):
 
 
 class ShardGenerator:
-    """Renders shards of one dataset in one PyBullet client (one per process)."""
+    """Renders shards of one dataset: one PyBullet client (one per process) and a renderer per scene.
 
-    def __init__(self, cfg: DatasetConfig) -> None:
+    ``renderer`` names the renderer (``gatenav.sitl.camera.registry``).
+    """
+
+    def __init__(self, cfg: DatasetConfig, *, renderer: str = DEFAULT_RENDERER) -> None:
         self.cfg = cfg
+        self.renderer_name = renderer
         self.client = p.connect(p.DIRECT)
         self.intr = camera_intrinsics(cfg.camera)
         self.gain = vignetting_gain(cfg.camera)
         self.source = DEFAULT_POSE_SOURCE[cfg.domain] if cfg.pose_source == "domain" else cfg.pose_source
         self._fixed = fixed_scene(cfg.domain)
         self._built = None  # (scene, BuiltWorld) now in the client
+        self._renderer = None  # draws the scene now in the client
         self._tex_dir = tempfile.mkdtemp(prefix="gatenav-ds-tex-") if self._fixed is None else None
         self._samplers: dict = {}
         self.stats = {"draws": 0, "mask_rejects": 0, "given_up": 0}
 
     def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         try:
             p.disconnect(physicsClientId=self.client)
         except Exception:
@@ -127,13 +139,16 @@ class ShardGenerator:
     def _build(self, scene: Scene):
         if self._built is not None and self._built[0] is scene:
             return self._built[1]
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         p.resetSimulation(physicsClientId=self.client)
-        if self._tex_dir is None:
+        with nullcontext() if self._tex_dir is None else _env("GATENAV_CACHE", self._tex_dir):
             world = build_world(self.client, scene.world)
-        else:
-            with _env("GATENAV_CACHE", self._tex_dir):
-                world = build_world(self.client, scene.world)
-            for f in Path(self._tex_dir, "textures").glob("*.png"):  # loaded into PyBullet: not needed on disk
+            self._renderer = make_renderer(self.renderer_name, scene.world, shadows=self._shadows(scene),
+                                           lighting=scene.lighting, client=self.client)
+        if self._tex_dir is not None:
+            for f in Path(self._tex_dir, "textures").glob("*.png"):  # loaded by the renderer: not needed on disk
                 f.unlink()
         self._built = (scene, world)
         return world
@@ -142,9 +157,9 @@ class ShardGenerator:
         return scene.shadows if self.cfg.shadows == "domain" else self.cfg.shadows == "on"
 
     def sample(self, rng: np.random.Generator, scene: Scene, want: int):
+        """(image, label, cam_pos, R, shadows, target index) of one sample that should show ``want`` corners."""
         # the pose is drawn around a random target, but the label is the gate the mission servoes on: the
         # nearest gate with a corner in view (``labelled_gate``, the oracle's rule)
-        """(image, label, cam_pos, R, shadows, target index) of one sample that should show ``want`` corners."""
         world = self._build(scene)
         name = scene.targets[int(rng.integers(len(scene.targets)))] if len(scene.targets) > 1 else scene.targets[0]
         target = world.gate(name)
@@ -174,8 +189,7 @@ class ShardGenerator:
             cam_pos, R, label, gate = found
             if label.n_visible != want:
                 self.stats["given_up"] += 1
-            grey, seg = render_raw(self.client, self.intr, cam_pos, R, shadows=shadows, segmentation=True,
-                                   lighting=scene.lighting)
+            grey, seg = self._renderer.render(self.intr, cam_pos, R, segmentation=True)
             label = confirm_with_mask(label, seg, gate)
             best = (grey, label, cam_pos, R, gate)
             if label.n_visible == want:

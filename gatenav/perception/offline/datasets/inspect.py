@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from gatenav.hal.camera_model import CORNER_ORDER
+
 from .format import DatasetReader, verify, visibility_histogram
 
-CORNER_COLOURS = ((255, 60, 60), (60, 220, 60), (70, 110, 255), (255, 220, 0))  # TL, BL, BR, TR
-CORNER_NAMES = ("TL", "BL", "BR", "TR")
+CORNER_COLOURS = ((255, 60, 60), (60, 220, 60), (70, 110, 255), (255, 220, 0))  # in CORNER_ORDER: TL, BL, BR, TR
+CORNER_NAMES = CORNER_ORDER
 
 
 def statistics(directory: str | os.PathLike, check: bool = True) -> dict:

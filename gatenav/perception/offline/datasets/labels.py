@@ -3,8 +3,9 @@
 Corners: ``GateInfo.corners_seen_from(cam_pos)``, the inner corners on the
 frame's mid-plane in TL, BL, BR, TR order *as the viewer sees them* (left and
 right swap when the gate is seen from its back), projected with the pinhole
-model (``project_points``: integer (u, v) are pixel centres) into the network
-input (the 160 x 160 centre crop). The order is the UART protocol's.
+model (``gatenav.hal.camera_model.project_points``: integer (u, v) are pixel
+centres) into the network input (the 160 x 160 centre crop). The order is
+``CORNER_ORDER``, the UART protocol's.
 
 Visibility, per corner (``format.STATE_*``):
 
@@ -34,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from gatenav.hal.camera_model import in_image, project_points
 from gatenav.hal.types import CameraIntrinsics
-from gatenav.sitl.camera import in_image, project_points
 from gatenav.sitl.world import GateInfo
 
 from .format import (

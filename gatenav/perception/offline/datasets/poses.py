@@ -21,7 +21,7 @@ own camera would take.
 
 The visible-corner mix is reached by rejection: ``PoseSampler.draw`` is called
 with the class the sample must have and the generator keeps drawing until the
-labeller agrees (``labels.geometric_corners``; cheap: a projection and four rays).
+labeller agrees (``labels.geometric_label``; cheap: a projection and four rays).
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ class BodyPose:
 
     @property
     def quat(self) -> tuple[float, float, float, float]:
+        # PyBullet's conversion, not hal.geometry.quat_from_rpy: they differ in the last bits (measured on
+        # a third of random angles) and every dataset byte follows these poses
         return tuple(p.getQuaternionFromEuler(list(self.rpy)))
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from gatenav.hal.config_base import ConfigError
-from gatenav.sitl.config import CameraConfig
+from gatenav.sitl.sensors.config import CameraConfig
 
 DOMAINS = ("synthetic", "lab", "unseen")
 

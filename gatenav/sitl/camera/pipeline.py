@@ -1,9 +1,10 @@
 """Frames on the simulated clock: capture at the camera rate, deliver after the latency.
 
 At each capture time the frame is cut into ``render_workers + 1``
-horizontal bands: this process draws the first in a render-only PyBullet
-client (the drone's own body is not in it, so the camera never sees the
-inside of its own frame) while worker processes draw the others in theirs,
+horizontal bands: this process draws the first with a renderer of its own
+(``registry.make_renderer``; for "tiny" a render-only PyBullet client: the
+drone's own body is not in it, so the camera never sees the inside of its
+own frame) while worker processes draw the others with theirs,
 so the frame's wall time is divided among the cores (equal bands: giving
 this process, which also runs the loop, a shorter one made no difference
 beyond the benchmark's noise). A frame becomes visible to the flight side ``latency_s``
@@ -11,7 +12,7 @@ after capture; only then does the loop wait for it. Noise is added here, in
 capture order, with this pipeline's rng: the frames are bit-identical
 whichever renderer drew them and however long it took (the bands of a
 split frame match the whole frame to a pixel in ~25,000; see
-``camera.band_intrinsics``).
+``bands.band_intrinsics``).
 
 Why bands and not whole frames round-robin: a frame is due ``latency_s``
 (20 ms) of simulated time after its capture, which at 25x real time is under
@@ -21,25 +22,29 @@ second worker rendering the *next* frame would sit idle.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 
 import numpy as np
 import pybullet as p
 
-from gatenav.sitl.config import CameraConfig
 from gatenav.hal.geometry import to_body
 from gatenav.hal.types import Frame, Pose
+from gatenav.sitl.sensors.config import CameraConfig
+from gatenav.sitl.world import WorldSpec
 
-from .camera import HimaxCamera, band_intrinsics, render_raw, split_rows
-from .world import WorldSpec, build_world
+from .bands import band_intrinsics, split_rows
+from .himax import HimaxCamera
+from .registry import DEFAULT_RENDERER
 
 
 class CameraPipeline:
-    def __init__(self, cfg: CameraConfig, rng: np.random.Generator, world_spec: WorldSpec) -> None:
+    """The camera's frames for the simulator's loop: ``on_tick`` captures, ``latest`` is what has arrived."""
+
+    def __init__(self, cfg: CameraConfig, rng: np.random.Generator, world_spec: WorldSpec,
+                 renderer: str = DEFAULT_RENDERER) -> None:
         self.cfg = cfg
-        self.camera = HimaxCamera(cfg, rng, world_spec)
+        self.camera = HimaxCamera(cfg, rng, world_spec, renderer=renderer)
         self.intrinsics = self.camera.intrinsics
         self.period = 1.0 / cfg.rate_hz
         self.next_capture = 0.0
@@ -53,10 +58,7 @@ class CameraPipeline:
         self._bands = bands
         self._local_intr = band_intrinsics(self.intrinsics, bands[0]) if len(bands) > 1 else self.intrinsics
         self._workers = [self.camera.make_worker(rows=rows) for rows in bands[1:]]
-        self._client = None
-        if cfg.render:
-            self._client = p.connect(p.DIRECT)
-            build_world(self._client, world_spec)
+        self._renderer = self.camera.make_renderer() if cfg.render else None
         self._blank = np.zeros((self.intrinsics.height, self.intrinsics.width), dtype=np.uint8)
         self.frames = 0
         self.render_s = 0.0  # time this process spent drawing its band
@@ -71,6 +73,7 @@ class CameraPipeline:
             self.next_capture += self.period
             seq = self.seq
             self.seq += 1
+            # PyBullet's matrix, not hal.geometry's: the blur vector, so the frame's bytes, follow its last bits
             w_body = to_body(p.getMatrixFromQuaternion(quat), omega_world)
             if not self._render:
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
@@ -79,9 +82,7 @@ class CameraPipeline:
                 w.submit(seq, pos, quat)
             w0 = time.perf_counter()
             cam_pos, r = self.camera.pose(pos, quat)
-            band = render_raw(
-                self._client, self._local_intr, cam_pos, r, shadows=self.cfg.shadows, lighting=self.camera.lighting
-            )
+            band = self._renderer.render(self._local_intr, cam_pos, r)
             self.render_s += time.perf_counter() - w0
             q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, band))
 
@@ -122,9 +123,6 @@ class CameraPipeline:
         for w in self._workers:
             w.close()
         self._workers = []
-        if self._client is not None:
-            try:
-                p.disconnect(physicsClientId=self._client)
-            except p.error:
-                pass
-            self._client = None
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

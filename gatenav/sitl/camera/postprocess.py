@@ -1,0 +1,97 @@
+"""Post-processing of a raw rendered frame, in the caller's process with the caller's rng.
+
+``postprocess``: optional motion blur (a directional box blur along the image motion at the image
+centre over ``exposure_s``), vignetting (a cos^4 falloff scaled so the *full sensor's* corners lose
+``vignetting``; a crop sees less of it), additive Gaussian read noise (``noise_std_dn``), rounding
+and clipping to uint8. Noise is drawn here, in capture order, so the frames are bit-identical
+whichever renderer or process drew the raw image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gatenav.hal.camera_model import vignetting_gain as _vignetting_gain
+from gatenav.hal.geometry import quat_to_matrix
+from gatenav.hal.types import CameraIntrinsics
+from gatenav.sitl.sensors.config import CameraConfig
+
+from .model import body_from_camera_rotation, camera_intrinsics
+
+# translational motion blur needs a depth; the image motion is evaluated for a scene this far away
+BLUR_DEPTH_M = 2.0
+
+
+def vignetting_gain(cfg: CameraConfig) -> np.ndarray:
+    """(H, W) float32 gain of the output image: 1 at the sensor centre, 1 - vignetting at its corners."""
+    sw, sh = cfg.sensor_size
+    return _vignetting_gain(camera_intrinsics(cfg), cfg.vignetting, ((sw - 1) / 2.0) ** 2 + ((sh - 1) / 2.0) ** 2)
+
+
+def blur_vector(
+    cfg: CameraConfig, intrinsics: CameraIntrinsics, body_quat=None, body_vel=None, body_omega=None, depth_m: float = BLUR_DEPTH_M
+) -> tuple[float, float]:
+    """Image motion (du, dv) in pixels over the exposure, at the image centre.
+
+    ``body_vel``: world-frame velocity (m/s), needs ``body_quat``;
+    ``body_omega``: body-frame angular velocity (rad/s), as ``TruthState``.
+    A static point at depth d on the optical axis moves at
+    u' = -fx (w_y + v_x / d), v' = fy (w_x - v_y / d) (camera-frame w, v).
+    Roll about the optical axis and motion along it (radial blur) are left out.
+    """
+    r_bc = body_from_camera_rotation(cfg)
+    w_b = np.zeros(3) if body_omega is None else np.asarray(body_omega, dtype=float)
+    w_c = r_bc.T @ w_b
+    v_c = np.zeros(3)
+    if body_vel is not None:
+        if body_quat is None:
+            raise ValueError("blur_vector: body_vel (world frame) needs body_quat")
+        r_wb = quat_to_matrix(body_quat)
+        v_cam_b = r_wb.T @ np.asarray(body_vel, dtype=float) + np.cross(w_b, np.asarray(cfg.mount_position_m, dtype=float))
+        v_c = r_bc.T @ v_cam_b
+    du = -intrinsics.fx * (w_c[1] + v_c[0] / depth_m)
+    dv = intrinsics.fy * (w_c[0] - v_c[1] / depth_m)
+    return float(du * cfg.exposure_s), float(dv * cfg.exposure_s)
+
+
+def directional_box_blur(img: np.ndarray, du: float, dv: float) -> np.ndarray:
+    """Average of the image shifted along the segment [-0.5, 0.5] * (du, dv) (edges clamped)."""
+    length = math.hypot(du, dv)
+    img = np.asarray(img, dtype=np.float32)
+    if length < 0.5:
+        return img
+    n = int(math.ceil(length)) + 1
+    ts = np.linspace(-0.5, 0.5, n)
+    shifts = {(int(round(t * du)), int(round(t * dv))) for t in ts}
+    pad = max(max(abs(a), abs(b)) for a, b in shifts)
+    padded = np.pad(img, pad, mode="edge")
+    h, w = img.shape
+    acc = np.zeros_like(img)
+    for t in ts:
+        sx, sy = int(round(t * du)), int(round(t * dv))
+        # the pixel at (u, v) integrates the scene at (u - shift): the image is swept by +shift
+        acc += padded[pad - sy : pad - sy + h, pad - sx : pad - sx + w]
+    return acc / n
+
+
+def postprocess(
+    cfg: CameraConfig,
+    raw: np.ndarray,
+    rng: np.random.Generator,
+    gain: np.ndarray | None = None,
+    blur_px: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """Blur (if cfg.motion_blur), vignetting, read noise, uint8. Deterministic given ``rng``'s state."""
+    img = np.asarray(raw, dtype=np.float32)
+    if cfg.motion_blur:
+        img = directional_box_blur(img, *blur_px)
+    if cfg.vignetting > 0:
+        gain = vignetting_gain(cfg) if gain is None else gain
+        if gain.shape != img.shape:
+            raise ValueError(f"postprocess: image {img.shape} is not the camera's output size {gain.shape}")
+        img = img * gain
+    if cfg.noise_std_dn > 0:
+        img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cfg.noise_std_dn)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

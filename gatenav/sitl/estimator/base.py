@@ -1,0 +1,532 @@
+"""What every onboard filter does the same way, and how a filter is picked.
+
+:class:`OnboardEstimator` is both the constructor the simulator calls
+(``OnboardEstimator(cfg, flow_cfg, imu_rate_hz)`` returns the filter registered for
+``cfg.attitude``, see :func:`register_filter`) and the base class of the filters. It owns:
+
+* the IMU front end: gyro calibration (the first ``gyro_calibration_s`` of samples, vehicle at
+  rest on the floor, average to the gyro bias as the firmware's ``sensors_bmi088`` does before it
+  lets the drone arm; the same window gives the accelerometer scale, |acc| at rest reads g, and the
+  initial roll and pitch), bias and scale correction, the quaternion integration at the IMU rate;
+* the prediction schedule (the mean gyro and accelerometer since the previous prediction);
+* the ToF (``mm_tof.c``: h = z / R22) and flow (``mm_flow.c``, both axes in one update) measurement
+  functions, the covariance bounds and the floor constraint;
+* the outputs (:meth:`estimate`, :meth:`attitude_rpy`, :meth:`rates`, ...).
+
+A filter subclass sets ``mode`` (its ``EstimatorConfig.attitude`` name), ``n_states`` (states 0..2
+are the world position and 3..5 the velocity in every filter; any further ones are attitude) and
+fills in the hooks below (``_propagate``, the Jacobians, ``_stop_at_floor``, the velocity frame); it
+sets up its own constants before calling ``super().__init__``, which ends with :meth:`reset`.
+
+Per-IMU-sample math is plain Python floats; numpy only inside the predictions and updates. A NaN
+or inf in any input is ignored and counted in :attr:`OnboardEstimator.dropped`; invalid,
+too-tilted and gated samples are counted in :attr:`OnboardEstimator.rejected`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
+from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
+
+if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
+    from gatenav.sitl.config import EstimatorConfig, FlowConfig
+
+FLOW_RESOLUTION = 0.1  # mm_flow.c: px per raw count
+FLOW_MIN_Z_M = 0.1  # mm_flow.c floors z at 0.1 m
+MIN_R22 = 0.1  # mm_tof.c: no ToF update when the drone is tilted past ~84 deg
+# kalman_core.c bounds: covariance entries capped at 100 (here: a diagonal entry, scaling its row and
+# column so P stays positive semi-definite), state within +-100 m and +-10 m/s to count as healthy.
+MAX_COVARIANCE = 100.0
+MIN_COVARIANCE = 1e-6
+MIN_ATTITUDE_COVARIANCE = 1e-10  # rad^2; the attitude is known far better than 1 mrad
+MAX_POSITION_M = 100.0
+MAX_VELOCITY_MPS = 10.0
+MAX_PREDICT_DT_S = 0.1  # a gap longer than this (a stalled caller) is integrated as this
+# initial standard deviations after reset (our choice; the firmware uses 100 m for x/y, 1 m for z, 0.01 m/s)
+INITIAL_POSITION_STD_M = (0.01, 0.01, 0.01)
+INITIAL_VELOCITY_STD_MPS = 0.01
+# the flow update uses the mean gyro over the flow sample (the firmware takes the latest sample)
+
+_NAN = float("nan")
+
+# EstimatorConfig.attitude -> filter class (register_filter; the package __init__ registers the built-in ones)
+_FILTERS: dict[str, type[OnboardEstimator]] = {}
+
+
+def register_filter(cls: type[OnboardEstimator]) -> type[OnboardEstimator]:
+    """Make ``cls`` the filter that ``EstimatorConfig.attitude == cls.mode`` builds."""
+    _FILTERS[cls.mode] = cls
+    return cls
+
+
+def available_filters() -> list[str]:
+    return list(_FILTERS)
+
+
+class OnboardEstimator:
+    """The SITL's onboard state estimator; ``OnboardEstimator(cfg, ...)`` builds the filter ``cfg.attitude`` names."""
+
+    mode: ClassVar[str]  # the EstimatorConfig.attitude value of this filter
+    n_states: ClassVar[int]
+    _ekf_class: ClassVar[type[ExtendedKalmanFilter]] = ExtendedKalmanFilter
+    # symmetrise P on every conditioning, not only when a bound is hit (an error-state filter's
+    # finalize rotation leaves P slightly asymmetric after every update)
+    _symmetrize_always: ClassVar[bool] = False
+
+    def __new__(cls, cfg: EstimatorConfig | None = None, *args, **kwargs):
+        if cls is OnboardEstimator:
+            attitude = getattr(cfg, "attitude", None)
+            if attitude not in _FILTERS:
+                raise ValueError(
+                    f"sitl.estimator.attitude: unknown filter {attitude!r} (allowed: {', '.join(available_filters())})"
+                )
+            cls = _FILTERS[attitude]
+        return super().__new__(cls)
+
+    def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):
+        self.cfg = cfg
+        self.flow_cfg = flow_cfg
+        self.imu_rate_hz = float(imu_rate_hz)
+        self._imu_dt = 1.0 / self.imu_rate_hz
+        self._flow_k = flow_cfg.npix / flow_cfg.thetapix
+        self._flow_r = (cfg.flow_std_counts * FLOW_RESOLUTION) ** 2
+        self._tof_scale = cfg.tof_std_scale
+        self._nominal_dt = 1.0 / cfg.rate_hz
+        self._n_cal = int(round(cfg.gyro_calibration_s * self.imu_rate_hz))
+
+        self.dropped: dict[str, int] = {"imu": 0, "predict": 0, "range": 0, "flow": 0}
+        # invalid or too tilted (not counted as drops); "range_gate": ToF readings the innovation gate refused
+        # "flow_gate": flow samples refused while the ToF gate was refusing readings
+        self.rejected: dict[str, int] = {"range": 0, "flow": 0, "range_gate": 0, "flow_gate": 0}
+        self.updates: dict[str, int] = {"predict": 0, "range": 0, "flow": 0, "zupt": 0, "no_flow": 0}
+
+        # gyro calibration
+        self.calibrated = False
+        self.gyro_bias: Vec3 = (0.0, 0.0, 0.0)
+        self.acc_scale = 1.0
+        self._cal_n = 0
+        self._cal = [0.0] * 6  # gyro sums, acc sums
+        self._cal_acc_norm = 0.0
+        self._flying: bool | None = None  # unknown until set_flying is called
+
+        n = self.n_states
+        self._ekf = self._ekf_class(dim_x=n, dim_z=2, dim_u=3)
+        self._dt = -1.0  # the dt the prediction's model (F, B, Q) was built for
+        self._z1 = np.zeros((1, 1))
+        self._z2 = np.zeros((2, 1))
+        self._R1 = np.zeros((1, 1))
+        self._R2 = np.eye(2) * self._flow_r
+        self._H = None
+        self._hx = None
+        self._get_H = lambda _x: self._H
+        self._get_hx = lambda _x: self._hx
+        self._min_cov = np.array([MIN_COVARIANCE] * 6 + [MIN_ATTITUDE_COVARIANCE] * (n - 6))
+
+        self.reset((0.0, 0.0, cfg.initial_height_m), 0.0)
+        if self._n_cal <= 0:
+            self._finish_calibration()
+
+    # ------------------------------------------------------------------ the filter's hooks
+
+    def _initial_variances(self) -> list[float]:
+        """The diagonal of P after :meth:`reset`, one entry per state."""
+        return [s * s for s in INITIAL_POSITION_STD_M] + [INITIAL_VELOCITY_STD_MPS**2] * 3
+
+    def _gyro_feedback(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float) -> Vec3:
+        """The rate the quaternion integrates, from the corrected gyro and accelerometer: the gyro itself."""
+        return gx, gy, gz
+
+    def _propagate(self, t: float, dt: float, fresh: bool) -> None:
+        """The prediction over ``dt`` from ``_acc_last`` / ``_gyro_last`` (``fresh``: new IMU samples came)."""
+        raise NotImplementedError
+
+    def _range_jacobian(self, z: float, inv_r22: float, r20: float, r21: float) -> np.ndarray:
+        """(1, n_states) d(z / R22)/d(state)."""
+        raise NotImplementedError
+
+    def _range_admitted(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
+        """Whether a ToF reading goes into the filter (an innovation gate); every reading does."""
+        return True
+
+    def _flow_blocked(self) -> bool:
+        """Whether flow is refused (counted as ``flow_gate``) though the sample is valid."""
+        return False
+
+    def _flow_jacobian(self, x: np.ndarray, R: tuple, z: float, floored: bool, c: float, g: float):
+        """(H (2, n_states), body vx, body vy) of the flow model at state ``x`` (``z`` floored at
+        FLOW_MIN_Z_M; ``c`` = dt npix / thetapix, ``g`` = c R22 / z = d(h)/d(v_body))."""
+        raise NotImplementedError
+
+    def _finalize(self) -> None:
+        """After a measurement update: move an error state into the nominal one; nothing by default."""
+
+    def _stop_at_floor(self, x: np.ndarray) -> None:
+        """The position was just clamped to z = 0: remove the velocity into the floor from ``x``."""
+        raise NotImplementedError
+
+    def _world_velocity(self, v: Vec3) -> Vec3:
+        """The state's velocity (x[3:6]) in the world frame."""
+        raise NotImplementedError
+
+    def _body_velocity(self, v: Vec3) -> Vec3:
+        """The state's velocity (x[3:6]) in the body frame."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        """Position (m, world) and yaw (rad); zero velocity; level attitude (or roll/pitch from the
+        calibration window, if calibrated). Keeps the gyro calibration."""
+        self._yaw0 = float(yaw)
+        roll = pitch = 0.0
+        if self.calibrated:
+            roll, pitch, _ = self.attitude_rpy()
+        self._set_attitude(roll, pitch, float(yaw))
+        ekf = self._ekf
+        x = np.zeros((self.n_states, 1))
+        x[0:3, 0] = [float(position[0]), float(position[1]), float(position[2])]
+        ekf.x = x
+        ekf.P = np.diag(self._initial_variances()).astype(float)
+        self._healthy = True
+        self._t_predict: float | None = None
+        self._t = 0.0
+        self._acc_sum = [0.0, 0.0, 0.0]
+        self._acc_n = 0
+        self._acc_last = (0.0, 0.0, GRAVITY)
+        self._pg_sum = [0.0, 0.0, 0.0]  # gyro sums for the prediction
+        self._gyro_last = (0.0, 0.0, 0.0)
+        self._fg_sum = [0.0, 0.0, 0.0]  # gyro sums for the flow update
+        self._fg_n = 0
+        self._p = self._q_rate = self._r = 0.0
+        self._height = _NAN
+        self._t_flow: float | None = None  # time of the last flow update
+
+    def _set_attitude(self, roll: float, pitch: float, yaw: float) -> None:
+        self._qx, self._qy, self._qz, self._qw = quat_from_rpy(roll, pitch, yaw)
+        self._rpy = None
+
+    def _finish_calibration(self) -> None:
+        n = self._cal_n
+        if n > 0:
+            s = self._cal
+            self.gyro_bias = (s[0] / n, s[1] / n, s[2] / n)
+            ax, ay, az = s[3] / n, s[4] / n, s[5] / n
+            norm = self._cal_acc_norm / n
+            if norm > 1e-3:
+                self.acc_scale = GRAVITY / norm
+            # roll and pitch from the mean gravity direction (our convention: pitch positive nose down)
+            roll = math.atan2(ay, az)
+            pitch = math.atan2(-ax, math.sqrt(ay * ay + az * az))
+            self._set_attitude(roll, pitch, self._yaw0)
+        self.calibrated = True
+
+    def set_flying(self, flag: bool) -> None:
+        """Whether the motors are commanded; the simulator calls it before each prediction.
+
+        Until the first call the state is unknown (an IMU cannot tell rest from steady flight). What a
+        filter does with it is in its module (kalman: thrust-only prediction in flight, a zero-velocity
+        update on the ground; mahony: nothing)."""
+        self._flying = bool(flag)
+
+    @property
+    def flying(self) -> bool | None:
+        """The last :meth:`set_flying`, None before the first call."""
+        return self._flying
+
+    # ------------------------------------------------------------------ IMU
+
+    def on_imu(self, s: ImuSample) -> None:
+        gx, gy, gz = s.gyro
+        ax, ay, az = s.acc
+        chk = gx + gy + gz + ax + ay + az
+        if chk - chk != 0.0:  # NaN or inf somewhere
+            self.dropped["imu"] += 1
+            return
+        self._t = s.timestamp
+
+        if not self.calibrated:
+            c = self._cal
+            c[0] += gx
+            c[1] += gy
+            c[2] += gz
+            c[3] += ax
+            c[4] += ay
+            c[5] += az
+            self._cal_acc_norm += math.sqrt(ax * ax + ay * ay + az * az)
+            self._cal_n += 1
+            self._p, self._q_rate, self._r = gx, gy, gz
+            if self._cal_n >= self._n_cal:
+                self._finish_calibration()
+            return
+
+        b = self.gyro_bias
+        gx -= b[0]
+        gy -= b[1]
+        gz -= b[2]
+        k = self.acc_scale
+        ax *= k
+        ay *= k
+        az *= k
+        self._p, self._q_rate, self._r = gx, gy, gz
+
+        # accumulate for the EKF prediction and the flow update
+        a = self._acc_sum
+        a[0] += ax
+        a[1] += ay
+        a[2] += az
+        self._acc_n += 1
+        f = self._pg_sum
+        f[0] += gx
+        f[1] += gy
+        f[2] += gz
+        f = self._fg_sum
+        f[0] += gx
+        f[1] += gy
+        f[2] += gz
+        self._fg_n += 1
+
+        gx, gy, gz = self._gyro_feedback(gx, gy, gz, ax, ay, az)
+        # q <- q (x) (1, omega dt / 2), normalised (kalman: the nominal attitude between predictions)
+        dt = self._imu_dt
+        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+        hd = 0.5 * dt
+        gx *= hd
+        gy *= hd
+        gz *= hd
+        nw = qw - qx * gx - qy * gy - qz * gz
+        nx = qx + qw * gx + qy * gz - qz * gy
+        ny = qy + qw * gy - qx * gz + qz * gx
+        nz = qz + qw * gz + qx * gy - qy * gx
+        rn = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self._qx, self._qy, self._qz, self._qw = nx * rn, ny * rn, nz * rn, nw * rn
+        self._rpy = None
+
+    # ------------------------------------------------------------------ prediction
+
+    def predict(self, t: float) -> None:
+        """Propagate the EKF to time ``t`` (call at ``cfg.rate_hz``)."""
+        if t - t != 0.0:
+            self.dropped["predict"] += 1
+            return
+        tl = self._t_predict
+        dt = self._nominal_dt if tl is None else t - tl
+        if tl is not None and dt <= 0.0:
+            return
+        self._t_predict = t
+        n = self._acc_n
+        fresh = n > 0
+        if fresh:
+            inv = 1.0 / n
+            a = self._acc_sum
+            self._acc_last = (a[0] * inv, a[1] * inv, a[2] * inv)
+            a[0] = a[1] = a[2] = 0.0
+            g = self._pg_sum
+            self._gyro_last = (g[0] * inv, g[1] * inv, g[2] * inv)
+            g[0] = g[1] = g[2] = 0.0
+            self._acc_n = 0
+        if not self.calibrated:
+            return
+        if dt > MAX_PREDICT_DT_S:
+            dt = MAX_PREDICT_DT_S
+        self._propagate(t, dt, fresh)
+        self.updates["predict"] += 1
+
+    def _condition(self) -> None:
+        """Keep the filter sane: floor constraint, symmetric bounded covariance, health flag."""
+        ekf = self._ekf
+        x = ekf.x
+        if x[2, 0] < 0.0:  # the floor is z = 0: no position below it, no velocity into it
+            x[2, 0] = 0.0
+            self._stop_at_floor(x)
+        P = ekf.P
+        if not (np.isfinite(P).all() and np.isfinite(x).all()):
+            self._healthy = False
+            return
+        if self._symmetrize_always:
+            P = 0.5 * (P + P.T)
+            ekf.P = P
+        d = P.diagonal()
+        if d.max() > MAX_COVARIANCE or (d < self._min_cov).any():
+            P = 0.5 * (P + P.T)
+            d = P.diagonal().copy()
+            s = np.ones(self.n_states)
+            hi = d > MAX_COVARIANCE
+            s[hi] = np.sqrt(MAX_COVARIANCE / d[hi])
+            P = P * s[:, None] * s[None, :]
+            lo = np.flatnonzero(d < self._min_cov)
+            if lo.size:
+                P[lo, lo] = self._min_cov[lo]
+            ekf.P = P
+        self._healthy = bool(
+            abs(x[0, 0]) < MAX_POSITION_M
+            and abs(x[1, 0]) < MAX_POSITION_M
+            and abs(x[2, 0]) < MAX_POSITION_M
+            and abs(x[3, 0]) < MAX_VELOCITY_MPS
+            and abs(x[4, 0]) < MAX_VELOCITY_MPS
+            and abs(x[5, 0]) < MAX_VELOCITY_MPS
+        )
+
+    def _rot_row2(self) -> tuple[float, float, float]:
+        """(R20, R21, R22): the world z axis in the body frame."""
+        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+        return (2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+    # ------------------------------------------------------------------ ToF
+
+    def on_range(self, s: RangeSample) -> None:
+        """A ToF sample: h = z / R22 (``mm_tof.c``)."""
+        if not s.valid:
+            self.rejected["range"] += 1
+            return
+        r = s.range_m
+        std = s.std_m
+        if r - r != 0.0 or std - std != 0.0 or r < 0.0:
+            self.dropped["range"] += 1
+            return
+        r20, r21, r22 = self._rot_row2()
+        if r22 < MIN_R22:
+            self.rejected["range"] += 1
+            return
+        self._height = r * r22
+        if not self.calibrated:
+            return
+        if std <= 0.0:  # a driver that reports no std: the firmware's law at the measured distance
+            std = 0.0025 * (1.0 + math.exp(math.log(0.2 / 0.0025) / 1.5 * (r - 2.5)))
+        sd = std * self._tof_scale
+        rr = sd * sd
+        self._R1[0, 0] = rr
+        self._z1[0, 0] = r
+        ekf = self._ekf
+        z = ekf.x[2, 0]
+        inv = 1.0 / r22
+        h = z * inv
+        H = self._range_jacobian(z, inv, r20, r21)
+        if not self._range_admitted(r - h, H, rr):
+            self.rejected["range_gate"] += 1
+            return
+        self._H = H
+        self._hx = np.array([[h]])
+        ekf.update(self._z1, self._get_H, self._get_hx, R=self._R1)
+        self._finalize()
+        self._condition()
+        self.updates["range"] += 1
+
+    # ------------------------------------------------------------------ flow
+
+    def on_flow(self, s: FlowSample) -> None:
+        """A flow sample: both axes in one update (``mm_flow.c`` model)."""
+        n = self._fg_n
+        if n > 0:
+            f = self._fg_sum
+            inv = 1.0 / n
+            wx, wy = f[0] * inv, f[1] * inv
+            f[0] = f[1] = f[2] = 0.0
+            self._fg_n = 0
+        else:
+            wx, wy = self._p, self._q_rate
+        if not s.valid:
+            self.rejected["flow"] += 1
+            return
+        dpx, dpy, dt = s.dpixel_x, s.dpixel_y, s.dt
+        chk = dpx + dpy + dt
+        if chk - chk != 0.0:
+            self.dropped["flow"] += 1
+            return
+        if not dt > 0.0:
+            self.rejected["flow"] += 1
+            return
+        R = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
+        r22 = R[8]
+        if r22 < MIN_R22:
+            self.rejected["flow"] += 1
+            return
+        if not self.calibrated:
+            return
+        if self._flow_blocked():
+            self.rejected["flow_gate"] += 1
+            return
+        ekf = self._ekf
+        x = ekf.x
+        z = x[2, 0]
+        floored = z < FLOW_MIN_Z_M
+        if floored:
+            z = FLOW_MIN_Z_M
+        c = dt * self._flow_k
+        g = c * r22 / z  # d(h)/d(v_body)
+        H, vbx, vby = self._flow_jacobian(x, R, z, floored, c, g)
+        self._H = H
+        self._hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
+        zm = self._z2
+        zm[0, 0] = dpx * FLOW_RESOLUTION
+        zm[1, 0] = dpy * FLOW_RESOLUTION
+        ekf.update(zm, self._get_H, self._get_hx, R=self._R2)
+        self._finalize()
+        self._t_flow = s.timestamp
+        self._condition()
+        self.updates["flow"] += 1
+
+    # ------------------------------------------------------------------ output
+
+    def attitude_rpy(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) in rad, the types.py convention (pitch positive nose down)."""
+        rpy = self._rpy
+        if rpy is None:
+            qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+            gx = 2.0 * (qx * qz - qw * qy)
+            gy = 2.0 * (qw * qx + qy * qz)
+            gz = qw * qw - qx * qx - qy * qy + qz * qz
+            if gx > 1.0:
+                gx = 1.0
+            elif gx < -1.0:
+                gx = -1.0
+            rpy = (
+                math.atan2(gy, gz),
+                -math.asin(gx),
+                math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz),
+            )
+            self._rpy = rpy
+        return rpy
+
+    def quaternion(self) -> tuple[float, float, float, float]:
+        """Attitude as (x, y, z, w), body -> world."""
+        return (self._qx, self._qy, self._qz, self._qw)
+
+    def rates(self) -> Vec3:
+        """The latest bias-corrected gyro (p, q, r), rad/s, body frame."""
+        return (self._p, self._q_rate, self._r)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """P, n_states x n_states, in the filter's state order (see its module)."""
+        return self._ekf.P.copy()
+
+    def position_variance(self) -> tuple[float, float, float]:
+        """The variances of the world position x, y, z (m^2): the first three diagonal entries of P."""
+        P = self._ekf.P
+        return (float(P[0, 0]), float(P[1, 1]), float(P[2, 2]))
+
+    @property
+    def healthy(self) -> bool:
+        return self._healthy
+
+    def body_velocity(self) -> Vec3:
+        """Velocity in the body frame, m/s."""
+        x = self._ekf.x[3:6, 0].tolist()
+        return self._body_velocity((x[0], x[1], x[2]))
+
+    def estimate(self) -> StateEstimate:
+        x = self._ekf.x[0:6, 0].tolist()
+        return StateEstimate(
+            timestamp=self._t,
+            position=(x[0], x[1], x[2]),
+            velocity=self._world_velocity((x[3], x[4], x[5])),
+            attitude=self.attitude_rpy(),
+            height_m=self._height,
+            valid=self.calibrated and self._healthy,
+        )

@@ -1,0 +1,357 @@
+"""The firmware's error-state EKF (``estimator_kalman.c`` / ``kalman_core.c``; Mueller, Hamer and D'Andrea 2015).
+
+``EstimatorConfig.attitude = "kalman"`` (the default). One filterpy :class:`ExtendedKalmanFilter`
+over the 9 error states of ``kalman_core``: position x, y, z (world), velocity px, py, pz in the
+*body* frame and the attitude error D0, D1, D2 (a small rotation in the body frame,
+R_true = R exp([D]x)). The attitude itself is the quaternion beside the filter (integrated from the
+gyro at the IMU rate by the base class, so :meth:`attitude_rpy` is current at 500 Hz); after every
+update the error is moved into it and the covariance is rotated with it ("finalize" in
+``kalman_core``). Prediction at ``rate_hz`` from the mean gyro and accelerometer since the previous
+one::
+
+    dv_b/dt = a_b - omega x v_b - g R^T e_z,   dp/dt = R v_b,   dR/dt = R [omega]x
+
+In flight (:meth:`OnboardEstimator.set_flying`) only the accelerometer's z (thrust) is used and the
+body x/y specific force is taken as 0, as the firmware's ``quadIsFlying`` branch does: the
+accelerometer then says nothing about the tilt, the tilt is seen through the body velocity that flow
+and ToF measure, and a manoeuvre's acceleration no longer pulls it toward level (what the Mahony
+filter does). On the ground the full accelerometer is used, and while the IMU says the vehicle sits
+still a zero-velocity update levels it. Until the first ``set_flying`` the state is unknown: full
+accelerometer, no zero-velocity update.
+
+Updates (the base class's ``mm_tof.c`` / ``mm_flow.c`` models) with analytic Jacobians including the
+attitude terms; the ToF behind an innovation gate (:class:`InnovationGate`, ``TOF_GATE_*``), and
+without flow for ``FLOW_LOSS_S`` a weak prior on the body x/y velocity.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, skew, to_world
+from gatenav.hal.types import Vec3
+
+from .base import OnboardEstimator
+
+if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
+    from gatenav.sitl.config import EstimatorConfig, FlowConfig
+
+INITIAL_ATTITUDE_STD_RAD = 0.01  # kalman_core.c stdDevInitialAttitude_rollpitch / _yaw
+# Process noise in kalman_core.c's form, a std added once per prediction:
+#   P[X,X]   += (procNoiseAcc_xy dt^2 + procNoiseVel dt + procNoisePos)^2   (z: procNoiseAcc_z)
+#   P[PX,PX] += (procNoiseAcc_xy dt + procNoiseVel)^2                       (pz: procNoiseAcc_z)
+#   P[D0,D0] += (measNoiseGyro_rollpitch dt + procNoiseAtt)^2               (D2: measNoiseGyro_yaw)
+# procNoiseAcc_xy is EstimatorConfig.acc_process_std_mps2 (0.5, the firmware's default); it also has to
+# cover the rotor drag the flying model leaves out (~0.19 1/s * v_body on this vehicle, 0.1 m/s^2 at 0.5 m/s).
+PROC_NOISE_ACC_Z_FACTOR = 2.0  # procNoiseAcc_z = 2 * procNoiseAcc_xy (firmware: 1.0 vs 0.5)
+PROC_NOISE_VEL = 0.0  # firmware 0
+PROC_NOISE_POS = 0.0  # firmware 0
+PROC_NOISE_ATT = 0.0  # firmware 0
+# Firmware: 0.1 rad/s for both, sized for a real frame's vibration. The simulated BMI088 is far cleaner
+# (0.2 deg/s white at 500 Hz, bias walk 0.002 deg/s/sqrt(s)); a smaller value trusts the gyro more and lets
+# flow move the tilt less per sample. Chosen on the 60 s SITL pattern flight (see tests/test_estimator.py).
+MEAS_NOISE_GYRO_ROLLPITCH = 0.1  # rad/s
+MEAS_NOISE_GYRO_YAW = 0.1  # rad/s
+# On the ground: zero-velocity update while the IMU says the vehicle sits still
+ZUPT_STD_MPS = 0.02
+ZUPT_MAX_ACC_DEV_MPS2 = 0.3  # | |acc| - g | below this ...
+ZUPT_MAX_GYRO_RAD_S = 0.05  # ... and |gyro| below this (and not flying) counts as at rest
+# Without flow (a textureless floor, flow out of range): body x/y velocity is unobserved, and so is the
+# tilt, which the prediction turns into velocity; the velocity covariance would grow to MAX_COVARIANCE
+# and, linearised around a wrong velocity, the ToF updates would then tilt the attitude. After
+# FLOW_LOSS_S without a flow update, each prediction adds the weak prior v_body_xy = 0 +-
+# FLOW_LOSS_STD_MPS: it bounds the velocity std (to ~0.2 m/s with the default process noise, a ~20 s
+# time constant) and keeps the attitude sane; velocity and position then dead-reckon and drift.
+FLOW_LOSS_S = 0.5
+FLOW_LOSS_STD_MPS = 10.0
+# ToF innovation gate (not in the firmware). Flying through a gate, the beam hits the gate's bottom bar
+# for a few samples: a reading more than TOF_GATE_SIGMA sigmas (of the innovation) from the prediction
+# is not used. After TOF_GATE_MAX_REJECTS consecutive rejections (0.25 s at 40 Hz) readings are
+# believed again until one falls inside the gate, so a real step of the floor is followed.
+TOF_GATE_SIGMA = 5.0
+TOF_GATE_MAX_REJECTS = 10
+# Linear rotor drag in the flying prediction (a_body_xy = -k v_body_xy), 1/s. 0 as in kalman_core.c,
+# which leaves it to the process noise; ~0.19 would match this vehicle model (see the process noise above).
+ROTOR_DRAG_PER_S = 0.0
+# kalman_core.c state indices
+KC_X, KC_Y, KC_Z, KC_PX, KC_PY, KC_PZ, KC_D0, KC_D1, KC_D2 = range(9)
+_I3 = np.eye(3)
+
+
+def _small_rotation(x: float, y: float, z: float) -> np.ndarray:
+    """exp(-[v]x) to second order, I - [v]x + [v]x^2 / 2 (kalman_core.c's finalize matrix)."""
+    S = skew((x, y, z))
+    return _I3 - S + 0.5 * (S @ S)
+
+
+class _ErrorStateEKF(ExtendedKalmanFilter):
+    """filterpy's EKF whose state propagation the caller does (kalman_core's nonlinear prediction):
+    set ``x`` and ``F`` (the Jacobian), then :meth:`predict` propagates ``P``."""
+
+    def predict_x(self, u=0):
+        pass
+
+
+class InnovationGate:
+    """Refuses a scalar measurement whose innovation y has y^2 > sigma^2 S, at most ``max_rejects``
+    times in a row; after that readings are believed until one falls inside the gate again."""
+
+    def __init__(self, sigma: float, max_rejects: int):
+        self.sigma = sigma
+        self.max_rejects = max_rejects
+        self.rejects = 0  # consecutive readings refused
+
+    def reset(self) -> None:
+        self.rejects = 0
+
+    @property
+    def refusing(self) -> bool:
+        """The last reading was refused."""
+        return self.rejects > 0
+
+    def admit(self, y: float, S: float) -> bool:
+        if y * y > self.sigma * self.sigma * S:
+            if self.rejects < self.max_rejects:
+                self.rejects += 1
+                return False
+        else:
+            self.rejects = 0
+        return True
+
+
+class KalmanEstimator(OnboardEstimator):
+    """kalman_core.c's 9-state error-state EKF (see the module docstring)."""
+
+    mode = "kalman"
+    n_states = 9
+    _ekf_class = _ErrorStateEKF
+    _symmetrize_always = True  # finalize's P rotation leaves P slightly asymmetric
+
+    def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):
+        self._F = np.eye(9)
+        self._H_zupt = np.zeros((3, 9))
+        self._H_zupt[0, KC_PX] = self._H_zupt[1, KC_PY] = self._H_zupt[2, KC_PZ] = 1.0
+        self._z3 = np.zeros((3, 1))
+        self._R3 = np.eye(3) * ZUPT_STD_MPS**2
+        self._R_noflow = np.eye(2) * FLOW_LOSS_STD_MPS**2
+        self._tof_gate = InnovationGate(TOF_GATE_SIGMA, TOF_GATE_MAX_REJECTS)
+        super().__init__(cfg, flow_cfg, imu_rate_hz)
+
+    def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        super().reset(position, yaw)
+        self._tof_gate.reset()
+
+    def _initial_variances(self) -> list[float]:
+        return super()._initial_variances() + [INITIAL_ATTITUDE_STD_RAD**2] * 3
+
+    # ------------------------------------------------------------------ prediction
+
+    def _build_q(self, dt: float) -> None:
+        """kalman_core.c addProcessNoise, as a diagonal Q for ``dt``."""
+        axy = self.cfg.acc_process_std_mps2
+        az = PROC_NOISE_ACC_Z_FACTOR * axy
+        dt2 = dt * dt
+        pxy = (axy * dt2 + PROC_NOISE_VEL * dt + PROC_NOISE_POS) ** 2
+        pz = (az * dt2 + PROC_NOISE_VEL * dt + PROC_NOISE_POS) ** 2
+        vxy = (axy * dt + PROC_NOISE_VEL) ** 2
+        vz = (az * dt + PROC_NOISE_VEL) ** 2
+        drp = (MEAS_NOISE_GYRO_ROLLPITCH * dt + PROC_NOISE_ATT) ** 2
+        dyaw = (MEAS_NOISE_GYRO_YAW * dt + PROC_NOISE_ATT) ** 2
+        self._ekf.Q = np.diag([pxy, pxy, pz, vxy, vxy, vz, drp, drp, dyaw])
+        self._dt = dt
+
+    def _propagate(self, t: float, dt: float, fresh: bool) -> None:
+        """kalman_core.c kalmanCorePredict: nonlinear state propagation, analytic Jacobian F."""
+        if abs(dt - self._dt) > 1e-9:
+            self._build_q(dt)
+        ax, ay, az = self._acc_last
+        wx, wy, wz = self._gyro_last
+        flying = self._flying is True
+        if flying:  # quadIsFlying: thrust is along body z only (rotor drag neglected)
+            ax = ay = 0.0
+        kd = ROTOR_DRAG_PER_S if flying else 0.0
+        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+        if fresh:
+            # The quaternion already holds the gyro integrated to t (on_imu); the translation is
+            # propagated with the attitude at the middle of the interval: q (x) (1, -omega dt / 4).
+            h = -0.25 * dt
+            hx, hy, hz = wx * h, wy * h, wz * h
+            mw = qw - qx * hx - qy * hy - qz * hz
+            mx = qx + qw * hx + qy * hz - qz * hy
+            my = qy + qw * hy - qx * hz + qz * hx
+            mz = qz + qw * hz + qx * hy - qy * hx
+            rn = 1.0 / math.sqrt(mw * mw + mx * mx + my * my + mz * mz)
+            qx, qy, qz, qw = mx * rn, my * rn, mz * rn, mw * rn
+        else:  # no IMU sample since the last prediction: nothing rotated, and nothing to integrate
+            wx = wy = wz = 0.0
+        R = rowmajor_from_quat(qx, qy, qz, qw)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+
+        ekf = self._ekf
+        X, Y, Z, px, py, pz = ekf.x[0:6, 0].tolist()
+        if kd:
+            ax = -kd * px
+            ay = -kd * py
+        # body velocity: dv/dt = a - omega x v - g R^T e_z
+        g = GRAVITY
+        dvx = ax - (wy * pz - wz * py) - g * r20
+        dvy = ay - (wz * px - wx * pz) - g * r21
+        dvz = az - (wx * py - wy * px) - g * r22
+        # position: R (v + dv dt / 2) dt
+        hdt = 0.5 * dt
+        mx, my, mz = px + hdt * dvx, py + hdt * dvy, pz + hdt * dvz
+        xn = np.empty((9, 1))
+        xn[:, 0] = (
+            X + dt * (r00 * mx + r01 * my + r02 * mz),
+            Y + dt * (r10 * mx + r11 * my + r12 * mz),
+            Z + dt * (r20 * mx + r21 * my + r22 * mz),
+            px + dt * dvx,
+            py + dt * dvy,
+            pz + dt * dvz,
+            0.0,
+            0.0,
+            0.0,
+        )
+
+        # Jacobian (kalman_core.c's A), with the attitude error as R_true = R exp([D]x)
+        F = self._F
+        Rm = np.array(R).reshape(3, 3)
+        F[0:3, 3:6] = Rm * dt  # position from body velocity
+        F[0:3, 6:9] = (Rm @ skew((px, py, pz))) * -dt  # position from attitude error: -R [v]x dt
+        F[3:6, 3:6] = _I3 - skew((wx, wy, wz)) * dt  # body velocity from body velocity: I - [omega]x dt
+        if kd:
+            F[3, 3] -= kd * dt
+            F[4, 4] -= kd * dt
+        F[3:6, 6:9] = skew((r20, r21, r22)) * (-g * dt)  # body velocity from attitude error: -g [R^T e_z]x dt
+        # attitude error from attitude error: exp(-[omega dt]x) (the firmware uses omega dt / 2 here)
+        F[6:9, 6:9] = _small_rotation(wx * dt, wy * dt, wz * dt)
+        ekf.x = xn
+        ekf.F = F
+        ekf.predict()
+
+        if self._flying is False:
+            ax, ay, az = self._acc_last
+            wx, wy, wz = self._gyro_last
+            if (
+                abs(math.sqrt(ax * ax + ay * ay + az * az) - GRAVITY) < ZUPT_MAX_ACC_DEV_MPS2
+                and wx * wx + wy * wy + wz * wz < ZUPT_MAX_GYRO_RAD_S**2
+            ):
+                self._zupt()
+                return
+        tf = self._t_flow
+        if tf is None:
+            self._t_flow = t
+        elif t - tf > FLOW_LOSS_S:
+            self._no_flow_update()
+            return
+        self._condition()
+
+    def _no_flow_update(self) -> None:
+        """No flow for a while: the weak prior body x/y velocity = 0 +- FLOW_LOSS_STD_MPS."""
+        ekf = self._ekf
+        self._H = self._H_zupt[0:2]
+        self._hx = ekf.x[3:5].copy()
+        # NB: self._z2 is the flow update's buffer, so it holds the last flow measurement rather than 0
+        # (as before the package split; changing it changes the flights)
+        ekf.update(self._z2, self._get_H, self._get_hx, R=self._R_noflow)
+        self._finalize()
+        self._condition()
+        self.updates["no_flow"] += 1
+
+    def _zupt(self) -> None:
+        """At rest on the ground: body velocity = 0 (with the full accelerometer this levels the tilt)."""
+        ekf = self._ekf
+        self._H = self._H_zupt
+        self._hx = ekf.x[3:6].copy()
+        ekf.update(self._z3, self._get_H, self._get_hx, R=self._R3)
+        self._finalize()
+        self._condition()
+        self.updates["zupt"] += 1
+
+    # ------------------------------------------------------------------ updates
+
+    def _finalize(self) -> None:
+        """kalman_core.c kalmanCoreFinalize: move the attitude error D into the quaternion, D = 0, and
+        rotate the covariance with the reference: P <- A P A^T, A_DD = exp(-[D/2]x) to second order
+        (first order in D this is the exact Jacobian of the reset, I - [D]x / 2)."""
+        ekf = self._ekf
+        x = ekf.x
+        v0, v1, v2 = x[6, 0], x[7, 0], x[8, 0]
+        if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+            return
+        angle = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        if not angle < 10.0:  # kalman_core.c: a diverged error is not applied
+            x[6:9, 0] = 0.0
+            return
+        ca = math.cos(0.5 * angle)
+        sa = math.sin(0.5 * angle) / angle
+        dx, dy, dz, dw = sa * v0, sa * v1, sa * v2, ca
+        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+        nw = qw * dw - qx * dx - qy * dy - qz * dz
+        nx = qw * dx + qx * dw + qy * dz - qz * dy
+        ny = qw * dy - qx * dz + qy * dw + qz * dx
+        nz = qw * dz + qx * dy - qy * dx + qz * dw
+        rn = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self._qx, self._qy, self._qz, self._qw = nx * rn, ny * rn, nz * rn, nw * rn
+        self._rpy = None
+        x[6:9, 0] = 0.0
+        A = _small_rotation(0.5 * v0, 0.5 * v1, 0.5 * v2)
+        P = ekf.P
+        P[:, 6:9] = P[:, 6:9] @ A.T
+        P[6:9, :] = A @ P[6:9, :]
+
+    def _stop_at_floor(self, x: np.ndarray) -> None:
+        """Remove the world-z component (into the floor) of the body velocity."""
+        r20, r21, r22 = self._rot_row2()
+        vz = r20 * x[3, 0] + r21 * x[4, 0] + r22 * x[5, 0]
+        if vz < 0.0:
+            x[3, 0] -= vz * r20
+            x[4, 0] -= vz * r21
+            x[5, 0] -= vz * r22
+
+    def _range_jacobian(self, z: float, inv_r22: float, r20: float, r21: float) -> np.ndarray:
+        H = np.zeros((1, 9))
+        H[0, KC_Z] = inv_r22
+        # dR22/dD0 = -R21, dR22/dD1 = R20
+        zi2 = z * inv_r22 * inv_r22
+        H[0, KC_D0] = zi2 * r21
+        H[0, KC_D1] = -zi2 * r20
+        return H
+
+    def _range_admitted(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
+        S = float((H @ self._ekf.P @ H.T)[0, 0]) + r_var
+        return self._tof_gate.admit(innovation, S)
+
+    def _flow_blocked(self) -> bool:
+        # The flow deck's ToF and flow sensor look at the same spot: while the ToF gate refuses readings
+        # (something under the drone, e.g. a gate's bottom bar), the flow is scaled by that nearer
+        # surface, not the floor, and would read the speed 2x too high over a bar at half the height.
+        return self._tof_gate.refusing
+
+    def _flow_jacobian(self, x: np.ndarray, R: tuple, z: float, floored: bool, c: float, g: float):
+        vbx, vby = x[3, 0], x[4, 0]
+        H = np.zeros((2, 9))
+        H[0, KC_PX] = H[1, KC_PY] = g
+        if not floored:
+            H[0, KC_Z] = -g * vbx / z
+            H[1, KC_Z] = -g * vby / z
+        # d(R22)/dD0 = -R21, d(R22)/dD1 = R20
+        cz = c / z
+        r20, r21 = R[6], R[7]
+        H[0, KC_D0] = -cz * vbx * r21
+        H[0, KC_D1] = cz * vbx * r20
+        H[1, KC_D0] = -cz * vby * r21
+        H[1, KC_D1] = cz * vby * r20
+        return H, vbx, vby
+
+    # ------------------------------------------------------------------ output
+
+    def _world_velocity(self, v: Vec3) -> Vec3:
+        return to_world(rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw), v)
+
+    def _body_velocity(self, v: Vec3) -> Vec3:
+        return v

@@ -1,0 +1,195 @@
+"""The PyBullet builder: a world spec's static bodies in one client, with their kinds, names and gates.
+
+All bodies are static (mass 0); every PyBullet call names the client. Bodies are created in a
+fixed order, so two clients built from the same spec have the same body ids: renderers report
+those ids in their segmentation masks (``gatenav.sitl.camera.renderer``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from .layout import GateInfo, frozen_array, gate_geometry
+from .meshes import box_mesh, cylinder_mesh
+from .schema import Surface, WorldError, WorldSpec
+from .textures import texture_file, texture_tile_m
+
+WALL_THICKNESS_M = 0.1  # floor, wall and ceiling slabs (our choice; only their inner faces are drawn)
+
+
+@dataclass
+class BuiltWorld:
+    """A world as built in one PyBullet client: its bodies by id (kind, name), the room's bounds, the gates."""
+
+    client: int
+    spec: WorldSpec
+    room_size: tuple[float, float, float]
+    room_min: np.ndarray  # (3,) inner corner (x, y, 0)
+    room_max: np.ndarray  # (3,) inner corner (x, y, lz)
+    floor_textured: bool
+    body_kinds: dict[int, str] = field(default_factory=dict)  # floor|wall|ceiling|gate|object
+    body_names: dict[int, str] = field(default_factory=dict)
+    gates: list[GateInfo] = field(default_factory=list)
+
+    def gate(self, name: str) -> GateInfo:
+        for g in self.gates:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+
+class _Builder:
+    def __init__(self, client: int, spec: WorldSpec):
+        self.client = client
+        self.spec = spec
+        self.textures: dict[Path, int] = {}
+        self.kinds: dict[int, str] = {}
+        self.names: dict[int, str] = {}
+
+    def _texture_id(self, surface: Surface, key: str) -> int:
+        path = texture_file(surface, key, self.spec.seed)
+        if path not in self.textures:
+            tid = p.loadTexture(str(path), physicsClientId=self.client)
+            if tid < 0:
+                raise WorldError(f"world error: pybullet could not load texture {path}")
+            self.textures[path] = tid
+        return self.textures[path]
+
+    def _body(self, kind: str, name: str, vis: int, col: int, pos, yaw: float = 0.0) -> int:
+        quat = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+        body = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=list(map(float, pos)),
+            baseOrientation=quat,
+            physicsClientId=self.client,
+        )
+        self.kinds[body] = kind
+        self.names[body] = name
+        return body
+
+    def box(self, kind: str, name: str, surface: Surface, key: str, centre, half, yaw: float = 0.0,
+            only_face: tuple[int, float] | None = None) -> int:
+        c = self.client
+        half = np.asarray(half, dtype=float)
+        centre = np.asarray(centre, dtype=float)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
+        if surface.texture == "none" and only_face is None:
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[*surface.color, 1.0], physicsClientId=c)
+            return self._body(kind, name, vis, col, centre, yaw)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        local_origin = np.array([cy * centre[0] + sy * centre[1], -sy * centre[0] + cy * centre[1], centre[2]])
+        tile = texture_tile_m(surface) if surface.texture != "none" else 1.0
+        v, i, uv, nr = box_mesh(half, tile, local_origin, only_face)
+        rgba = [1, 1, 1, 1] if surface.texture != "none" else [*surface.color, 1.0]
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=nr, rgbaColor=rgba, physicsClientId=c)
+        body = self._body(kind, name, vis, col, centre, yaw)
+        if surface.texture != "none":
+            p.changeVisualShape(body, -1, textureUniqueId=self._texture_id(surface, key), physicsClientId=c)
+        return body
+
+    def cylinder(self, kind: str, name: str, surface: Surface, key: str, centre, radius: float, height: float, yaw: float) -> int:
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+        if surface.texture == "none":
+            vis = p.createVisualShape(
+                p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=[*surface.color, 1.0], physicsClientId=c
+            )
+            return self._body(kind, name, vis, col, centre, yaw)
+        v, i, uv, nr = cylinder_mesh(radius, height, texture_tile_m(surface))
+        vis = p.createVisualShape(
+            p.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=nr, rgbaColor=[1, 1, 1, 1], physicsClientId=c
+        )
+        body = self._body(kind, name, vis, col, centre, yaw)
+        p.changeVisualShape(body, -1, textureUniqueId=self._texture_id(surface, key), physicsClientId=c)
+        return body
+
+
+def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
+    """Create the world's static bodies in PyBullet client ``client``.
+
+    Bodies are created in a fixed order (floor, walls +x -x +y -y, ceiling,
+    gates, objects), so two clients built from the same spec have the same
+    body ids and render the same images.
+    """
+    b = _Builder(client, spec)
+    room = spec.room
+    lx, ly, lz = room.size_m
+    ox, oy = room.origin_m
+    t = WALL_THICKNESS_M
+    # floor: top face at z = 0, under the walls too
+    b.box("floor", "floor", room.floor, "floor", [ox, oy, -t / 2], [lx / 2 + t, ly / 2 + t, t / 2], only_face=(2, 1.0))
+    # walls: inner faces on the room's boundary, full height
+    # (the last item: the inner face, the only one drawn)
+    walls = [
+        ("wall_px", [ox + lx / 2 + t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, -1.0)),
+        ("wall_nx", [ox - lx / 2 - t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, 1.0)),
+        ("wall_py", [ox, oy + ly / 2 + t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, -1.0)),
+        ("wall_ny", [ox, oy - ly / 2 - t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, 1.0)),
+    ]
+    for name, centre, half, face in walls:
+        b.box("wall", name, room.walls, "walls", centre, half, only_face=face)
+    b.box("ceiling", "ceiling", room.ceiling, "ceiling", [ox, oy, lz + t / 2], [lx / 2 + t, ly / 2 + t, t / 2],
+          only_face=(2, -1.0))
+
+    gates: list[GateInfo] = []
+    for gi, g in enumerate(spec.gates):
+        info = gate_geometry(g)
+        yaw = math.radians(g.yaw_deg)
+        right, c = info.right, info.centre
+        up = np.array([0.0, 0.0, 1.0])
+        w, h = g.opening_m
+        bar = g.bar_m
+        key = f"gates.{gi}"
+        # box local axes: x = normal (depth), y = left (= -right), z = up
+        parts = [
+            ("top", c + (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
+            ("bottom", c - (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
+            ("left", c - (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
+            ("right", c + (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
+        ]
+        frame_bottom = c[2] - h / 2 - bar
+        if g.legs and frame_bottom > 1e-6:
+            for side, sgn in (("leg_left", -1.0), ("leg_right", 1.0)):
+                foot = c + sgn * (w / 2 + bar / 2) * right
+                parts.append((side, np.array([foot[0], foot[1], frame_bottom / 2]), [bar / 2, bar / 2, frame_bottom / 2]))
+        ids = tuple(b.box("gate", f"{g.name}.{part}", g.surface, key, centre, half, yaw) for part, centre, half in parts)
+        gates.append(
+            GateInfo(
+                name=info.name,
+                centre=info.centre,
+                normal=info.normal,
+                opening=info.opening,
+                bar_m=info.bar_m,
+                inner_corners_world=info.inner_corners_world,
+                outer_corners_world=info.outer_corners_world,
+                body_ids=ids,
+            )
+        )
+
+    for oi, o in enumerate(spec.objects):
+        key = f"objects.{oi}"
+        yaw = math.radians(o.yaw_deg)
+        if o.shape == "box":
+            b.box("object", o.name, o.surface, key, o.position_m, np.asarray(o.size_m) / 2, yaw)
+        else:
+            r, hgt = o.size_m
+            b.cylinder("object", o.name, o.surface, key, o.position_m, r, hgt, yaw)
+
+    return BuiltWorld(
+        client=client,
+        spec=spec,
+        room_size=(float(lx), float(ly), float(lz)),
+        room_min=frozen_array([ox - lx / 2, oy - ly / 2, 0.0]),
+        room_max=frozen_array([ox + lx / 2, oy + ly / 2, lz]),
+        floor_textured=room.floor.texture != "none",
+        body_kinds=b.kinds,
+        body_names=b.names,
+        gates=gates,
+    )

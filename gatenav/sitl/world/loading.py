@@ -1,0 +1,142 @@
+"""Loading worlds: shipped names or paths, YAML, validation and cross-field checks (no PyBullet).
+
+Errors are ``WorldError``: one line, ``world error in <file>: <field>: <problem>``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from .schema import WorldError, WorldSpec
+
+# the shipped worlds stay in gatenav/sitl/worlds/ (pyproject's package-data names that folder)
+WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
+
+
+def _section_model(loc: tuple) -> type[BaseModel] | None:
+    """The model that holds the last element of ``loc`` (for 'unknown key' errors)."""
+    model: type[BaseModel] = WorldSpec
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        fld = model.model_fields.get(str(part))
+        if fld is None:
+            return None
+        ann = fld.annotation
+        sub = None
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            sub = ann
+        else:
+            for arg in getattr(ann, "__args__", ()):
+                if isinstance(arg, type) and issubclass(arg, BaseModel):
+                    sub = arg
+        if sub is None:
+            return None
+        model = sub
+    return model
+
+
+def _format_error(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = tuple(first["loc"])
+    where = ".".join(str(x) for x in loc) or "(top level)"
+    if first["type"] == "extra_forbidden":
+        model = _section_model(loc)
+        allowed = f" (allowed: {', '.join(sorted(model.model_fields))})" if model else ""
+        return f"{where}: unknown key{allowed}"
+    msg = first["msg"]
+    if first["type"] == "missing" and loc and isinstance(loc[-1], int):  # a tuple that is too short
+        where = ".".join(str(x) for x in loc[:-1])
+        return f"{where}: too few values (item {loc[-1]} is missing)"
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    if first["type"] not in ("value_error", "missing") and "input" in first:
+        msg = f"{msg} (got {repr(first['input'])[:60]})"
+    more = len(err.errors()) - 1
+    if more:
+        msg += f" [+{more} more]"
+    return f"{where}: {msg}"
+
+
+def _check_world(spec: WorldSpec) -> str | None:
+    """Cross-field checks; returns 'field: problem' or None."""
+    lx, ly, lz = spec.room.size_m
+    ox, oy = spec.room.origin_m
+    names: set[str] = set()
+    for i, g in enumerate(spec.gates):
+        if g.name in names:
+            return f"gates.{i}.name: duplicate name {g.name!r}"
+        names.add(g.name)
+        x, y = g.position_m
+        if abs(x - ox) > lx / 2 or abs(y - oy) > ly / 2:
+            return f"gates.{i}.position_m: {list(g.position_m)} is outside the room"
+        bottom = g.centre_height_m - g.opening_m[1] / 2 - g.bar_m
+        top = g.centre_height_m + g.opening_m[1] / 2 + g.bar_m
+        if bottom < -1e-9:
+            return f"gates.{i}.centre_height_m: the frame's bottom would be below the floor ({bottom:.3f} m)"
+        if top > lz + 1e-9:
+            return f"gates.{i}.centre_height_m: the frame's top ({top:.3f} m) would be above the ceiling ({lz} m)"
+    for i, o in enumerate(spec.objects):
+        if o.name in names:
+            return f"objects.{i}.name: duplicate name {o.name!r}"
+        names.add(o.name)
+        want = 3 if o.shape == "box" else 2
+        if len(o.size_m) != want:
+            what = "[sx, sy, sz]" if o.shape == "box" else "[radius, height]"
+            return f"objects.{i}.size_m: a {o.shape} takes {what}, got {list(o.size_m)}"
+        x, y, _ = o.position_m
+        if abs(x - ox) > lx / 2 or abs(y - oy) > ly / 2:
+            return f"objects.{i}.position_m: {list(o.position_m)} is outside the room"
+    return None
+
+
+def world_from_dict(data: Any, source: str = "<dict>") -> WorldSpec:
+    """Validate a world given as a mapping; raises WorldError."""
+    if not isinstance(data, dict):
+        raise WorldError(f"world error in {source}: the file must hold a mapping, got {type(data).__name__}")
+    try:
+        spec = WorldSpec.model_validate(data)
+    except ValidationError as err:
+        raise WorldError(f"world error in {source}: {_format_error(err)}") from None
+    problem = _check_world(spec)
+    if problem:
+        raise WorldError(f"world error in {source}: {problem}")
+    return spec
+
+
+def available_worlds() -> list[str]:
+    return sorted(f.stem for f in WORLDS_DIR.glob("*.yaml"))
+
+
+def resolve_world_path(name_or_path: str | os.PathLike) -> Path:
+    s = str(name_or_path)
+    if os.sep not in s and "/" not in s and not s.endswith((".yaml", ".yml")):
+        return WORLDS_DIR / f"{s}.yaml"
+    return Path(s)
+
+
+def load_world(name_or_path: str | os.PathLike) -> WorldSpec:
+    """Load a world: a bare name means ``gatenav/sitl/worlds/<name>.yaml``."""
+    path = resolve_world_path(name_or_path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        hint = ""
+        if path.parent == WORLDS_DIR:
+            hint = f" (shipped worlds: {', '.join(available_worlds())})"
+        raise WorldError(f"world error: cannot read {path}: {err.strerror}{hint}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise WorldError(f"world error in {path.name}:{where} not valid YAML") from None
+    spec = world_from_dict(data, path.name)
+    if not spec.name:
+        spec = spec.model_copy(update={"name": path.stem})
+    return spec

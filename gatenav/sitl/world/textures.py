@@ -1,0 +1,165 @@
+"""Procedural surface textures: tileable numpy patterns, cached as PNG (no PyBullet).
+
+Textures are generated procedurally (numpy, deterministic from the world's
+``seed`` and the surface's place in the file), tileable, 128 x 128, cached as
+PNG in ``$GATENAV_CACHE/textures`` (default ``~/.cache/gatenav/textures``)
+and mapped with UVs in metres, so ``texture_scale_m`` is a physical size on
+every face whatever its shape.
+
+``texture_tile_m`` is the patch of surface one texture image covers, which the meshes' UVs use.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from .schema import Surface, WorldError
+
+TEXTURE_PX = 128  # texture images are TEXTURE_PX square: small, for render speed
+_TEXTURE_VERSION = 2  # bump when the generators change (cache key)
+
+
+def texture_cache_dir() -> Path:
+    base = os.environ.get("GATENAV_CACHE")
+    candidates = [Path(base) / "textures"] if base else []
+    candidates += [Path.home() / ".cache" / "gatenav" / "textures", Path(tempfile.gettempdir()) / "gatenav-textures"]
+    for d in candidates:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if os.access(d, os.W_OK):
+                return d
+        except OSError:
+            continue
+    raise WorldError("world error: no writable directory for textures (set GATENAV_CACHE)")
+
+
+def _texture_periods(kind: str) -> int:
+    """How many pattern features one texture image holds along each side."""
+    return {"checker": 4, "stripes": 8, "tiles": 4, "noise": 8, "bricks": 8, "gradient": 1, "planks": 8, "cells": 4}[kind]
+
+
+def texture_tile_m(surface: Surface) -> float:
+    """Side of the square patch of surface that one texture image covers, in metres."""
+    return surface.texture_scale_m * _texture_periods(surface.texture)
+
+
+def _periodic_noise(rng: np.random.Generator, n: int, cycles_lo: float, cycles_hi: float) -> np.ndarray:
+    """Tileable band-limited noise in [0, 1] (1/f amplitude, FFT-filtered white noise)."""
+    white = rng.standard_normal((n, n))
+    k = np.fft.fftfreq(n) * n
+    kk = np.hypot(k[:, None], k[None, :])
+    filt = np.where((kk >= cycles_lo) & (kk <= cycles_hi), 1.0 / np.maximum(kk, 1.0), 0.0)
+    img = np.real(np.fft.ifft2(np.fft.fft2(white) * filt))
+    lo, hi = np.percentile(img, [1, 99])
+    return np.clip((img - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+
+
+def make_texture(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> np.ndarray:
+    """The (px, px, 3) uint8 tileable texture of a surface; deterministic in (surface, key, seed)."""
+    kind = surface.texture
+    rng = np.random.default_rng([seed & 0xFFFFFFFF, zlib.crc32(key.encode())])
+    n = px
+    periods = _texture_periods(kind)
+    cell = n // periods
+    yy, xx = np.mgrid[0:n, 0:n]
+    if kind == "checker":
+        lum = np.where(((xx // cell) + (yy // cell)) % 2 == 0, 1.0, 0.45)
+        lum = lum * (0.94 + 0.06 * _periodic_noise(rng, n, 4, n / 4))
+    elif kind == "stripes":
+        lum = np.where((xx // cell) % 2 == 0, 1.0, 0.5)
+        lum = lum * (0.94 + 0.06 * _periodic_noise(rng, n, 4, n / 4))
+    elif kind == "tiles":
+        shade = rng.uniform(0.75, 1.0, size=(periods, periods))
+        lum = shade[yy // cell, xx // cell]
+        grout = max(1, cell // 16)
+        edge = ((xx % cell) < grout) | ((yy % cell) < grout)
+        lum = np.where(edge, 0.35, lum * (0.95 + 0.05 * _periodic_noise(rng, n, 4, n / 4)))
+    elif kind == "noise":
+        coarse = _periodic_noise(rng, n, 1, periods * 1.5)
+        fine = _periodic_noise(rng, n, periods, n / 3)
+        lum = 0.6 + 0.3 * coarse + 0.1 * fine
+    elif kind == "bricks":
+        # running bond: rows of bricks twice as long as high, every other row shifted by half a brick
+        row = yy // cell
+        shift = np.where(row % 2 == 1, cell, 0)
+        col = ((xx + shift) % n) // (2 * cell)
+        shade = rng.uniform(0.7, 1.0, size=(periods, periods // 2))
+        lum = shade[row, col]
+        mortar = max(1, cell // 8)
+        edge = ((yy % cell) < mortar) | (((xx + shift) % (2 * cell)) < mortar)
+        lum = np.where(edge, 0.55, lum * (0.92 + 0.08 * _periodic_noise(rng, n, 8, n / 3)))
+    elif kind == "gradient":
+        # one smooth light-to-dark ramp per tile, mirrored so it tiles (a triangle wave), random direction
+        a = rng.uniform(0.0, 2.0 * math.pi)
+        kx, ky = (int(round(math.cos(a) * 2)), int(round(math.sin(a) * 2))) if rng.random() < 0.5 else (1, 0)
+        if kx == 0 and ky == 0:
+            kx = 1
+        phase = (kx * xx + ky * yy) / n  # an integer number of periods across the tile: tileable
+        tri = 1.0 - 2.0 * np.abs(phase % 1.0 - 0.5)
+        lum = 0.45 + 0.55 * tri
+        lum = lum * (0.97 + 0.03 * _periodic_noise(rng, n, 4, n / 4))
+    elif kind == "planks":
+        # floorboards: long vertical strips of random shade with wood-like streaks along them
+        strip = xx // cell
+        shade = rng.uniform(0.6, 1.0, size=periods)
+        streak = _periodic_noise(rng, n, 2, n / 3)
+        streak = 0.5 * (streak + np.roll(streak, n // 2, axis=0))  # smear along the board
+        lum = shade[strip] * (0.85 + 0.15 * streak)
+        lum = np.where((xx % cell) < max(1, cell // 12), 0.3, lum)
+        # board ends, staggered per strip
+        ends = rng.integers(0, n, size=periods)
+        lum = np.where(((yy - ends[strip]) % n) < max(1, cell // 12), 0.3, lum)
+    elif kind == "cells":
+        # Voronoi cells of random shade (periodic distance, so it tiles), dark borders
+        k = periods * periods
+        seeds = rng.uniform(0, n, size=(k, 2))
+        shade = rng.uniform(0.55, 1.0, size=k)
+        d = np.full((n, n), np.inf)
+        d2 = np.full((n, n), np.inf)
+        owner = np.zeros((n, n), dtype=int)
+        for i, (sx, sy) in enumerate(seeds):
+            dx = np.abs(xx - sx)
+            dy = np.abs(yy - sy)
+            dist = np.hypot(np.minimum(dx, n - dx), np.minimum(dy, n - dy))
+            closer = dist < d
+            d2 = np.where(closer, d, np.minimum(d2, dist))
+            owner = np.where(closer, i, owner)
+            d = np.where(closer, dist, d)
+        lum = np.where(d2 - d < 1.5, 0.3, shade[owner])
+    else:
+        raise ValueError(f"no texture for {kind!r}")
+    if surface.contrast != 1.0:
+        mean = float(lum.mean())
+        lum = mean + surface.contrast * (lum - mean)
+    rgb = np.clip(lum[..., None] * np.asarray(surface.color)[None, None, :], 0.0, 1.0)
+    return np.round(rgb * 255).astype(np.uint8)
+
+
+def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> Path:
+    """Generate (or reuse from the cache) the PNG of a surface's texture."""
+    from PIL import Image
+
+    parts = (_TEXTURE_VERSION, surface.texture, tuple(surface.color), key, seed, px)
+    if surface.contrast != 1.0:  # only then: the names of the original textures stay as they were
+        parts = parts + (float(surface.contrast),)
+    ident = repr(parts).encode()
+    digest = hashlib.sha1(ident).hexdigest()[:16]
+    path = texture_cache_dir() / f"{surface.texture}_{digest}.png"
+    if not path.exists():
+        img = make_texture(surface, key, seed, px)
+        fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
+        os.close(fd)
+        try:
+            Image.fromarray(img).save(tmp)
+            os.replace(tmp, path)  # atomic: a render worker may build the same world at once
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return path

@@ -1,34 +1,59 @@
 """The ``gatenav`` command line.
 
-Exit codes: 0 success; 1 the flight failed (crash or abort); 2 bad usage or
-a bad config (one line on stderr naming the field); 3 an unexpected
-internal error (rerun with ``--debug`` for the traceback).
+Exit codes: 0 success; 1 the flight failed (crash, abort, or the vehicle did not answer); 2 bad usage or
+a bad config (one line on stderr naming the field; ``fly`` checks its output
+paths, ``--out``, ``--json`` and ``--log``, before take-off); 3 an unexpected
+internal error (rerun with ``--debug`` for the traceback), only ever our own
+bug; 130 interrupted by SIGINT (Ctrl-C) and 143 by SIGTERM (128 + the signal's
+number, as a shell reports them): ``fly`` stops the flight at the next tick
+and still writes its run folder, with ``outcome: interrupted`` in
+summary.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
 
 import yaml
 
-from gatenav.config import DEFAULT_CONFIG, ConfigError, load_config
+from gatenav.config import DEFAULT_CONFIG, ConfigError, check_references, load_config, load_yaml, yaml_problem
 from gatenav.sitl.config import gap8_detectors
 
 EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143  # 128 + SIGINT (2) / SIGTERM (15)
 
 
 def parse_set(items: list[str]) -> dict:
-    """``--set KEY=VALUE`` items (VALUE read as YAML) as a config-override dict."""
-    out = {}
+    """``--set KEY=VALUE`` items (VALUE read as YAML) as a config-override dict; ConfigError naming
+    the item for a missing ``=``, an empty field name, a VALUE that is not YAML, or an item that
+    sets a field inside one an earlier item set to a plain value (``a=1`` then ``a.b=2``)."""
+    out: dict = {}
+    given: dict[str, str] = {}  # key -> the item that set it
     for item in items:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. sitl.world=empty_room")
         k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        k = k.strip()
+        if not k or not all(part.strip() for part in k.split(".")):
+            raise ConfigError(f"--set {item!r}: empty field name in {k!r} (want KEY=VALUE, e.g. sitl.world=empty_room)")
+        try:
+            value = load_yaml(v)
+        except yaml.YAMLError as err:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML ({yaml_problem(err)})") from None
+        parts = k.split(".")
+        for i in range(1, len(parts)):
+            prefix = ".".join(parts[:i])
+            if prefix in out and not isinstance(out[prefix], dict):
+                raise ConfigError(f"--set {item!r}: {prefix} is set to {out[prefix]!r} by --set {given[prefix]!r}, "
+                                  "so it has no fields to set")
+        out[k] = value
+        given[k] = item
     return out
 
 
@@ -45,33 +70,82 @@ def _load(args) -> "GatenavConfig":  # noqa: F821
         overrides["sitl.world"] = args.world
     if getattr(args, "detector", None) is not None:
         overrides["sitl.gap8.detector"] = args.detector
-    return load_config(args.config, overrides)
+    cfg = load_config(args.config, overrides)
+    if (hasattr(args, "gui") and cfg.backend == "sitl" and cfg.sitl.gui and sys.platform.startswith("linux")
+            and not os.environ.get("DISPLAY")):
+        # PyBullet's window needs X11; without it its C library ends the process (exit 1, "cannot
+        # connect to X server"), which would look like a failed flight
+        raise ConfigError(f"{'--gui' if args.gui else 'sitl.gui'}: no display to open the PyBullet window on "
+                          "(DISPLAY is not set); fly without it")
+    return cfg
+
+
+def _check_no_overlap(json_path: str | None, log_path: str | None, run_dir: Path | None) -> None:
+    """--json and --log must not name each other's file, nor a run-folder file other than their own
+    (the summary may be summary.json, the log flightlog.csv): one would overwrite the other."""
+    from gatenav.mission.runner.outputs import RUN_FILES
+
+    own = {"--json": "summary.json", "--log": "flightlog.csv"}
+    taken: dict[Path, str] = {}
+    if run_dir is not None:
+        taken = {(run_dir / name).resolve(): f"--out's {name}" for name in RUN_FILES}
+    for option, path in (("--json", json_path), ("--log", log_path)):
+        if path is None:
+            continue
+        p = Path(path).resolve()
+        other = taken.get(p)
+        if other is not None and other != f"--out's {own[option]}":
+            raise ConfigError(f"{option} {path}: the same file as {other}")
+        taken[p] = option
 
 
 def cmd_fly(args) -> int:
-    from gatenav.mission.runner import run_mission, write_summary
+    from gatenav.mission.runner import exit_code, run_mission, write_summary
+    from gatenav.mission.runner.interrupt import StopSignals
+    from gatenav.mission.runner.outputs import check_output_path
 
     cfg = _load(args)
     out = None if args.quiet else sys.stdout
     run_dir = None
     if not args.no_outputs:
-        run_dir = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    summary = run_mission(cfg, out=out, log_csv=args.log, run_dir=run_dir)
-    if args.json:
-        write_summary(summary, args.json)
-    keys = ("outcome", "sim_time_s", "wall_time_s", "real_time_factor", "crashed", "distance_m", "peak_speed_mps",
-            "estimator_rms_error_m", "hover_height_rms_error_m", "gates_passed", "collisions", "mission_success",
-            "time_per_gate_s", "detector", "land_reason", "run_dir")
-    print("summary:")
-    for k in keys:
-        if k in summary:
-            print(f"  {k}: {summary.get(k)}")
-    return EXIT_FLIGHT_FAILED if summary["crashed"] or summary["outcome"] != "landed" else EXIT_OK
+        run_dir = Path(args.out) if args.out is not None else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    # every output path before anything is built: a flight must not end with nowhere to write
+    if run_dir is not None:  # the raw text: Path("") would be the current folder
+        check_output_path("--out", args.out if args.out is not None else run_dir, folder=True)
+    for option, path in (("--json", args.json), ("--log", args.log)):
+        if path is not None:
+            check_output_path(option, path)
+    _check_no_overlap(args.json, args.log, run_dir)
+    # run_mission holds the stop signals while it flies and writes the run folder; these handlers
+    # cover the rest (a signal after it is only told to wait), so --json is written all the same
+    with StopSignals() as stop:
+        summary = run_mission(cfg, out=out, log_csv=args.log, run_dir=run_dir)
+        stop.stage = "finishing"
+        if args.json is not None:
+            try:
+                write_summary(summary, args.json)
+            except OSError as err:  # checked before take-off: the disk filled or the folder went since
+                raise ConfigError(f"--json {args.json}: cannot write ({err.strerror or err})") from None
+        keys = ("outcome", "interrupted_by", "sim_time_s", "wall_time_s", "real_time_factor", "crashed", "distance_m",
+                "peak_speed_mps", "estimator_rms_error_m", "hover_height_rms_error_m", "gates_passed", "collisions",
+                "mission_success", "time_per_gate_s", "detector", "land_reason", "run_dir")
+        print("summary:")
+        for k in keys:
+            if k in summary:
+                print(f"  {k}: {summary.get(k)}")
+    if summary["outcome"] == "interrupted":
+        return exit_code(summary["interrupted_by"])
+    short = summary.get("log_write_errors") or {}
+    for path, why in short.items():  # the flight went on without that file: its log is short
+        print(f"gatenav: --log {path}: the flight log stopped being written in flight ({why})", file=sys.stderr)
+    failed = summary["crashed"] or summary["outcome"] != "landed" or bool(short)
+    return EXIT_FLIGHT_FAILED if failed else EXIT_OK
 
 
 def cmd_config_check(args) -> int:
     cfg = _load(args)
-    print(f"{args.config}: ok (backend {cfg.backend})")
+    notes = check_references(cfg, args.config)  # the world, the weights, ... (ConfigError naming the field)
+    print(f"{args.config}: ok (backend {cfg.backend}; {'; '.join(notes)})")
     return EXIT_OK
 
 
@@ -100,14 +174,19 @@ def _print_counters(stats: dict) -> None:
 
 
 def cmd_uart_sniff(args) -> int:
-    from gatenav.hal.aideck.uart_tools import sniff
+    from gatenav.hal.aideck.uart_tools import sniff, stop_on_sigterm
 
     try:
-        stats = sniff(args.url, args.baud, sys.stdout, raw=args.raw, duration_s=args.duration, count=args.count,
-                      announce=_uart_announce)
+        with stop_on_sigterm():  # SIGTERM ends it as Ctrl-C does: the counters, exit 0
+            stats = sniff(args.url, args.baud, sys.stdout, raw=args.raw, duration_s=args.duration, count=args.count,
+                          announce=_uart_announce, reconnect=args.reconnect)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    lost = stats.pop("link_lost", None)
     _print_counters(stats)
+    if lost is not None:  # the peer went away: one line, exit 1 (--reconnect connects again instead)
+        print(f"gatenav: uart sniff: {args.url}: {lost} after {stats['messages']} messages", file=sys.stderr)
+        return EXIT_FLIGHT_FAILED
     return EXIT_OK
 
 
@@ -135,8 +214,38 @@ def cmd_uart_replay(args) -> int:
     return EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit 2): the usage is a ``--help`` away. Every
+    subcommand's parser is one of these (add_parser makes its subparsers of the parent's class)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(kind, low: float, strict: bool, what: str):
+    """An argparse type: a finite ``kind`` (int or float) above ``low`` (``strict``) or at least it."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(v) or (v <= low if strict else v < low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}, got {text}")
+        return v
+
+    parse.__name__ = what  # argparse names the type in its messages
+    return parse
+
+
+_positive_int = _number(int, 0, True, "a whole number")
+_non_negative_int = _number(int, 0, False, "a whole number")
+_positive_float = _number(float, 0.0, True, "a number")
+_non_negative_float = _number(float, 0.0, False, "a number")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gatenav", description="Gate-to-gate navigation for nano-drones.")
+    parser = _Parser(prog="gatenav", description="Gate-to-gate navigation for nano-drones.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -145,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a config field, e.g. --set sitl.world=empty_room (repeatable)")
         if with_seed:
-            p.add_argument("--seed", type=int, help="random seed (overrides the config's)")
+            p.add_argument("--seed", type=_non_negative_int, help="random seed, >= 0 (overrides the config's)")
 
     fly = sub.add_parser("fly", help="fly the configured mission (default: headless SITL)",
                          description="Fly the configured mission and print a summary. Exit 0 if it landed without a crash.")
@@ -166,7 +275,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     cfg = sub.add_parser("config", help="check or show a config", description="Validate or print a config file.")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True, metavar="ACTION")
-    chk = cfg_sub.add_parser("check", help="validate a config file", description="Validate a config; exit 2 naming the bad field.")
+    chk = cfg_sub.add_parser("check", help="validate a config file and load what it names",
+                             description="Validate a config and load what it names, as a flight would before take-off: "
+                             "the SITL's world (and whether the start position is free), the detector's weights, "
+                             "the renderer, key files. Exit 2 with one line naming the bad field.")
     common(chk, with_seed=False)
     chk.set_defaults(func=cmd_config_check)
     show = cfg_sub.add_parser("show", help="print the config with every default filled in",
@@ -181,30 +293,33 @@ def build_parser() -> argparse.ArgumentParser:
     uart_sub = uart.add_subparsers(dest="uart_command", required=True, metavar="ACTION")
 
     def baud(p):
-        p.add_argument("--baud", type=int, default=576000, help="baud rate for device paths (default 576000, CPX)")
+        p.add_argument("--baud", type=_positive_int, default=576000, help="baud rate for device paths (default 576000, CPX)")
 
     sn = uart_sub.add_parser("sniff", help="decode a live link and print detections and counters",
-                             description="Decode a live link; print every message, then the decoder's counters.")
+                             description="Decode a live link; print every message, then the decoder's counters. "
+                             "Exit 1 if the peer goes away (closed, reset, unplugged), unless --reconnect.")
     sn.add_argument("url")
     baud(sn)
     sn.add_argument("--raw", action="store_true", help="also print every chunk of bytes in hex")
-    sn.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    sn.add_argument("--count", type=int, metavar="N", help="stop after N messages")
+    sn.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    sn.add_argument("--count", type=_positive_int, metavar="N", help="stop after N messages")
+    sn.add_argument("--reconnect", action="store_true",
+                    help="when the peer goes away, say so and connect again (default: report it and exit 1)")
     sn.set_defaults(func=cmd_uart_sniff)
     rec = uart_sub.add_parser("record", help="capture a link to a file",
                               description="Capture a link to a JSON-lines file with the arrival time of every chunk.")
     rec.add_argument("url")
     rec.add_argument("file")
     baud(rec)
-    rec.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    rec.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     rec.set_defaults(func=cmd_uart_record)
     rep = uart_sub.add_parser("replay", help="play a capture back with its original timing",
                               description="Write a capture's bytes to URL with their original timing.")
     rep.add_argument("file")
     rep.add_argument("url")
     baud(rep)
-    rep.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
-    rep.add_argument("--wait", type=float, default=10.0, metavar="S",
+    rep.add_argument("--speed", type=_positive_float, default=1.0, help="time scale (2 = twice as fast)")
+    rep.add_argument("--wait", type=_non_negative_float, default=10.0, metavar="S",
                      help="with tcp-listen://, wait up to S seconds for a client before starting (default 10)")
     rep.set_defaults(func=cmd_uart_replay)
 
@@ -218,17 +333,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# the output paths of the tools (argparse dest, the option as the user wrote it, a folder?), checked
+# before the command starts, so a long run never ends with nowhere to write (fly checks its own)
+_OUTPUT_PATHS = {
+    "uart record": (("file", "FILE", False),),
+    "dataset generate": (("out", "--out", True),),
+    "dataset inspect": (("sheet", "--sheet", False),),
+    "train": (("out", "--out", True),),
+    "eval": (("json", "--json", False),),
+    "export": (("out", "--out", False),),
+    "quantize": (("out", "--out", False),),
+}
+
+
+def _check_output_paths(args) -> None:
+    from gatenav.mission.runner.outputs import check_output_path
+
+    name = " ".join(x for x in (args.command, getattr(args, f"{args.command}_command", None)) if x)
+    for dest, option, folder in _OUTPUT_PATHS.get(name, ()):
+        path = getattr(args, dest, None)
+        if path is not None:
+            check_output_path(option, path, folder=folder)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_output_paths(args)
         return args.func(args)
     except ConfigError as err:
         print(f"gatenav: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("gatenav: interrupted", file=sys.stderr)
-        return 130
+    except ConnectionError as err:  # the vehicle did not answer: nothing flew, the user checks the link
+        print(f"gatenav: {err} (is the vehicle on and the link in the config right?)", file=sys.stderr)
+        return EXIT_FLIGHT_FAILED
+    except KeyboardInterrupt as err:  # Ctrl-C, or fly's stop signal before take-off (runner.Interrupted)
+        print(f"gatenav: {err or 'interrupted'}", file=sys.stderr)
+        return getattr(err, "exit_code", EXIT_SIGINT)
     except Exception as err:  # one line for users, the traceback with --debug
         if args.debug:
             raise

@@ -1,10 +1,17 @@
-"""Write gatenav/perception/weights/NAME.md, the model cards, from the training runs and Table II.
+"""Write gatenav/perception/weights/NAME.md, the model cards, and SHA256SUMS, the shipped weights' checksums.
 
     python scripts/model_cards.py --runs data/runs --table data/runs/table2.json
+    python scripts/model_cards.py --checksums     # after replacing weight files: SHA256SUMS + the cards' Files lines
 
 Reads each run's ``history.json`` (config, epochs, why it stopped, validation
-RMSE) and ``table2.json`` (``gatenav eval``), plus the weight files' sizes, so
-a card never says more than the files behind it.
+RMSE) and ``table2.json`` (``gatenav eval``), plus the weight files' sizes and
+SHA-256, so a card never says more than the files behind it. Sections of a card
+whose heading says "added by hand" are kept when it is rewritten.
+
+``SHA256SUMS`` (coreutils' ``sha256sum`` format: ``sha256sum -c SHA256SUMS`` in
+that folder checks it) lists every ``*.pt`` / ``*.onnx`` there; gatenav verifies
+each shipped file against it before parsing it (``gatenav/perception/model_files.py``),
+and tests/test_faults_integrity.py fails when it does not match the files.
 """
 
 from __future__ import annotations
@@ -12,9 +19,20 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import re
+import sys
 from pathlib import Path
 
-W = Path(__file__).resolve().parents[1] / "gatenav" / "perception" / "weights"
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout: the package's own checksum routines
+
+from gatenav.perception.model_files import MANIFEST_NAME, sha256_file, write_sums  # noqa: E402
+
+W = ROOT / "gatenav" / "perception" / "weights"
+WEIGHT_SUFFIXES = (".pt", ".onnx")
+HAND_SECTION = re.compile(r"^## .*added by hand", re.M)
+MANIFEST_NOTE = (f"`{MANIFEST_NAME}` in this folder lists the same checksums; gatenav verifies a file against it "
+                 "before loading it and refuses one that does not match.")
 RUNS = {  # model: (pretraining run or None, fine-tuning / only run)
     "frontnet": ("frontnet_pre", "frontnet_ft3"),
     "fcnn": ("fcnn_pre", "fcnn_ft3"),
@@ -45,21 +63,55 @@ def _run_lines(runs: Path, run: str) -> list[str]:
     return lines
 
 
-def card(name: str, runs: Path, table: dict) -> str:
-    row = table["models"][name]
-    cnt = row["counts"]
-    files = sorted(p for p in W.glob(f"{name}*") if p.suffix in (".pt", ".onnx"))
-    out = [f"# Model card: {TITLE[name]}", "",
-           f"Written {dt.date.today().isoformat()} by `scripts/model_cards.py` from the runs of "
-           "`scripts/train_models.sh` (seed 0 everywhere; datasets regenerate bit-for-bit from their seeds).", "",
-           "## Files", ""]
-    for f in files:
+def weight_files(name: str | None = None) -> list[Path]:
+    """The shipped weight files (of model ``name``: ``NAME.pt``, ``NAME.onnx``, ``NAME_int8.onnx``)."""
+    files = sorted(p for p in W.iterdir() if p.suffix in WEIGHT_SUFFIXES)
+    return files if name is None else [p for p in files if p.stem in (name, f"{name}_int8")]
+
+
+def write_manifest() -> Path:
+    """W/SHA256SUMS for every shipped weight file."""
+    return write_sums(W / MANIFEST_NAME, {f.name: sha256_file(f) for f in weight_files()})
+
+
+def file_lines(name: str) -> list[str]:
+    out = []
+    for f in weight_files(name):
         kind = {".pt": "float32 torch state dict (weights only)"}.get(f.suffix, "")
         if f.suffix == ".onnx":
             kind = "int8 ONNX (QDQ, per-tensor, BN folded, 256 lab calibration images)" if "int8" in f.name \
                 else "float32 ONNX (BN folded)"
-        out.append(f"- `{f.name}`: {kind}, {f.stat().st_size / 1024:.0f} KiB")
-    out += ["", "## Architecture", "",
+        out.append(f"- `{f.name}`: {kind}, {f.stat().st_size / 1024:.0f} KiB, SHA-256 `{sha256_file(f)}`")
+    return out
+
+
+def with_files(text: str, name: str) -> str:
+    """``text`` (a card) with its "## Files" list regenerated (sizes and checksums of the files now)."""
+    lines = text.splitlines()
+    start = lines.index("## Files") + 2
+    end = start
+    while end < len(lines) and lines[end].startswith("- `"):
+        end += 1
+    note = [] if MANIFEST_NOTE in text else ["", MANIFEST_NOTE]
+    return "\n".join(lines[:start] + file_lines(name) + note + lines[end:]) + ("\n" if text.endswith("\n") else "")
+
+
+def hand_sections(path: Path) -> str:
+    """What the card at ``path`` holds from its first "added by hand" section on ("" if none)."""
+    text = path.read_text() if path.exists() else ""
+    m = HAND_SECTION.search(text)
+    return text[m.start():] if m else ""
+
+
+def card(name: str, runs: Path, table: dict) -> str:
+    row = table["models"][name]
+    cnt = row["counts"]
+    out = [f"# Model card: {TITLE[name]}", "",
+           f"Written {dt.date.today().isoformat()} by `scripts/model_cards.py` from the runs of "
+           "`scripts/train_models.sh` (seed 0 everywhere; datasets regenerate bit-for-bit from their seeds).", "",
+           "## Files", ""]
+    out += file_lines(name)
+    out += ["", MANIFEST_NOTE, "", "## Architecture", "",
             f"{cnt['params']:,} parameters ({row['counts']['params_with_aux']:,} with our visibility / gate-present "
             f"head where there is one), {cnt['macs'] / 1e6:.2f} MMAC, {cnt['memory_mib']:.2f} MiB (counted as the "
             "paper's Table II; docs/models.md)", "", "## Data and training", ""]
@@ -86,11 +138,21 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default="data/runs")
     ap.add_argument("--table", default="data/runs/table2.json")
+    ap.add_argument("--checksums", action="store_true",
+                    help="only rewrite SHA256SUMS and the cards' Files lines (no runs or table needed)")
     args = ap.parse_args()
+    print(f"written {write_manifest()}")
+    if args.checksums:
+        for md in sorted(W.glob("*.md")):
+            md.write_text(with_files(md.read_text(), md.stem))
+            print(f"updated the Files of {md}")
+        return 0
     table = json.loads(Path(args.table).read_text())
     for name in table["models"]:
-        (W / f"{name}.md").write_text(card(name, Path(args.runs), table))
-        print(f"written {W / (name + '.md')}")
+        path = W / f"{name}.md"
+        hand = hand_sections(path)
+        path.write_text(card(name, Path(args.runs), table) + ("\n" + hand if hand else ""))
+        print(f"written {path}")
     return 0
 
 

@@ -3,6 +3,10 @@
 # training (synthetic pretraining, lab fine-tuning), float ONNX export, int8 quantization, Table II.
 # Budgets are sized for a 2-core CPU (see the model cards); on a GPU raise them (the recipe's caps
 # of 100 / 20 epochs and patience 10 / 5 then apply).  Usage: scripts/train_models.sh [DATA] [RUNS]
+# Integrity: every file is built in $RUNS/ship with a .sha256 sidecar (verified by the next step that
+# reads it), copied into the weights folder without the sidecars, and SHA256SUMS there is rewritten
+# (scripts/model_cards.py) before anything loads the new shipped files: gatenav refuses a shipped file
+# that SHA256SUMS does not list with its checksum.
 set -euo pipefail
 DATA=${1:-data}; RUNS=${2:-data/runs}; W=gatenav/perception/weights
 PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; MIX_S=${MIX_S:-1700}; FC_PRE_S=${FC_PRE_S:-360}; FC_FT_S=${FC_FT_S:-360}
@@ -16,12 +20,15 @@ gen unseen unseen_test 2000 14; gen synthetic synth 24000 10; gen lab lab_train2
 # other through or beside it, the view after the mission's turn (the default spawns stop at 4 m)
 [ -f "$DATA/lab_far/manifest.json" ] || gatenav dataset generate --domain lab --n 4000 --out "$DATA/lab_far" \
     --seed 16 --pose-source random --distance 3,5.5 --bearing 25 --back-view 0 -q
-mkdir -p "$W"
+S="$RUNS/ship"; mkdir -p "$W" "$S"
 ship() {  # ship MODEL RUN: weights only (no optimizer), float ONNX, int8 ONNX calibrated on lab images
-  python -c "import torch,sys; ck=torch.load(sys.argv[1],weights_only=False); torch.save({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$2/best.pt" "$W/$1.pt"
-  [ "$1" = dummy ] && return
-  gatenav export "$1" --weights "$W/$1.pt" --out "$W/$1.onnx"
-  gatenav quantize "$1" --weights "$W/$1.onnx" --calib "$DATA/lab_train" --out "$W/${1}_int8.onnx"
+  python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$2/best.pt" "$S/$1.pt"
+  if [ "$1" != dummy ]; then
+    gatenav export "$1" --weights "$S/$1.pt" --out "$S/$1.onnx"
+    gatenav quantize "$1" --weights "$S/$1.onnx" --calib "$DATA/lab_train" --out "$S/${1}_int8.onnx"
+  fi
+  for f in "$S/$1.pt" "$S/$1.onnx" "$S/${1}_int8.onnx"; do if [ -f "$f" ]; then cp "$f" "$W/"; fi; done
+  python scripts/model_cards.py --checksums >/dev/null  # SHA256SUMS (and the cards' Files lines) for the new files
 }
 # Frontnet ("the CNN"): pretrain on synthetic (val = last 5 %), fine-tune on lab (cosine lr)
 gatenav train frontnet --train "$DATA/synth" --out "$RUNS/frontnet_pre" --epochs "$PRE_EP" --patience 10 \
@@ -55,3 +62,4 @@ ship crupi "$RUNS/crupi3"
 gatenav train dummy --train "$DATA/lab_train" --val "$DATA/lab_val" --out "$RUNS/dummy3"
 ship dummy "$RUNS/dummy3"
 gatenav eval --lab-test "$DATA/lab_test" --unseen "$DATA/unseen_test" --json "$RUNS/table2.json" | tee "$RUNS/table2.md"
+python scripts/model_cards.py --runs "$RUNS" --table "$RUNS/table2.json"  # the cards and SHA256SUMS

@@ -92,14 +92,14 @@ def test_every_subcommand_has_help(capsys):
 
 
 def test_a_network_detector_without_rendered_pixels_is_refused():
-    with pytest.raises(ConfigError, match="gap8.detector 'cnn' looks at pixels"):
+    with pytest.raises(ConfigError, match=r"sitl\.gap8\.detector: 'cnn' looks at pixels"):
         load_config(None, {"sitl.gap8.detector": "cnn", "sitl.sensors.camera.render": False})
     cfg = load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False})
     assert cfg.sitl.gap8.detector == "oracle"
 
 
 def test_an_inverted_ibvs_lateral_band_is_refused():
-    with pytest.raises(ConfigError, match=r"control\.ibvs: lateral_none_beyond_m \(1\.0\) must be at least"):
+    with pytest.raises(ConfigError, match=r"control\.ibvs\.lateral_none_beyond_m: 1\.0 must be at least lateral_full_within_m"):
         load_config(None, {"control.ibvs.lateral_none_beyond_m": 1.0})
     cfg = load_config(None, {"control.ibvs.lateral_full_within_m": 9.0, "control.ibvs.lateral_none_beyond_m": 9.0})
     assert cfg.control.ibvs.lateral_full_within_m == 9.0  # equal: the 4-DOF law out to 9 m
@@ -115,3 +115,42 @@ def test_config_show_prints_every_default_including_the_registry_checked_fields(
     assert shown == load_config(DEFAULT_CONFIG).model_dump(mode="json")
     assert main(["config", "show", "--config", str(DEFAULT_CONFIG.parent / "scripted.yaml")]) == 0
     assert yaml.safe_load(capsys.readouterr().out)["sitl"]["gap8"]["detector"] == "oracle"  # the field's default
+
+
+def test_a_section_given_in_part_keeps_the_defaults_of_the_rest():
+    """Field by field over the defaults, the field's own default included: PidGains has no kp of
+    its own, sitl.firmware.pos_z's default has 2.0."""
+    cfg = load_config(None, {"sitl.firmware.pos_z.ki": 0.0})
+    assert (cfg.sitl.firmware.pos_z.kp, cfg.sitl.firmware.pos_z.ki) == (2.0, 0.0)
+    assert cfg.sitl.firmware.roll_rate.kp == 250.0 and cfg.sitl.gap8.detector == "cnn"  # the rest as before
+    cfg = config_from_dict({"sitl": {"firmware": {"roll_rate": {"kd": 1.0}}}})
+    assert (cfg.sitl.firmware.roll_rate.kp, cfg.sitl.firmware.roll_rate.i_limit) == (250.0, 33.3)
+
+
+def test_cross_field_errors_name_the_field_they_blame():
+    with pytest.raises(ConfigError, match=r"^config error in <dict>: mission\.gates\.min_height_m: 2\.0 m is above"):
+        config_from_dict({"mission": {"gates": {"min_height_m": 2.0}}})
+    with pytest.raises(ConfigError, match=r": sitl\.firmware\.position_rate_hz: 77 Hz must divide"):
+        config_from_dict({"sitl": {"firmware": {"position_rate_hz": 77}}})
+    with pytest.raises(ConfigError, match=r": sitl\.sensors\.camera\.crop_size: \[400, 100\] does not fit"):
+        config_from_dict({"sitl": {"sensors": {"camera": {"crop_size": [400, 100]}}}})
+
+
+def test_numbers_are_finite_unless_infinity_means_no_limit():
+    import math
+
+    for key in ("mission.gates.turn_deg", "sitl.start.yaw_deg", "control.ibvs.gain", "sitl.vehicle.pwm2rpm_scale"):
+        for bad in (math.nan, math.inf):
+            with pytest.raises(ConfigError, match=rf"{key.replace('.', r'[.]')}: Input should be a finite number"):
+                load_config(None, {key: bad})
+    cfg = load_config(None, {"mission.gates.duration_s": math.inf, "control.ibvs.max_jump_px": math.inf})
+    assert math.isinf(cfg.mission.gates.duration_s) and math.isinf(cfg.control.ibvs.max_jump_px)
+    with pytest.raises(ConfigError, match="mission.gates.duration_s: Input should be greater than 0"):
+        load_config(None, {"mission.gates.duration_s": math.nan})  # NaN means nothing, even there
+
+
+def test_a_key_given_twice_is_refused(tmp_path):
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("sitl:\n  world: two_gates\n  world: empty_room\n")
+    with pytest.raises(ConfigError, match=r"dup\.yaml: not valid YAML \(line 3: duplicate key 'world'\)"):
+        load_config(dup)

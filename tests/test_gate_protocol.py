@@ -12,10 +12,14 @@ from hypothesis import strategies as st
 
 from gatenav.hal.aideck.cpx import CPX_CTS, CpxFunction, CpxRoute, CpxTarget, encode_packet
 from gatenav.hal.aideck.gate_protocol import (
+    AGE_NOT_MEASURED_US,
     CORNER_ORDER,
     DETECTION_PAYLOAD_SIZE,
+    DETECTION_PAYLOAD_SIZE_V1,
     GATE_ROUTE,
+    PROTOCOL_VERSION,
     STATUS_PAYLOAD_SIZE,
+    SUPPORTED_VERSIONS,
     Gap8Flags,
     Gap8Status,
     GateDetection,
@@ -31,10 +35,12 @@ U32 = 2**32
 DOC = Path(__file__).resolve().parents[1] / "docs" / "uart.md"
 
 times = st.integers(0, 2**50).map(lambda us: us / 1e6)  # exact through uint64 microseconds
+# exact through uint32 microseconds, the "not measured" marker excluded; or not measured at all
+ages = st.one_of(st.none(), st.integers(0, AGE_NOT_MEASURED_US - 1).map(lambda us: us / 1e6))
 
 
 @st.composite
-def detections(draw, seq=None):
+def detections(draw, seq=None, age=ages):
     w = draw(st.integers(1, 1024))
     h = draw(st.integers(1, 1024))
     corners = tuple(
@@ -48,6 +54,7 @@ def detections(draw, seq=None):
         confidence=draw(st.floats(0.0, 1.0, width=32)),
         model_id=draw(st.integers(0, 0xFFFF)),
         image_size=(w, h),
+        age_at_send_s=draw(age),
     )
 
 
@@ -65,6 +72,15 @@ def statuses(draw, seq=None):
 
 
 messages = st.one_of(detections(), statuses())
+# what a version-1 GAP8 can send: detections without age_at_send_s
+messages_v1 = st.one_of(detections(age=st.none()), statuses())
+
+
+@st.composite
+def versioned(draw):
+    """(message, protocol version): either version, as a mixed old/new stream would carry them."""
+    version = draw(st.sampled_from(SUPPORTED_VERSIONS))
+    return draw(messages if version == 2 else messages_v1), version
 
 
 def det(seq, **kw):
@@ -118,17 +134,42 @@ def test_round_trip(msg):
     dec = GateLinkDecoder()
     assert dec.feed(wire) == [msg]
     assert decode_payload(encode_payload(msg)) == msg
-    assert dec.stats.messages_ok == 1 and dec.stats.frames_ok == 1
+    assert dec.stats.messages_ok == 1 and dec.stats.frames_ok == 1 and dec.stats.messages_v1 == 0
+
+
+@settings(max_examples=200, deadline=None, database=None)
+@given(messages_v1)
+def test_version_1_round_trip(msg):
+    """An older GAP8 binary: version-1 messages decode (a detection with age_at_send_s None) and count."""
+    wire = encode_message(msg, version=1)
+    assert wire[4] == 1
+    dec = GateLinkDecoder()
+    assert dec.feed(wire) == [msg]
+    assert decode_payload(encode_payload(msg, version=1)) == msg
+    assert dec.stats.messages_ok == dec.stats.messages_v1 == 1
 
 
 @FAST
 @given(detections())
 def test_detection_is_one_cpx_frame(d):
     wire = encode_message(d)
-    assert len(wire) == DETECTION_PAYLOAD_SIZE + 5 == 66
+    assert PROTOCOL_VERSION == 2 and wire[4] == 2
+    assert len(wire) == DETECTION_PAYLOAD_SIZE + 5 == 70
     assert wire[0] == 0xFF and wire[1] == DETECTION_PAYLOAD_SIZE + 2
     assert wire[2] == 0x01 | 4 << 3 | 0x40 and wire[3] == 0x05  # STM32 <- GAP8, lastPacket, APP
     assert len(encode_message(status(0))) == STATUS_PAYLOAD_SIZE + 5
+    if d.age_at_send_s is None:
+        assert len(encode_message(d, version=1)) == DETECTION_PAYLOAD_SIZE_V1 + 5 == 66
+
+
+def test_version_2_is_version_1_plus_the_age_at_send():
+    """The layouts agree up to byte 57; version 2 inserts age_at_send_us before the CRC."""
+    v1 = encode_payload(det(9), version=1)
+    v2 = encode_payload(det(9, age_at_send_s=0.052))
+    assert v1[1:57] == v2[1:57] and (v1[0], v2[0]) == (1, 2)
+    assert struct.unpack_from("<I", v2, 57)[0] == 52_000
+    assert struct.unpack_from("<I", encode_payload(det(9)), 57)[0] == AGE_NOT_MEASURED_US
+    assert decode_payload(encode_payload(det(9))).age_at_send_s is None
 
 
 def test_decoded_types():
@@ -141,17 +182,19 @@ def test_decoded_types():
 
 
 def test_capture_time_has_microsecond_resolution():
-    d = GateLinkDecoder().feed(encode_message(det(1, capture_time_s=1 / 30)))[0]
+    d = GateLinkDecoder().feed(encode_message(det(1, capture_time_s=1 / 30, age_at_send_s=1 / 7)))[0]
     assert abs(d.capture_time_s - 1 / 30) <= 0.5e-6
+    assert abs(d.age_at_send_s - 1 / 7) <= 0.5e-6
 
 
 # ---------------------------------------------------------------- corruption
 
 
 @settings(max_examples=400, deadline=None, database=None)
-@given(messages, st.data())
-def test_any_single_byte_corruption_is_rejected(msg, data):
-    frame = encode_message(msg)
+@given(versioned(), st.data())
+def test_any_single_byte_corruption_is_rejected(item, data):
+    msg, version = item
+    frame = encode_message(msg, version)
     pos = data.draw(st.integers(0, len(frame) - 1))
     value = data.draw(st.integers(0, 255).filter(lambda v: v != frame[pos]))
     bad = bytearray(frame)
@@ -167,14 +210,19 @@ clean_garbage = st.binary(max_size=40).map(lambda b: b.replace(b"\xff", b"\x00")
 
 
 @FAST
-@given(st.lists(st.tuples(clean_garbage, messages, st.booleans()), max_size=10), clean_garbage)
+@given(st.lists(st.tuples(clean_garbage, versioned(), st.booleans()), max_size=10), clean_garbage)
 def test_garbage_between_frames_yields_exactly_the_messages(items, tail):
-    msgs = numbered([m for _, m, _ in items])
-    stream = b"".join(g + (CPX_CTS if cts else b"") + encode_message(m) for (g, _, cts), m in zip(items, msgs))
+    """A mixed old/new stream (an old and a new GAP8 binary, one after the other or both on a sniffed
+    link) with garbage and CTS tokens between the frames."""
+    msgs = numbered([m for _, (m, _), _ in items])
+    versions = [v for _, (_, v), _ in items]
+    stream = b"".join(g + (CPX_CTS if cts else b"") + encode_message(m, v)
+                      for (g, _, cts), m, v in zip(items, msgs, versions))
     dec = GateLinkDecoder()
     assert dec.feed(stream + tail) == msgs
     s = dec.stats
     assert s.messages_ok == s.frames_ok == len(msgs)
+    assert s.messages_v1 == versions.count(1)
     assert s.cts == sum(cts for _, _, cts in items)
     assert s.bytes_skipped == sum(len(g) for g, _, _ in items) + len(tail)
 
@@ -190,13 +238,13 @@ def test_arbitrary_garbage_yields_no_message(garbage):
 
 @FAST
 @given(
-    st.lists(st.tuples(st.binary(max_size=30), messages), max_size=8),
+    st.lists(st.tuples(st.binary(max_size=30), versioned()), max_size=8),
     st.lists(st.integers(1, 70), max_size=30),
 )
 def test_any_chunking_gives_the_same_result(items, chunks):
     # arbitrary garbage here (0xFF included): whatever it does, chunking must not change it
-    msgs = numbered([m for _, m in items])
-    stream = b"".join(g + encode_message(m) for (g, _), m in zip(items, msgs))
+    msgs = numbered([m for _, (m, _) in items])
+    stream = b"".join(g + encode_message(m, v) for (g, (_, v)), m in zip(items, msgs))
 
     def run(sizes):
         dec, out, pos = GateLinkDecoder(), [], 0
@@ -217,6 +265,8 @@ def test_any_chunking_gives_the_same_result(items, chunks):
 def test_raw_helper_builds_a_valid_detection():
     dec = GateLinkDecoder()
     assert len(dec.feed(raw_detection(*GOOD_DET))) == 1
+    (d,) = dec.feed(raw_detection(2, *GOOD_DET[1:], 33_000, version=2, fmt="<BBIQHHH8fBfI"))
+    assert d.age_at_send_s == 0.033 and dec.stats.messages_v1 == 1
 
 
 def _with(index, value):
@@ -243,13 +293,15 @@ BAD_DETECTIONS = {
 }
 
 
+@pytest.mark.parametrize("version", SUPPORTED_VERSIONS)
 @pytest.mark.parametrize("name", sorted(BAD_DETECTIONS))
-def test_bad_detection_values_are_dropped(name):
+def test_bad_detection_values_are_dropped(name, version):
     values = list(BAD_DETECTIONS[name])
     if name == "invisible_corner_out_of_range":
         values[13] = 0b0111  # TR (corner 3) not visible: still must be in range
+    extra = {} if version == 1 else {"fmt": "<BBIQHHH8fBfI"}
     dec = GateLinkDecoder()
-    assert dec.feed(raw_detection(*values)) == []
+    assert dec.feed(raw_detection(*values, *([20_000] if version == 2 else []), version=version, **extra)) == []
     assert dec.stats.bad_payload == 1 and dec.stats.bad_crc == 0 and dec.stats.frames_ok == 1
     assert dec.feed(encode_message(det(5))) == [det(5)]
 
@@ -281,7 +333,10 @@ def test_wrong_sizes_are_bad_payload():
     body = b"\x01\x01"
     assert dec.feed(encode_packet(GATE_ROUTE, body + struct.pack("<I", zlib.crc32(body)))) == []
     assert dec.feed(encode_packet(GATE_ROUTE, b"\x01\x01\x00")) == []  # too short to hold a CRC
-    assert dec.stats.bad_payload == 3
+    # each version has its own size: a version-1 body labelled 2, and a version-2 body labelled 1
+    assert dec.feed(raw_detection(*GOOD_DET, version=2)) == []
+    assert dec.feed(raw_detection(*GOOD_DET, 0, version=1, fmt="<BBIQHHH8fBfI")) == []
+    assert dec.stats.bad_payload == 5
     with pytest.raises(GateProtocolError) as err:
         decode_payload(b"\x01")
     assert err.value.counter == "bad_payload"
@@ -289,7 +344,7 @@ def test_wrong_sizes_are_bad_payload():
 
 def test_unknown_version_and_type_are_counted():
     dec = GateLinkDecoder()
-    assert dec.feed(raw_detection(*GOOD_DET, version=2)) == []
+    assert dec.feed(raw_detection(*GOOD_DET, version=3)) == []
     assert dec.feed(raw_detection(*GOOD_DET, version=0)) == []
     assert dec.feed(raw_detection(*GOOD_DET, kind=9)) == []
     assert dec.stats.unknown_version == 2 and dec.stats.unknown_type == 1
@@ -416,6 +471,10 @@ def test_restart_after_accepts_a_run_of_increasing_stale_messages():
         (det(1, visible=(True, True, True, 0.5)), "visible[3]"),
         (det(1, confidence=1.01), "confidence"),
         (det(1, confidence=float("nan")), "confidence"),
+        (det(1, age_at_send_s=-0.001), "age_at_send_s"),
+        (det(1, age_at_send_s=float("nan")), "age_at_send_s"),
+        (det(1, age_at_send_s=4295.0), "age_at_send_s"),  # past uint32 microseconds
+        (det(1, age_at_send_s="late"), "age_at_send_s"),
         (status(1, fps=-1.0), "fps"),
         (status(1, inference_ms=float("inf")), "inference_ms"),
         (status(1, frames_dropped=U32), "frames_dropped"),
@@ -431,6 +490,14 @@ def test_encoder_rejects_invalid_messages_naming_the_field(msg, field):
 def test_encoder_rejects_other_types():
     with pytest.raises(TypeError):
         encode_message(object())
+
+
+def test_encoder_versions():
+    with pytest.raises(ValueError, match="age_at_send_s needs protocol version 2"):
+        encode_message(det(1, age_at_send_s=0.05), version=1)  # version 1 has nowhere to put it
+    for bad in (0, 3, "2"):
+        with pytest.raises(ValueError, match="protocol version"):
+            encode_message(det(1), version=bad)
 
 
 def test_encoder_accepts_numpy_values():
@@ -475,12 +542,14 @@ def test_fuzz_random_and_mutated_bytes():
     sent, stream, seq = set(), bytearray(), 0
     while len(stream) < 50_000:
         seq += 1
+        version = rng.choice(SUPPORTED_VERSIONS)  # an old and a new GAP8 binary on one stream
         if rng.random() < 0.9:
             corners = tuple((f32(rng.uniform(-100, 300)), f32(rng.uniform(-100, 300))) for _ in range(4))
-            msg = det(seq, confidence=f32(rng.random()), corners_px=corners)
+            age = rng.randrange(200_000) / 1e6 if version == 2 and rng.random() < 0.8 else None
+            msg = det(seq, confidence=f32(rng.random()), corners_px=corners, age_at_send_s=age)
         else:
             msg = status(seq, fps=f32(rng.uniform(0, 60)), frames_dropped=rng.randrange(U32))
-        frame = encode_message(msg)
+        frame = encode_message(msg, version)
         sent.add(msg)
         r = rng.random()
         if r < 0.3:
@@ -501,6 +570,8 @@ def test_fuzz_random_and_mutated_bytes():
     assert len(got) == len(set(got))
     s = dec.stats
     assert s.messages_ok == len(got) and s.duplicates > 0 and s.bad_checksum > 0
+    assert 0 < s.messages_v1 < s.messages_ok  # both versions came through
+    assert any(isinstance(m, GateDetection) and m.age_at_send_s is not None for m in got)
 
 
 # ---------------------------------------------------------------- docs
@@ -518,6 +589,7 @@ DOC_EXAMPLE = GateDetection(
     confidence=0.875,
     model_id=1,
     image_size=(160, 160),
+    age_at_send_s=0.052,
 )
 
 

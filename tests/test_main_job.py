@@ -73,7 +73,8 @@ def test_gatenav_fly_scripted_flight_lands_and_reports(tmp_path):
     assert 0.45 < s["peak_speed_mps"] < 0.8
     assert s["hover_height_rms_error_m"] < 0.03
     assert s["estimator_rms_error_m"] < 0.05
-    assert s["real_time_factor"] > 1.0
+    # the real-time factor is reported (REQUIRED) but never asserted: it measures the machine, not
+    # gatenav (benchmarks/bench_mission.py tracks it)
     cam = s["backend_report"]["camera"]
     assert cam["resolution"] == [160, 160]
     assert abs(cam["frames"] - 30.0 * s["sim_time_s"]) <= 2  # the camera rendered at 30 Hz throughout

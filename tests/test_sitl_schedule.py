@@ -125,5 +125,6 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
 
 
 def test_a_simulation_with_a_rate_off_the_physics_grid_is_refused():
-    with pytest.raises(ValueError, match="flow rate 30.0 Hz must divide the physics rate 500.0 Hz"):
+    # the config refuses it (one line naming the field) before the schedule would
+    with pytest.raises(ValueError, match=r"sitl\.sensors\.flow\.rate_hz: 30 Hz must divide sitl\.physics\.rate_hz \(500 Hz\)"):
         sitl_hal(**{"sitl.sensors.flow.rate_hz": 30.0})

@@ -16,6 +16,7 @@ from gatenav.hal.aideck.gate_protocol import Gap8Status, GateDetection, GateLink
 from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, line_budget, open_stream
 from gatenav.hal.aideck.uart_tools import load_capture, record, replay, sniff
 from gatenav.sitl.camera import camera_pose, project_points
+from gatenav.sitl.gap8 import GAP8_UPTIME_AT_START_S
 
 from sitl_helpers import sitl_hal, takeoff
 
@@ -141,7 +142,7 @@ def test_bad_urls_are_clear_errors():
 def _sitl_gap8_run(seconds: float, **overrides):
     hal = sitl_hal(world="two_gates", camera=True, **overrides)
     reader = GateLinkReader(hal.aideck_uart, hal.clock.now)
-    arrivals: list[tuple[float, GateDetection, tuple]] = []
+    arrivals: list[tuple[float, GateDetection, tuple, float]] = []
     with hal:
         takeoff(hal, 1.0, settle_s=0.2)
         reader.poll()  # what queued up during the take-off
@@ -152,7 +153,7 @@ def _sitl_gap8_run(seconds: float, **overrides):
             hal.commander.send_hover(HoverSetpoint(0.0, 0.0, 0.0, 1.0, hal.clock.now()))
             for m in reader.poll():
                 if isinstance(m, GateDetection):
-                    arrivals.append((hal.clock.now(), m, hal.truth.read()))
+                    arrivals.append((hal.clock.now(), m, hal.truth.read(), reader.latest_age_at_rx_s))
             hal.clock.sleep(0.002)  # poll at the physics rate to time arrivals to one tick
         report = hal.report()
     return arrivals, reader, report
@@ -166,15 +167,26 @@ def test_sitl_flight_side_gets_oracle_detections_with_the_expected_latency():
     cfg_latency = 0.02 + 0.030  # camera latency + inference (config defaults)
     frame_bytes = len(encode_message(arrivals[0][1]))
     wire = frame_bytes * 10 / 576000
-    lat = np.array([t_rx - m.capture_time_s for t_rx, m, _ in arrivals])
-    assert np.all(lat >= cfg_latency + wire - 1e-9)
+    # the GAP8's clock is its own: the true capture time on the HAL clock is known here only because
+    # this is the SITL (the flight side is never told the offset)
+    boot = -GAP8_UPTIME_AT_START_S
+    lat = np.array([t_rx - (m.capture_time_s + boot) for t_rx, m, _, _ in arrivals])
+    assert np.all(lat >= cfg_latency + wire - 1e-6)
     # the wire time rounds up to the next 2 ms physics tick, and the reader sees the bytes after it
     assert np.all(lat <= cfg_latency + wire + 0.0041)
-    assert np.ptp(lat) < 1e-9  # lockstep: the same latency every frame
-    seqs = [m.seq for _, m, _ in arrivals]
+    assert np.ptp(lat) < 2e-6  # lockstep: the same latency every frame (to the wire's microseconds)
+    # the GAP8 measured its own capture -> UART time: camera latency + inference, nothing queued
+    assert all(abs(m.age_at_send_s - cfg_latency) < 2e-6 for _, m, _, _ in arrivals)
+    # the flight side's age from capture, with the clock offset estimated from the messages alone:
+    # short of the truth only by the fastest message's transport (a status message's wire time, at
+    # most one physics tick of rounding), never by the 7 s between the clocks
+    ages = np.array([a for *_, a in arrivals])
+    assert np.all(ages <= lat + 1e-6) and np.all(ages >= lat - wire - 0.0041), (ages - lat).min()
+    assert reader.clock_offset_s() == pytest.approx(boot, abs=0.005)
+    seqs = [m.seq for _, m, _, _ in arrivals]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     # the drone hovers at the start of two_gates facing gate_a: all four corners, where the camera model puts them
-    _, m, _ = arrivals[-1]
+    _, m, _, _ = arrivals[-1]
     assert all(m.visible) and m.confidence == 1.0 and m.model_id == 0
     assert reader.report()["bad_checksum"] == 0
     # corner order TL, BL, BR, TR: left corners left of right ones, top above bottom
@@ -197,7 +209,7 @@ def test_sitl_oracle_corners_match_the_projection_of_the_true_pose():
     cfg = CameraConfig()
     intr = camera_intrinsics(cfg)
     # a hovering drone barely moves in 53 ms: the truth at arrival is close to the truth at capture
-    t_rx, m, truth = arrivals[-1]
+    t_rx, m, truth, _ = arrivals[-1]
     quat = p.getQuaternionFromEuler(truth.attitude)
     cam_pos, R = camera_pose(cfg, truth.position, quat)
     uv, _ = project_points(intr, cam_pos, R, gate.corners_seen_from(cam_pos))
@@ -256,7 +268,8 @@ def test_uart_record_replay_sniff_roundtrip(tmp_path):
     assert len(lines) == 10 and sn_stats["messages"] == 10
     assert "det #1 " in lines[0] and "det #10" in lines[-1]
     assert any(" B  ff " in ln for ln in out.getvalue().splitlines())  # --raw hex lines
-    assert 0.15 < elapsed < 1.5  # replayed at 2x: ~0.23 s of spacing, not instantaneous
+    # replayed at 2x: ~0.23 s of spacing, not instantaneous (no upper bound: a busy machine is only slower)
+    assert elapsed > 0.15
 
 
 def test_capture_file_errors_name_the_line(tmp_path):

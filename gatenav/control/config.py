@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from gatenav.hal.camera_model import CameraModel, CameraMount
+from gatenav.hal.config_base import FieldError, positive
 from gatenav.hal.config_base import Section as _Section
 from gatenav.hal.types import CameraIntrinsics
 
@@ -24,7 +25,12 @@ class FlightCameraConfig(_Section):
     focal_px: float = Field(166.7, gt=0)
     principal_point_px: tuple[float, float] = (79.5, 79.5)
     mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)  # body FLU
-    mount_pitch_up_deg: float = 0.0
+    mount_pitch_up_deg: float = Field(0.0, ge=-90, le=90)
+
+    @field_validator("image_size")
+    @classmethod
+    def _positive_size(cls, size: tuple[int, int]) -> tuple[int, int]:
+        return positive(size, "width and height")
 
     def camera_model(self) -> CameraModel:
         w, h = self.image_size
@@ -52,7 +58,8 @@ class IbvsConfig(_Section):
     # unknowns only just: from 45 deg off axis the drone then circled the gate (vy and yaw fighting)
     min_corners: int = Field(3, ge=1, le=4)
     smoothing: float = Field(0.0, ge=0, lt=1)  # exponential feature smoothing factor (0: off)
-    max_jump_px: float = Field(60.0, gt=0)  # a corner moving farther than this between detections is an outlier
+    # a corner moving farther than this between detections is an outlier (.inf: no outliers)
+    max_jump_px: float = Field(60.0, gt=0, allow_inf_nan=True)
     # Far from a gate, yawing and sliding sideways move its four corners alike: only the gate's
     # perspective tells them apart, a ~2 px signal at 4.5 m that the CNN's corner error swamps (the
     # law then slid full speed into a wall from +45 deg). Beyond lateral_none_beyond_m (range from the
@@ -61,10 +68,15 @@ class IbvsConfig(_Section):
     lateral_full_within_m: float = Field(2.5, gt=0)
     lateral_none_beyond_m: float = Field(4.0, gt=0)
 
+    @field_validator("gate_opening_m")
+    @classmethod
+    def _positive_opening(cls, size: tuple[float, float]) -> tuple[float, float]:
+        return positive(size, "width and height")
+
     @model_validator(mode="after")
     def _lateral_band(self) -> "IbvsConfig":
         if self.lateral_none_beyond_m < self.lateral_full_within_m:
-            raise ValueError(f"lateral_none_beyond_m ({self.lateral_none_beyond_m}) must be at least "
+            raise FieldError("lateral_none_beyond_m", f"{self.lateral_none_beyond_m} must be at least "
                              f"lateral_full_within_m ({self.lateral_full_within_m})")
         return self
 

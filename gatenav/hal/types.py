@@ -152,6 +152,9 @@ class StateEstimate:
     attitude: Vec3  # roll, pitch, yaw in rad (see module docstring)
     height_m: float  # height above ground along the ToF beam, NaN if unknown
     valid: bool = True
+    # why ``valid`` is False, in a few words ("flow lost: ...", "height lost: ..."); "" when valid or
+    # when the backend does not say. Not a flight-log column: the mission's land reason carries it
+    invalid_reason: str = ""
 
 
 @dataclass(frozen=True, slots=True)

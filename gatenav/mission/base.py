@@ -50,7 +50,8 @@ class Mission(abc.ABC):
     phase: Phase  # the current phase
     history: list[Phase]  # the phases before it, oldest first
     done: bool  # the runner stops calling step once this is True
-    outcome: str  # "running", then "landed" or "aborted: <why>"
+    # "running", then "landed", "aborted: <why>", or "link lost: ..." (a landing flown blind, not seen to end)
+    outcome: str
 
     log_columns: ClassVar[tuple[str, ...]] = VISION_LOG_COLUMNS
     flies_gates: ClassVar[bool] = False

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
+from gatenav.hal.config_base import FieldError
 from gatenav.hal.config_base import Section as _Section
 from gatenav.hal.config_base import registered
 
@@ -38,7 +39,8 @@ def _default_script() -> tuple[ScriptSegment, ...]:
 class GateMissionConfig(_Section):
     """The paper's gate-to-gate state machine (Sec. IV-B), plus search, failsafes and a time limit."""
 
-    duration_s: float = Field(600.0, gt=0)  # land after this long in the air (the battery usually ends it first)
+    # land after this long in the air (the battery usually ends it first; .inf: only the battery)
+    duration_s: float = Field(600.0, gt=0, allow_inf_nan=True)
     ibvs_done_px: float = Field(8.0, gt=0)  # paper: servo until the IBVS error is under 8 px
     # open-loop "move forward, then turn" (paper: 1.0 m from its 0.5 m standoff, i.e. 0.5 m past the
     # gate). Ours: 1.4 m from the 1.1 m standoff, 0.3 m past: after the turn the passed gate's corners
@@ -46,7 +48,7 @@ class GateMissionConfig(_Section):
     # is up to ~0.3 m off when it turns (docs/ibvs.md, "The two-gate circuit")
     traverse_distance_m: float = Field(1.4, gt=0)
     traverse_speed_mps: float = Field(0.5, gt=0)
-    turn_deg: float = 180.0  # paper
+    turn_deg: float = Field(180.0, ge=-360, le=360)  # paper; signed (negative: clockwise seen from above)
     # add the passed gate's yaw (measured from its edges at the standoff) to the turn, so the drone
     # ends facing back along the gate's axis; at most align_max_deg. Off: the paper's fixed turn
     align_turn: bool = True
@@ -56,6 +58,10 @@ class GateMissionConfig(_Section):
     detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
     search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one
     search_yaw_rate_dps: float = Field(30.0, gt=0)
+    # no gate after this long searching: land ("no gate found"). A full turn at 30 deg/s is 12 s, so 20 s
+    # turns the camera's ~51 deg view past every bearing once and 2/3 of the way round again (a gate at
+    # the edge of the range or behind a distractor gets a second look); .inf: search until the battery ends it
+    search_timeout_s: float = Field(20.0, gt=0, allow_inf_nan=True)
     # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
     recentre_gain_dps_per_px: float = Field(0.5, gt=0)
     link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
@@ -65,6 +71,13 @@ class GateMissionConfig(_Section):
     land_defer_max_s: float = Field(10.0, ge=0)
     min_height_m: float = Field(0.4, gt=0)  # IBVS height commands are kept within these
     max_height_m: float = Field(1.8, gt=0)
+
+    @model_validator(mode="after")
+    def _height_band(self) -> "GateMissionConfig":
+        # equal bounds are a band of zero width: the IBVS then holds the height it flies at
+        if self.max_height_m < self.min_height_m:
+            raise FieldError("min_height_m", f"{self.min_height_m} m is above max_height_m ({self.max_height_m} m)")
+        return self
 
 
 class MissionConfig(_Section):
@@ -82,3 +95,19 @@ class MissionConfig(_Section):
     @classmethod
     def _registered_kind(cls, kind: str) -> str:
         return registered(kind, mission_kinds(), "mission kind")
+
+    @model_validator(mode="after")
+    def _heights_make_sense(self) -> "MissionConfig":
+        g = self.gates
+        if self.kind == "gates" and not g.min_height_m <= self.takeoff_height_m <= g.max_height_m:
+            # the first IBVS command would jump the setpoint into the band
+            raise FieldError("takeoff_height_m", f"{self.takeoff_height_m} m is outside the gate mission's height "
+                             f"band, gates.min_height_m..max_height_m ({g.min_height_m}..{g.max_height_m} m)")
+        if self.kind == "scripted":
+            z = self.takeoff_height_m
+            for i, seg in enumerate(self.script):
+                z += seg.climb_m
+                if z <= 0:
+                    raise FieldError(f"script.{i}.climb_m", f"{seg.climb_m} m takes the drone to z = {z:.2f} m, "
+                                     "into the floor (the climbs add up from takeoff_height_m)")
+        return self

@@ -7,7 +7,7 @@ states and what moves between them (checked in this order every tick):
 ================  ==========================================  ============
 state             leaves when                                 to
 ================  ==========================================  ============
-any airborne      estimate invalid                            land
+any airborne      estimate invalid ("estimate lost: <why>")   land
 any airborne      no bytes from the GAP8 for link_lost_s      land
 any airborne      airborne for duration_s, or battery low:    land
                   at the next standoff (IBVS error <
@@ -19,6 +19,7 @@ navigate          no fresh detection for detection_stale_s    hold
 hold              a fresh detection of a gate                 navigate
 hold              no gate for search_after_s                  search
 search            a fresh detection of a gate                 navigate
+search            no gate for search_timeout_s                land
 traverse          traverse_distance_m flown (estimate)        turn
 turn              turn_deg (+ the gate's yaw, align_turn)     navigate
                   turned (estimate)
@@ -27,10 +28,12 @@ land              below the cut height                        landed
 
 navigate: the IBVS body velocities and yaw rate, its vertical speed
 integrated into the absolute height setpoint. hold: zero velocity at the
-current height. search: turn in place. traverse and turn are the paper's
-open-loop "move forward 1.0 m, then turn 180 deg", measured on the estimate
-(ours: traverse_distance_m from our standoff, and with align_turn the turn
-adds the passed gate's yaw as its edges showed it at the standoff).
+current height. search: turn in place, for at most search_timeout_s. traverse
+and turn are the paper's open-loop "move forward 1.0 m, then turn 180 deg",
+measured on the estimate (ours: traverse_distance_m from our standoff, and with
+align_turn the turn adds the passed gate's yaw as its edges showed it at the
+standoff). An invalid estimate (the SITL's estimator judges it on its own
+evidence: flow, ToF, covariance) lands at once, the land reason saying why.
 
 ``build_gate_mission`` is its factory for ``mission.kind: gates``
 (``mission/registry.py``); the flight log gets what it saw and decided each
@@ -59,7 +62,7 @@ if TYPE_CHECKING:
     from gatenav.hal.interfaces import Hal
 
 TRANSITIONS = (
-    ("*", "estimate invalid", "land"),
+    ("*", "estimate invalid (estimate lost: <why>)", "land"),
     ("*", "link lost", "land"),
     ("*", "mission time or battery low, at the next standoff", "land"),
     ("preflight", "estimate valid", "takeoff"),
@@ -69,6 +72,7 @@ TRANSITIONS = (
     ("hold", "fresh gate", "navigate"),
     ("hold", "no gate for search_after_s", "search"),
     ("search", "fresh gate", "navigate"),
+    ("search", "no gate for search_timeout_s (no gate found)", "land"),
     ("traverse", "distance flown", "turn"),
     ("turn", "angle turned", "navigate"),
     ("land", "below cut height", "landed"),
@@ -111,7 +115,6 @@ class GateMission(PhaseMachine):
         self.turn_corrections_deg: list[float] = []  # per traversal, for the flight report
         self._link_bytes = 0
         self._link_heard_t = 0.0
-        self.land_reason: str | None = None
         self._land_pending: tuple[str, float] | None = None
 
     # ------------------------------------------------------------------ what the runner asks
@@ -139,10 +142,6 @@ class GateMission(PhaseMachine):
         return self.link.latest
 
     # ------------------------------------------------------------------ helpers
-    def _land(self, t: float, why: str) -> None:
-        self.land_reason = why
-        self._enter("land", t)
-
     def _fresh_gate(self, t: float):
         """The latest detection if it is new this tick... or recent, with a gate in it."""
         d = self.link.latest
@@ -190,8 +189,8 @@ class GateMission(PhaseMachine):
             ph = "takeoff"
 
         if airborne:
-            if not est.valid:
-                self._land(t, "estimate invalid")
+            if self._land_if_lost(t, est):
+                pass  # landing now; the land reason says what the estimator lost
             elif t - self._link_heard_t > g.link_lost_s:
                 self._land(t, "link lost")
             elif self._land_pending is None:
@@ -261,6 +260,9 @@ class GateMission(PhaseMachine):
             if d is not None:
                 self.ibvs.reset()
                 self._enter("navigate", t)
+                return self._hover(t)
+            if t - self.phase.start > g.search_timeout_s:  # turned round and round: nothing to fly to
+                self._land(t, "no gate found")
                 return self._hover(t)
             return self._hover(t, yaw_rate=g.search_yaw_rate_dps)
 

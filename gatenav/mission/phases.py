@@ -1,6 +1,6 @@
-"""What every mission shares: named phases with their start times, abort, and the flight constants
-of taking off and landing. Written against the HAL only, like the missions. ``Phase`` and the
-``Mission`` contract this implements are ``mission.base``'s."""
+"""What every mission shares: named phases with their start times, abort, the landing on a lost
+estimate, and the flight constants of taking off and landing. Written against the HAL only, like the
+missions. ``Phase`` and the ``Mission`` contract this implements are ``mission.base``'s."""
 
 from __future__ import annotations
 
@@ -17,6 +17,16 @@ from .base import Mission, Phase
 LAND_CUT_HEIGHT_M = 0.06
 PREFLIGHT_TIMEOUT_S = 10.0
 TAKEOFF_KP = 2.0  # 1/s, the firmware's posCtlPid zKp (platform_defaults_cf2.h)
+# An invalid estimate whose timestamp (the time its data was measured) is older than this when a
+# landing ends means the vehicle went silent: the outcome says "link lost", not "landed". The hardware
+# backends' default link timeout (crazyflie.link_timeout_s); the SITL's estimate is always current.
+LINK_SILENT_S = 0.5
+
+
+def estimate_lost_reason(est: StateEstimate) -> str:
+    """The land reason for an invalid estimate: ``estimate lost: <why>`` where the backend says why
+    (the SITL's estimator does: "flow lost: ...", "height lost: ..."), else ``estimate invalid``."""
+    return f"estimate lost: {est.invalid_reason}" if est.invalid_reason else "estimate invalid"
 
 
 def smooth_step(s: float) -> float:
@@ -26,8 +36,9 @@ def smooth_step(s: float) -> float:
 
 class PhaseMachine(Mission):
     """The :class:`Mission` state (the current phase, the ones before it, how the mission ended),
-    ``abort``, and the take-off and landing profiles every mission flies. ``_z_sp`` is the absolute
-    height setpoint. A subclass writes ``step``."""
+    ``abort``, the take-off and landing profiles every mission flies, and the landing on a lost
+    estimate (:meth:`_land_if_lost`). ``_z_sp`` is the absolute height setpoint; ``land_reason`` says
+    why the mission went to land (None until it does). A subclass writes ``step``."""
 
     def __init__(self, cfg: MissionConfig) -> None:
         self.cfg = cfg
@@ -37,6 +48,7 @@ class PhaseMachine(Mission):
         self.outcome = "running"
         self._z_sp = 0.0
         self._takeoff_z0 = 0.0
+        self.land_reason: str | None = None
 
     def _preflight(self, t: float, est: StateEstimate) -> Setpoint | None:
         """In preflight: take off once the estimate is valid (then ``phase`` is takeoff and this returns
@@ -73,14 +85,35 @@ class PhaseMachine(Mission):
 
     def _landing(self, t: float, est: StateEstimate, dt: float) -> Setpoint:
         """In land: descend at land_speed_mps; below LAND_CUT_HEIGHT_M (or 10 s after the setpoint
-        reached the floor) stop the motors, and the mission is done."""
+        reached the floor) stop the motors, and the mission is done: outcome "landed", or "link lost:
+        ..." with the last height heard where the estimate had gone stale (LINK_SILENT_S)."""
         self._z_sp = max(0.0, self._z_sp - self.cfg.land_speed_mps * dt)
         if est.position[2] < LAND_CUT_HEIGHT_M or (self._z_sp <= 0.0 and t - self.phase.start > 10.0):
             self._enter("landed", t)
             self.done = True
             self.outcome = "landed"
+            if not est.valid and t - est.timestamp > LINK_SILENT_S:
+                # nothing heard from the vehicle lately (the estimate is its last word): the landing ended
+                # on the timeout or a stale height, and where the vehicle is is not known here
+                self.outcome = (f"link lost: landing not seen (last heard at {est.timestamp:.2f} s, "
+                                f"z {est.position[2]:.2f} m)")
             return StopSetpoint(t)
         return HoverSetpoint(0.0, 0.0, 0.0, self._z_sp, t)
+
+    def _land(self, t: float, why: str) -> None:
+        self.land_reason = why
+        self._enter("land", t)
+
+    def _land_if_lost(self, t: float, est: StateEstimate) -> bool:
+        """In the air: an invalid estimate lands now (True), the land reason saying why. Where only the
+        lateral estimate is lost (no flow) the height is still measured (``est.height_m`` finite) and the
+        landing is a controlled descent on it; where the height is lost too, the same descent flies on
+        the dead-reckoned height (and the ToF re-anchors it once the floor is back in its range).
+        Either way the horizontal velocity setpoint is zero."""
+        if est.valid:
+            return False
+        self._land(t, estimate_lost_reason(est))
+        return True
 
     def _enter(self, name: str, t: float) -> None:
         self.history.append(self.phase)

@@ -1,5 +1,8 @@
 """A scripted flight: take off, fly a list of velocity segments, land.
 
+An invalid estimate in the air cuts the script short and lands at once; the summary's
+``land_reason`` then says why ("estimate lost: <why>"; absent when the script ran to its end).
+
 Written against the HAL only (setpoints in, estimate out), so the same
 script flies the SITL, a Crazyflie or a MAVLink vehicle. Each control tick
 ``step`` returns the setpoint to send; the runner owns the loop, the clock
@@ -22,7 +25,7 @@ if TYPE_CHECKING:
 
 
 class ScriptedFlight(PhaseMachine):
-    """Preflight -> takeoff -> segments -> land -> done (or aborted)."""
+    """Preflight -> takeoff -> segments -> land -> done (or aborted); an invalid estimate in the air lands."""
 
     def __init__(self, cfg: MissionConfig) -> None:
         super().__init__(cfg)
@@ -39,6 +42,9 @@ class ScriptedFlight(PhaseMachine):
             sp = self._preflight(t, est)
             if self.phase.name == "preflight" or self.done:
                 return sp
+        elif ph.name != "land" and self._land_if_lost(t, est):
+            self._seg_index = -1  # the rest of the script is not flown
+            return self._landing(t, est, dt)
         if self.phase.name == "takeoff":
             sp = self._takeoff(t, est)
             if sp is None:
@@ -57,6 +63,10 @@ class ScriptedFlight(PhaseMachine):
         if self.phase.name == "land":
             return self._landing(t, est, dt)
         return StopSetpoint(t)  # pragma: no cover
+
+    def summary_fields(self, summary: dict, report: dict) -> dict:
+        # only a landing that cut the script short has a reason worth a field
+        return {"land_reason": self.land_reason} if self.land_reason is not None else {}
 
     def _next_segment(self, t: float) -> None:
         self._seg_index += 1

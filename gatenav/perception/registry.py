@@ -23,6 +23,11 @@ The table names each network class ``"module:Class"`` and imports it only when a
 so validating a config loads no torch. :func:`build_detector` is the factory of a ready
 ``GateDetector`` (the simulated GAP8's, the tools').
 
+Integrity: every weight file is verified before it is parsed (``model_files.verify``): a shipped
+one against ``weights/SHA256SUMS`` (written by ``scripts/model_cards.py``), a user's against its
+``<file>.sha256`` sidecar when it has one. A mismatch, or a file that does not parse, is a
+``ConfigError`` naming the file (``gatenav fly`` exits 2 before take-off).
+
 Adding a detector: its network in ``perception/models/`` (a ``kind`` and the contract of
 ``models/__init__``), and its ``DetectorSpec`` line below (or :func:`register_detector` at run
 time); the config, the CLIs, training, export, quantization and evaluation take it from here.
@@ -130,12 +135,15 @@ def shipped_weights(name: str, precision: str = "int8", runtime: str = "onnxrunt
     return WEIGHTS_DIR / (f"{spec.name}_int8.onnx" if precision == "int8" else f"{spec.name}.onnx")
 
 
-def load_torch_model(name: str, weights: str | Path):
-    """The torch network ``name`` with the weights of a ``.pt`` file, in eval mode."""
+def load_torch_model(name: str, weights: str | Path, what: str = "weights"):
+    """The torch network ``name`` with the weights of a ``.pt`` file (verified first), in eval mode.
+
+    ``IntegrityError`` (``"<what> error: ..."``) for a damaged file; the RuntimeError / KeyError of
+    ``load_state_dict`` for weights of another network."""
     from .model_files import load_weights
 
     m = build_model(name)
-    load_weights(m, weights)
+    load_weights(m, weights, what)
     return m.eval()
 
 
@@ -183,7 +191,7 @@ def build_detector(name: str, weights: str | Path | None = None, precision: str 
             raise ConfigError(f"detector error: {path} is not int8")
         return det
     try:
-        model = load_torch_model(name, path)
-    except (RuntimeError, KeyError) as err:
+        model = load_torch_model(name, path, "detector")
+    except (RuntimeError, KeyError, TypeError, AttributeError) as err:  # a state dict of another shape
         raise ConfigError(f"detector error: {path} does not hold {name} weights ({str(err).splitlines()[0]})") from None
     return TorchDetector(model, name, threads=threads, model_id=model_id(name))

@@ -12,6 +12,10 @@ and, for tools, ``predict(images)`` on a uint8 batch. Runtimes:
 
 This module holds the implementations only and knows no names: the registry
 (``registry.shipped_weights``, model ids) tells them which file and which id.
+``OnnxDetector`` reads its file once, verifies those bytes' SHA-256
+(``model_files.verify``: the shipped ``SHA256SUMS``, or a ``.sha256`` sidecar)
+and parses the same bytes; a mismatch or a file that does not parse is an
+``IntegrityError`` (a ``ConfigError``, one line naming the file).
 
 What a detection says: ``corners_px`` (4, 2) in network-input pixels, TL, BL,
 BR, TR; ``visible`` a corner's probability >= 0.5 *and* the gate-present
@@ -30,7 +34,7 @@ from gatenav.hal.types import Frame
 
 from .detector import GateDetector, GateEstimate
 from .models.decode import VIS_THRESHOLD, decode
-from .model_files import WEIGHTS_DIR, read_metadata  # noqa: F401 (WEIGHTS_DIR re-exported)
+from .model_files import WEIGHTS_DIR, load_onnx, read_metadata, unreadable  # noqa: F401 (WEIGHTS_DIR re-exported)
 
 
 
@@ -81,14 +85,19 @@ class TorchDetector(_NetworkDetector):
 
 
 class OnnxDetector(_NetworkDetector):
-    def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0) -> None:
-        """``fallback_model_id``: for a file written before the id was in its metadata."""
-        import onnx
+    def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0, what: str = "detector") -> None:
+        """``fallback_model_id``: for a file written before the id was in its metadata; ``what``
+        starts the error message (``"<what> error: <path>: ..."``)."""
         import onnxruntime as ort
 
-        meta = read_metadata(onnx.load(str(path), load_external_data=False))
+        proto, data = load_onnx(path, what)  # verified bytes; the session is built from these, not re-read
+        meta = read_metadata(proto)
         name = meta.get("model", "network")
-        super().__init__(name, int(meta.get("model_id", fallback_model_id)))
+        try:
+            mid = int(meta.get("model_id", fallback_model_id))
+        except ValueError as err:
+            raise unreadable(path, "ONNX", err, what) from None
+        super().__init__(name, mid)
         self.kind = meta.get("kind", "regression")
         self.precision = meta.get("precision", "float")
         if self.precision == "int8":
@@ -97,7 +106,10 @@ class OnnxDetector(_NetworkDetector):
         so.intra_op_num_threads = threads
         so.inter_op_num_threads = 1
         so.log_severity_level = 3
-        self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        try:
+            self.session = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+        except Exception as err:  # a graph that parses as protobuf but is no valid model
+            raise unreadable(path, "ONNX", err, what) from None
         self._input = self.session.get_inputs()[0].name
 
     def raw(self, x: np.ndarray) -> np.ndarray:

@@ -13,7 +13,16 @@ STM32, where the IBVS runs. Here, on the simulated clock:
    passed, so the flight side sees them ``latency + inference + wire`` after
    capture.
 
-A status heartbeat goes out at ``status_rate_hz``. The detector runs in this
+The GAP8 keeps its own clock, as on hardware: microseconds since it booted,
+which is not the flight side's HAL clock. It booted ``GAP8_UPTIME_AT_START_S``
+before the HAL clock's zero (the deck is powered before the flight program
+starts), and :meth:`SimulatedGap8.reboot` restarts it (and the sequence
+numbers). Detections carry the frame's capture time on that clock and the
+GAP8's own capture-to-send time (``age_at_send_s``, protocol version 2); the
+flight side ages them from capture (``gatenav.hal.aideck.gate_link``).
+
+A status heartbeat goes out at ``status_rate_hz``, stamped with the GAP8's
+time as it is queued for the UART. The detector runs in this
 process at step 2; its output is only *released* at step 3, so the latency
 the flight side sees is the configured one whatever the host's speed.
 Whoever else wants the bytes on the wire (the MAVLink endpoint tunnels them)
@@ -22,6 +31,7 @@ subscribes with :meth:`SimulatedGap8.on_bytes`; the UART stays the GAP8's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -35,6 +45,11 @@ from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.aideck.serial_link import BITS_PER_BYTE_8N1
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector
+
+# How long the simulated GAP8 has been up when the HAL clock reads 0. Any value would do; it is not 0 so
+# that nothing on the flight side can get away with comparing the two clocks (on hardware they differ
+# by however long the deck was powered before the flight program started).
+GAP8_UPTIME_AT_START_S = 7.25
 
 
 class SimulatedGap8:
@@ -63,6 +78,8 @@ class SimulatedGap8:
         self._status_seq = 0
         self._next_status = 0.0
         self._t_prev = None
+        self._boot_t = -GAP8_UPTIME_AT_START_S  # HAL time of the GAP8's clock zero
+        self.reboots = 0
         self._inference_times: deque = deque(maxlen=64)
         self._host_infer_s = 0.0  # this machine's wall time in the detector (the RTF's budget, not the GAP8's)
         self.frames_seen = 0
@@ -78,7 +95,9 @@ class SimulatedGap8:
         if frame is not None and frame.seq != self._last_frame_seq:
             self._last_frame_seq = frame.seq
             self.frames_seen += 1
-            if t + 1e-12 >= self._busy_until:
+            if frame.timestamp < self._boot_t:
+                self.frames_dropped += 1  # exposed before this boot: the GAP8 was not running
+            elif t + 1e-12 >= self._busy_until:
                 self._infer(t, frame)
             else:
                 self.frames_dropped += 1
@@ -95,6 +114,24 @@ class SimulatedGap8:
             for cb in self._listeners:
                 cb(data)  # every byte put on the wire, whether or not the transport took it
 
+    def clock(self, t: float) -> float:
+        """The GAP8's clock (seconds since it booted) at HAL time ``t``."""
+        return t - self._boot_t
+
+    def reboot(self, t: float) -> None:
+        """Restart the GAP8 at HAL time ``t``: what it had not yet put on the wire is lost, its clock
+        and both sequence numbers start again from zero (a flight side must notice, see gate_link)."""
+        self._boot_t = t
+        self._busy_until = -math.inf
+        self._results.clear()
+        self._wire.clear()
+        self._wire_free_at = t
+        self._det_seq = 0
+        self._status_seq = 0
+        self._next_status = t
+        self._inference_times.clear()
+        self.reboots += 1
+
     def on_bytes(self, callback: Callable[[bytes], None]) -> None:
         """Call ``callback(data)`` with each chunk written to the UART, once it is on the wire."""
         self._listeners.append(callback)
@@ -110,7 +147,7 @@ class SimulatedGap8:
         corners = tuple((float(u), float(v)) for u, v in est.corners_px)
         msg = GateDetection(
             seq=self._det_seq & 0xFFFFFFFF,
-            capture_time_s=frame.timestamp,
+            capture_time_s=self.clock(frame.timestamp),
             corners_px=corners,  # type: ignore[arg-type]
             visible=tuple(bool(b) for b in est.visible),  # type: ignore[arg-type]
             confidence=float(est.confidence),
@@ -146,7 +183,7 @@ class SimulatedGap8:
         fps = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
         msg = Gap8Status(
             seq=self._status_seq & 0xFFFFFFFF,
-            time_s=t,
+            time_s=self.clock(max(t, self._wire_free_at)),  # when it goes onto the UART
             model_id=int(self.detector.model_id),
             fps=float(fps),
             inference_ms=1e3 * self.cfg.inference_latency_s,
@@ -157,8 +194,10 @@ class SimulatedGap8:
         return msg
 
     def _send(self, msg, t: float) -> None:
-        data = encode_message(msg)
         start = max(t, self._wire_free_at)
+        if isinstance(msg, GateDetection):  # the GAP8 measures its own capture-to-send time
+            msg = dataclasses.replace(msg, age_at_send_s=self.clock(start) - msg.capture_time_s)
+        data = encode_message(msg)
         done = start + len(data) * self.byte_time_s
         self._wire_free_at = done
         self._wire.append((done, data))
@@ -178,6 +217,7 @@ class SimulatedGap8:
             "status_sent": self.status_sent,
             "bytes_sent": self.bytes_sent,
             "bytes_not_taken": self.write_shortfall,
+            "reboots": self.reboots,
             "inference_latency_s": self.cfg.inference_latency_s,
             "host_inference_ms_per_frame": round(1e3 * self._host_infer_s / self.inferences, 3) if self.inferences else None,
             **({} if self.truth is None else {

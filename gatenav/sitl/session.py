@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from gatenav.hal.aideck.bytepipe import pipe_pair
 from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, open_stream
+from gatenav.hal.config_base import ConfigError
 from gatenav.hal.types import BatteryState, Setpoint
 
 from .config import UartConfig
@@ -41,11 +42,13 @@ class SitlSession:
             raise
         try:
             _start_link_servers(config, self.sim)
-        except BaseException:
+        except BaseException as err:
             for srv in self.sim.link_servers:
                 srv.close()
             self.sim.close()
             self.uart.close()
+            if type(err) is ValueError:  # the servers' one-line "sitl.crtp: cannot bind ...": the user's to fix
+                raise ConfigError(str(err)) from None
             raise
 
     def report(self) -> dict[str, Any]:
@@ -73,6 +76,8 @@ class SitlSession:
             bs = sim.battery.read()
             rep["battery"] = {"voltage": round(bs.voltage, 3), "remaining": round(bs.remaining, 4), "low": bs.low}
         rep["uart"] = self.uart.describe()
+        if sim.faults:  # what sitl.faults injected, and when
+            rep["faults"] = sim.faults.report()
         for srv in sim.link_servers:
             rep[srv.name] = srv.report()
         return rep
@@ -103,7 +108,10 @@ class UartLink:
             self._closers.insert(0, self.flight_side)
             self.url = pty.slave_path
         else:  # socket
-            server = TcpFanout(cfg.host, cfg.port)
+            try:
+                server = TcpFanout(cfg.host, cfg.port)
+            except ValueError as err:  # a port in use: one line naming the field (exit 2)
+                raise ConfigError(f"sitl.uart: {err}") from None
             self._closers.append(server)
             self.gap8_side = server
             self.flight_side = open_stream(server.url, cfg.baud)

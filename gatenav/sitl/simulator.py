@@ -8,6 +8,7 @@ with the default config, in the firmware's order:
 ==========  =================  ==========================  ======================
 stage       device             does                        when (500 Hz ticks)
 ==========  =================  ==========================  ======================
+imu         faults             faults start and end        every tick
 imu         imu                IMU sample -> attitude      every tick
 predict     estimator.predict  EKF prediction              every 5, from tick 5
 sensors     tof                ToF range -> EKF            every 25 ms (by time)
@@ -23,8 +24,9 @@ links       links              link servers polled         every tick
 judge       gates              gate passages               every tick
 ==========  =================  ==========================  ======================
 
-(camera and gap8 only with the camera and the GAP8; links once a link server
-is added; gates only in a world with gates.) The ToF and the flow deck share
+(faults only with ``sitl.faults.inject`` set (``faults.py``); camera and gap8 only
+with the camera and the GAP8; links once a link server is added; gates only in a
+world with gates.) The ToF and the flow deck share
 one ray cast per tick. The simulation's events (crash, touchdown,
 gate_passed, watchdog_*) go, in the order they happen, to its one
 :class:`EventQueue` (``sim.events``), which the HAL adapter drains.
@@ -49,6 +51,7 @@ from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEs
 
 from .config import ORACLE_DETECTOR
 from .estimator import OnboardEstimator
+from .faults import FaultInjector, FaultyUart, capped_range
 from .firmware.commander import Commander
 from .firmware.controller import PidCascade
 from .sensors.flow import FlowModel
@@ -106,7 +109,11 @@ class Simulation:
         p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         p.setTimeStep(self.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
-        self.world_spec = load_world(sc.world)
+        try:
+            self.world_spec = load_world(sc.world)
+        except ConfigError as err:  # one line naming the field, as `gatenav config check` says it
+            p.disconnect(physicsClientId=c)
+            raise ConfigError(f"config error: sitl.world: {str(err).removeprefix('world error: ')}") from None
         blocked = start_blocked_by(self.world_spec, *sc.start.position_m)
         if blocked:
             p.disconnect(physicsClientId=c)
@@ -120,6 +127,11 @@ class Simulation:
         p.resetBasePositionAndOrientation(
             self.body, [x0, y0, self.vehicle.rest_height()], p.getQuaternionFromEuler([0, 0, yaw0]), physicsClientId=c
         )
+
+        # the faults of sitl.faults (none by default); the devices read its state every tick
+        self.faults = FaultInjector(sc.faults, lambda: self.t, self.events.post, lambda: self.link_servers)
+        if self.faults.has_uart_faults and gap8_uart is not None:
+            gap8_uart = self.faults.uart = FaultyUart(gap8_uart, self.faults, lambda: self.t)
 
         seeds = np.random.SeedSequence(config.seed).spawn(len(_STREAMS))
         rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seeds)}
@@ -184,6 +196,8 @@ class Simulation:
         """Every device of this vehicle on one schedule, in the firmware's order (module docstring)."""
         sc, ss, fw = self.sc, self.sc.sensors, self.sc.firmware
         s = Schedule(sc.physics.rate_hz)
+        if self.faults:  # first: a fault that starts at T acts on every device of the tick at T
+            s.add("faults", "imu", self.faults.tick)
         s.add("imu", "imu", self._imu_tick, rate_hz=ss.imu.rate_hz)
         # from tick 1: the first prediction and flow sample need one period behind them
         s.add("estimator.predict", "predict", self._predict_tick, rate_hz=sc.estimator.rate_hz, start_tick=1)
@@ -204,7 +218,9 @@ class Simulation:
         return s
 
     def add_link_server(self, server) -> None:
-        """Poll ``server`` (``poll()``, ``sockets()``, ``close()``) every tick, after the contacts."""
+        """Poll ``server`` (``poll()``, ``sockets()``, ``close()``; ``silenced`` is set while a
+        ``link_stop`` fault names it) every tick, after the contacts."""
+        server.silenced = server.name in self.faults.links_stopped
         self.link_servers.append(server)
         if len(self.link_servers) == 1:
             self.schedule.add("links", "links", self._links_tick)
@@ -297,11 +313,12 @@ class Simulation:
         return self._ray_hit
 
     def _tof_tick(self) -> None:
-        self.last_range = s = self.tof.sample(self.t, self._ray()[0])
+        self.last_range = s = self.tof.sample(self.t, capped_range(self._ray()[0], self.faults.tof_cap_m))
         self.estimator.on_range(s)
 
     def _flow_tick(self) -> None:
         rng, textured = self._ray()
+        textured = textured and not self.faults.flow_blind
         self.last_flow = s = self.flow.sample(self.t, self._flow_dt, self._v_body, self._w_body, rng, textured)
         self.estimator.on_flow(s)
 
@@ -324,7 +341,8 @@ class Simulation:
         self.camera.on_tick(self.t, pos, quat, vel, omega)
 
     def _gap8_tick(self) -> None:
-        self.gap8.on_tick(self.t, self.camera.latest())
+        if not self.faults.gap8_dead:
+            self.gap8.on_tick(self.t, self.camera.latest())
 
     def _physics_tick(self) -> None:
         """Motor lag (PWM -> rpm), the battery's draw, the wrench on the body, one PyBullet step, the

@@ -23,37 +23,49 @@ checked first: a corrupted version byte counts as ``bad_crc``, a good CRC
 with a version or type this decoder does not know as ``unknown_version`` /
 ``unknown_type``. Versions start at 1 so that an all-zero payload is never
 valid. A decoder accepts exactly the body size of a (version, type) it
-knows; a format change bumps the version.
+knows; a format change bumps the version. The encoder sends version 2
+(:data:`PROTOCOL_VERSION`); the decoder reads 1 and 2 (:data:`SUPPORTED_VERSIONS`),
+in any mix.
 
 All fields little-endian (the byte order of the GAP8, the STM32 and x86).
 
-Detection (``msg_type`` 1), 61 bytes, ``struct`` ``<BBIQHHH8fBf`` + ``<I``::
+Detection (``msg_type`` 1), version 2, 65 bytes, ``struct`` ``<BBIQHHH8fBfI`` + ``<I``::
 
     off size field
-      0   1  protocol_version   = 1
+      0   1  protocol_version   = 2
       1   1  msg_type           = 1 (DETECTION)
       2   4  seq                uint32, wraps modulo 2**32
-      6   8  capture_time_us    uint64 microseconds, sender's clock
+      6   8  capture_time_us    uint64 microseconds, the GAP8's clock (since it booted)
      14   2  model_id           uint16
      16   2  image_width        uint16, 1..1024
      18   2  image_height       uint16, 1..1024
      20  32  corners            8 x float32: u_TL v_TL u_BL v_BL u_BR v_BR u_TR v_TR
      52   1  visible            bit i = corner i of CORNER_ORDER visible; bits 4-7 zero
      53   4  confidence         float32, 0..1
-     57   4  crc32              over bytes 0..56
+     57   4  age_at_send_us     uint32, capture -> first byte on the UART, GAP8's clock;
+                                0xFFFFFFFF = not measured
+     61   4  crc32              over bytes 0..60
+
+Version 1 (61 bytes, ``<BBIQHHH8fBf`` + ``<I``) is the same without
+``age_at_send_us`` (crc32 at 57): an older GAP8 binary; it decodes with
+``age_at_send_s`` None. Version 1 already carried the capture time; what
+version 2 adds is the GAP8's own measure of how old the frame was when the
+message left, which gives the flight side one sample of the clock offset
+per detection on the GAP8's send time (``gate_link``), not only on the 1 Hz
+status. The status message is the same in both versions.
 
 Corners are float32 rather than fixed point (e.g. int16 in 1/16 px): the
 network regresses float32 anyway, so nothing is quantised; there is no
 range/resolution trade-off to get wrong (int16 at 1/16 px ends at 2047.9 px,
 just short of 2 x 1024); and the whole detection still fits one frame with
-room to spare (66 bytes on the wire; at 30 Hz 17 % of 115200 baud).
+room to spare (70 bytes on the wire; at 30 Hz 18 % of 115200 baud).
 
-Status / heartbeat (``msg_type`` 2, ~1 Hz), 34 bytes, ``<BBIQHffIH`` + ``<I``::
+Status / heartbeat (``msg_type`` 2, ~1 Hz), 34 bytes, versions 1 and 2, ``<BBIQHffIH`` + ``<I``::
 
-      0   1  protocol_version   = 1
+      0   1  protocol_version   = 2 (or 1, the same layout)
       1   1  msg_type           = 2 (STATUS)
       2   4  seq                uint32, its own sequence
-      6   8  time_us            uint64 microseconds, sender's clock
+      6   8  time_us            uint64 microseconds, the GAP8's clock, when it was sent
      14   2  model_id           uint16
      16   4  fps                float32, inference rate, 0..1000
      20   4  inference_ms       float32, 0..60000
@@ -90,11 +102,14 @@ from .cpx import CpxDecoder, CpxFunction, CpxPacket, CpxRoute, CpxStats, CpxTarg
 
 __all__ = [
     "CORNER_ORDER",
+    "AGE_NOT_MEASURED_US",
     "DETECTION_PAYLOAD_SIZE",
+    "DETECTION_PAYLOAD_SIZE_V1",
     "GATE_ROUTE",
     "MAX_IMAGE_SIZE",
     "PROTOCOL_VERSION",
     "STATUS_PAYLOAD_SIZE",
+    "SUPPORTED_VERSIONS",
     "Gap8Flags",
     "Gap8Status",
     "GateDetection",
@@ -110,7 +125,8 @@ __all__ = [
 # As seen from the gate's front = image top-left, bottom-left, bottom-right,
 # top-right; the order of gatenav/sitl/world/layout.py GateInfo.inner_corners_world.
 
-PROTOCOL_VERSION = 1  # starts at 1: an all-zero payload is never valid
+PROTOCOL_VERSION = 2  # what the encoder sends; versions start at 1, so an all-zero payload is never valid
+SUPPORTED_VERSIONS = (1, 2)  # what the decoder reads (1: GAP8 binaries from before age_at_send_us)
 GATE_ROUTE = CpxRoute(destination=int(CpxTarget.STM32), source=int(CpxTarget.GAP8), function=int(CpxFunction.APP))
 
 MAX_IMAGE_SIZE = 1024  # px, either side of the network input
@@ -142,10 +158,13 @@ class Gap8Flags(IntFlag):
     TX_OVERFLOW = 0x0010  # detections were dropped before the UART since the last status
 
 
-_DETECTION = struct.Struct("<BBIQHHH8fBf")
-_STATUS = struct.Struct("<BBIQHffIH")
+_DETECTION_V1 = struct.Struct("<BBIQHHH8fBf")
+_DETECTION = struct.Struct("<BBIQHHH8fBfI")  # version 2: + age_at_send_us
+_STATUS = struct.Struct("<BBIQHffIH")  # versions 1 and 2
 _CRC = struct.Struct("<I")
-DETECTION_PAYLOAD_SIZE = _DETECTION.size + _CRC.size  # 61
+DETECTION_PAYLOAD_SIZE = _DETECTION.size + _CRC.size  # 65
+DETECTION_PAYLOAD_SIZE_V1 = _DETECTION_V1.size + _CRC.size  # 61
+AGE_NOT_MEASURED_US = 0xFFFFFFFF  # age_at_send_us of a sender that does not measure it
 STATUS_PAYLOAD_SIZE = _STATUS.size + _CRC.size  # 34
 _MIN_PAYLOAD = 2 + _CRC.size
 _MAX_PACKET = 512  # nothing on this route is longer; bounds the CPX reassembly buffer
@@ -154,13 +173,16 @@ _MAX_PACKET = 512  # nothing on this route is longer; bounds the CPX reassembly 
 @dataclass(frozen=True, slots=True)
 class GateDetection:
     seq: int  # uint32, wraps modulo 2**32
-    capture_time_s: float  # capture time of the frame, sender's clock (1 us resolution on the wire)
+    capture_time_s: float  # capture time of the frame, the GAP8's clock (1 us resolution on the wire)
     # (u, v) network-input pixels, CORNER_ORDER; u right, v down, integer = pixel centre
     corners_px: tuple[tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]
     visible: tuple[bool, bool, bool, bool]
     confidence: float  # gate present, 0..1
     model_id: int  # uint16 id of the model that produced it
     image_size: tuple[int, int] = (160, 160)  # (width, height) of the network input
+    # capture -> the message's first byte on the UART, measured by the GAP8 (version 2); None from a
+    # version-1 sender or one that does not measure it
+    age_at_send_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -168,7 +190,7 @@ class Gap8Status:
     """Heartbeat, ~1 Hz."""
 
     seq: int
-    time_s: float
+    time_s: float  # when it was sent, the GAP8's clock
     model_id: int
     fps: float  # inference rate
     inference_ms: float
@@ -189,6 +211,7 @@ class GateLinkStats(CpxStats):
     reordered: int = 0  # seq older than the last accepted one (stale)
     peer_restarts: int = 0  # stale runs accepted as a restart (restart_after)
     messages_ok: int = 0  # handed out
+    messages_v1: int = 0  # of those, protocol version 1 (an older GAP8 binary)
 
 
 class GateProtocolError(ValueError):
@@ -242,29 +265,42 @@ def _pair(name: str, value) -> tuple:
     return items
 
 
-def encode_payload(msg: GateDetection | Gap8Status) -> bytes:
+def encode_payload(msg: GateDetection | Gap8Status, version: int = PROTOCOL_VERSION) -> bytes:
     """The application payload (envelope + body + CRC-32) of ``msg``.
 
-    Raises ValueError naming the offending field if ``msg`` is invalid.
+    ``version`` 1 writes what an older GAP8 binary sends (a detection then may not carry
+    ``age_at_send_s``). Raises ValueError naming the offending field if ``msg`` is invalid.
     """
+    if version not in SUPPORTED_VERSIONS:
+        raise ValueError(f"protocol version {version!r} is not one of {SUPPORTED_VERSIONS}")
     if isinstance(msg, GateDetection):
-        body = _encode_detection(msg)
+        body = _encode_detection(msg, version)
     elif isinstance(msg, Gap8Status):
-        body = _encode_status(msg)
+        body = _encode_status(msg, version)
     else:
         raise TypeError(f"cannot encode {type(msg).__name__}: expected GateDetection or Gap8Status")
     return body + _CRC.pack(zlib.crc32(body))
 
 
-def encode_message(msg: GateDetection | Gap8Status) -> bytes:
-    """Complete CPX UART frame(s) of ``msg``, ready for the wire.
+def encode_message(msg: GateDetection | Gap8Status, version: int = PROTOCOL_VERSION) -> bytes:
+    """Complete CPX UART frame(s) of ``msg``, ready for the wire (``version`` as :func:`encode_payload`).
 
     Raises ValueError naming the offending field if ``msg`` is invalid.
     """
-    return encode_packet(GATE_ROUTE, encode_payload(msg))
+    return encode_packet(GATE_ROUTE, encode_payload(msg, version))
 
 
-def _encode_detection(d: GateDetection) -> bytes:
+def _age_us(d: GateDetection, version: int) -> int | None:
+    if d.age_at_send_s is None:
+        return None if version == 1 else AGE_NOT_MEASURED_US
+    if version == 1:
+        raise ValueError("GateDetection.age_at_send_s needs protocol version 2 (version 1 has no such field)")
+    # the largest age below the "not measured" marker: 71.6 minutes
+    us = round(_float("GateDetection.age_at_send_s", d.age_at_send_s, 0.0, (AGE_NOT_MEASURED_US - 1) / 1e6) * 1e6)
+    return min(us, AGE_NOT_MEASURED_US - 1)
+
+
+def _encode_detection(d: GateDetection, version: int) -> bytes:
     seq = _uint("GateDetection.seq", d.seq, _U32)
     t_us = _time_us("GateDetection.capture_time_s", d.capture_time_s)
     model_id = _uint("GateDetection.model_id", d.model_id, _U16)
@@ -295,14 +331,17 @@ def _encode_detection(d: GateDetection) -> bytes:
         if flag:
             mask |= 1 << k
     confidence = _float("GateDetection.confidence", d.confidence, 0.0, 1.0)
+    age_us = _age_us(d, version)
+    if version == 1:
+        return _DETECTION_V1.pack(1, MessageType.DETECTION, seq, t_us, model_id, w, h, *flat, mask, confidence)
     return _DETECTION.pack(
-        PROTOCOL_VERSION, MessageType.DETECTION, seq, t_us, model_id, w, h, *flat, mask, confidence
+        version, MessageType.DETECTION, seq, t_us, model_id, w, h, *flat, mask, confidence, age_us
     )
 
 
-def _encode_status(s: Gap8Status) -> bytes:
+def _encode_status(s: Gap8Status, version: int) -> bytes:
     return _STATUS.pack(
-        PROTOCOL_VERSION,
+        version,
         MessageType.STATUS,
         _uint("Gap8Status.seq", s.seq, _U32),
         _time_us("Gap8Status.time_s", s.time_s),
@@ -324,13 +363,21 @@ def _parse(data: bytes) -> GateDetection | Gap8Status | str:
         return "bad_payload"
     if zlib.crc32(data[:-4]) != _CRC.unpack_from(data, n - 4)[0]:
         return "bad_crc"
-    if data[0] != PROTOCOL_VERSION:
+    version = data[0]
+    if version not in SUPPORTED_VERSIONS:
         return "unknown_version"
     kind = data[1]
     if kind == MessageType.DETECTION:
-        if n != DETECTION_PAYLOAD_SIZE:
-            return "bad_payload"
-        _, _, seq, t_us, model_id, w, h, u0, v0, u1, v1, u2, v2, u3, v3, mask, conf = _DETECTION.unpack_from(data)
+        if version == 1:
+            if n != DETECTION_PAYLOAD_SIZE_V1:
+                return "bad_payload"
+            _, _, seq, t_us, model_id, w, h, u0, v0, u1, v1, u2, v2, u3, v3, mask, conf = _DETECTION_V1.unpack_from(data)
+            age_us = AGE_NOT_MEASURED_US
+        else:
+            if n != DETECTION_PAYLOAD_SIZE:
+                return "bad_payload"
+            (_, _, seq, t_us, model_id, w, h, u0, v0, u1, v1, u2, v2, u3, v3, mask, conf,
+             age_us) = _DETECTION.unpack_from(data)
         if not (0 < w <= MAX_IMAGE_SIZE and 0 < h <= MAX_IMAGE_SIZE):
             return "bad_payload"
         # chained comparisons are False for NaN, and +-inf is out of range: this is the finiteness check too
@@ -355,6 +402,7 @@ def _parse(data: bytes) -> GateDetection | Gap8Status | str:
             conf,
             model_id,
             (w, h),
+            None if age_us == AGE_NOT_MEASURED_US else age_us / 1e6,
         )
     if kind == MessageType.STATUS:
         if n != STATUS_PAYLOAD_SIZE:
@@ -403,6 +451,12 @@ class GateLinkDecoder:
             self._last[kind] = None
             self._stale[kind] = (None, 0)
 
+    def reset(self) -> None:
+        """A new connection: drop any partly received frame and forget the sequence numbers; the
+        counters carry on."""
+        self._cpx.reset()
+        self.reset_sequence()
+
     def feed(self, data: bytes) -> list[GateDetection | Gap8Status]:
         out = []
         for packet in self._cpx.feed(data):
@@ -421,6 +475,7 @@ class GateLinkDecoder:
             setattr(st, msg, getattr(st, msg) + 1)
             return None
         kind = type(msg)
+        old = packet.data[0] == 1
         last = self._last[kind]
         if last is not None:
             d = (msg.seq - last) & _U32
@@ -433,6 +488,7 @@ class GateLinkDecoder:
         self._last[kind] = msg.seq
         self._stale[kind] = (None, 0)
         st.messages_ok += 1
+        st.messages_v1 += old
         return msg
 
     def _restarted(self, kind: type, seq: int) -> bool:

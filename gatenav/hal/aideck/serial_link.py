@@ -7,7 +7,17 @@ a real ``/dev/ttyUSB0`` on a Crazyflie's UART1.
 
 * :func:`open_stream` opens any pyserial URL: a device path (with a baud
   rate), ``socket://host:port`` (raw TCP client), ``loop://`` (echo),
-  ``rfc2217://`` and the rest of ``serial_for_url``.
+  ``rfc2217://`` and the rest of ``serial_for_url``. Nothing that arrives is
+  thrown away: pyserial flushes the input on open (``Serial.open`` calls
+  ``reset_input_buffer``, a ``tcflush`` on a tty and a drain of the socket
+  for ``socket://``), which loses the first frames a peer sends right after
+  connecting; here the port is opened with that flush turned off.
+  ``socket://`` is a plain TCP client of ours (:class:`SocketStream`) rather
+  than pyserial's handler, whose ``read`` raises on the peer's FIN and so
+  discards the bytes it had already taken in the same call.
+* Every stream says when its peer is gone (``closed_reason``: FIN, RST, a
+  device unplugged; None while it is there), so a tool can report it; the
+  flight side only ever sees silence.
 * :class:`PtyPair` is a pseudo-terminal in raw mode: the master end is a
   ByteStream here, the slave is a real tty path that ``serial.Serial`` (or
   any external tool) opens as if it were a USB-serial adapter.
@@ -20,10 +30,14 @@ a real ``/dev/ttyUSB0`` on a Crazyflie's UART1.
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import socket
+import struct
+import termios
 import tty
 from dataclasses import dataclass
+from urllib.parse import urlsplit
 
 import serial
 
@@ -34,6 +48,7 @@ from gatenav.hal.interfaces import ByteStream
 CPX_UART_BAUD = 576000
 IDSIA_GAP8_BAUD = 115200
 BITS_PER_BYTE_8N1 = 10  # start + 8 data + stop
+CONNECT_TIMEOUT_S = 5.0  # socket:// connect, as pyserial's socket handler (POLL_TIMEOUT)
 
 
 class SerialStream(ByteStream):
@@ -43,6 +58,7 @@ class SerialStream(ByteStream):
         self.port = port
         self.errors = 0  # reads or writes that failed (peer gone); the link then reads as silent
         self.last_error: str | None = None
+        self.closed_reason: str | None = None  # set when a read fails: the device or its peer is gone
 
     def write(self, data: bytes) -> int:
         try:
@@ -53,14 +69,17 @@ class SerialStream(ByteStream):
         return len(data) if n is None else int(n)
 
     def read(self, max_bytes: int = 4096) -> bytes:
-        # in_waiting is a byte count for a tty but only 0/1 (select) for socket://, so it gates the
-        # read, it does not size it; with timeout 0, read() returns what is there
+        # in_waiting is the byte count on a tty (and loop://): reading no more than that keeps pyserial's
+        # read to one os.read, so an error on a second one (the device unplugged) cannot discard what
+        # the first returned; where a handler gives only 0/1 this reads a byte a call, still losing none
         try:
-            if not self.port.in_waiting:
+            n = self.port.in_waiting
+            if not n:
                 return b""
-            return self.port.read(max_bytes)
+            return self.port.read(min(max_bytes, n))
         except (serial.SerialException, OSError) as err:
             self._fail(err)
+            self.closed_reason = f"read failed: {err}"
             return b""
 
     def _fail(self, err: Exception) -> None:
@@ -79,10 +98,98 @@ class SerialStream(ByteStream):
         self.port.close()
 
 
-def open_stream(url: str, baud: int = CPX_UART_BAUD, timeout_s: float = 0.0) -> SerialStream:
-    """Open a pyserial URL or device path; ValueError with the URL if it cannot be opened."""
+class SocketStream(ByteStream):
+    """A TCP client (``socket://host:port``) as a ByteStream: reads never block, nothing read is lost,
+    and the peer's FIN or RST shows in ``closed_reason`` (reads are then empty, never an error)."""
+
+    def __init__(self, host: str, port: int, connect_timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        self.address = (host, port)
+        self._sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        self._sock.setblocking(False)
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.closed_reason: str | None = None
+        self.errors = 0
+
+    def _gone(self, why: str) -> None:
+        if self.closed_reason is None:
+            self.closed_reason = why
+        self.errors += 1
+
+    def read(self, max_bytes: int = 4096) -> bytes:
+        if self.closed_reason is not None:
+            return b""
+        try:
+            data = self._sock.recv(max_bytes)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except ConnectionResetError:
+            self._gone("connection reset by the peer (RST)")
+            return b""
+        except OSError as err:
+            self._gone(f"read failed: {err.strerror or err}")
+            return b""
+        if not data:
+            self._gone("connection closed by the peer (FIN)")
+        return data
+
+    def write(self, data: bytes) -> int:
+        if self.closed_reason is not None:
+            return 0
+        try:
+            return self._sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            return 0  # the peer is not reading: like a UART, what does not fit is lost
+        except OSError as err:
+            self._gone(f"write failed: {err.strerror or err}")
+            return 0
+
+    @property
+    def in_waiting(self) -> int:
+        try:
+            return struct.unpack("i", fcntl.ioctl(self._sock.fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            return 0
+
+    def close(self) -> None:
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+
+
+def _socket_address(url: str) -> tuple[str, int]:
+    parts = urlsplit(url)
+    if parts.query or parts.path not in ("", "/") or not parts.hostname:
+        raise ValueError(f"cannot open UART {url!r}: expected socket://host:port (no options)")
     try:
-        port = serial.serial_for_url(url, baudrate=int(baud), timeout=timeout_s, write_timeout=1.0)
+        port = parts.port
+    except ValueError:
+        port = None
+    if port is None or not 0 < port < 65536:
+        raise ValueError(f"cannot open UART {url!r}: expected socket://host:port with a port in 1..65535")
+    return parts.hostname, port
+
+
+def open_stream(url: str, baud: int = CPX_UART_BAUD, timeout_s: float = 0.0) -> SerialStream | SocketStream:
+    """Open a pyserial URL or device path; ValueError with the URL if it cannot be opened.
+
+    The input is not flushed on open (the module docstring says why)."""
+    if url.startswith("socket://"):
+        host, port = _socket_address(url)
+        try:
+            return SocketStream(host, port)
+        except OSError as err:
+            raise ValueError(f"cannot open UART {url!r}: {err.strerror or err}") from None
+    try:
+        port = serial.serial_for_url(url, baudrate=int(baud), timeout=timeout_s, write_timeout=1.0, do_not_open=True)
+        # Serial.open() ends with (_)reset_input_buffer(), which discards what the peer already sent
+        noop = lambda: None  # noqa: E731
+        port._reset_input_buffer = noop  # posix Serial.open calls this one
+        port.reset_input_buffer = noop  # the URL handlers (loop://, rfc2217://, ...) this one
+        try:
+            port.open()
+        finally:
+            del port._reset_input_buffer, port.reset_input_buffer
     except (serial.SerialException, ValueError, OSError) as err:
         raise ValueError(f"cannot open UART {url!r}: {err}") from None
     return SerialStream(port)
@@ -210,6 +317,13 @@ class TcpFanout(ByteStream):
             c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._clients.append(c)
             self.clients_accepted += 1
+
+    @property
+    def closed_reason(self) -> str | None:
+        """Set once every client that connected has gone (a peer may connect again)."""
+        if self._clients or not self.clients_dropped:
+            return None
+        return "the peer disconnected" if self.clients_accepted == 1 else "every peer disconnected"
 
     def _drop(self, c: socket.socket) -> None:
         self._clients.remove(c)

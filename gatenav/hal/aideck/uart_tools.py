@@ -13,11 +13,21 @@ per chunk as it was read, ``{"t": seconds since the start, "data": hex}``.
 Replay writes the chunks with their original spacing (``--speed`` scales
 it), so a recorded flight can be fed to the flight side, or to
 ``gatenav uart sniff``, as if it were live.
+
+Sniff notices a dead peer (a TCP peer's FIN or RST, a serial device that
+went away, every client of ``tcp-listen://`` gone): it prints what arrived
+before, stops and says why (``link_lost`` in its result), or with
+``reconnect`` says so and connects again, until its duration or count is
+reached. SIGTERM stops it as Ctrl-C does (:func:`stop_on_sigterm`), with
+the counters.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +40,7 @@ from .serial_link import PtyPair, TcpFanout, open_stream
 CAPTURE_FORMAT = "gatenav-uart-capture"
 CAPTURE_VERSION = 1
 _POLL_S = 0.002
+RECONNECT_EVERY_S = 0.5  # between attempts to reach a peer that went away (sniff --reconnect)
 
 
 @dataclass
@@ -58,7 +69,7 @@ def open_endpoint(url: str, baud: int, announce: Callable[[str], None] | None = 
         host, _, port = hostport.rpartition(":")
         try:
             server = TcpFanout(host or "127.0.0.1", int(port))
-        except ValueError as err:
+        except (ValueError, OverflowError) as err:  # OverflowError: a port beyond 65535
             raise ValueError(f"bad endpoint {url!r}: {err}") from None
         if announce:
             announce(f"listening: connect with {server.url}")
@@ -67,14 +78,38 @@ def open_endpoint(url: str, baud: int, announce: Callable[[str], None] | None = 
     return Endpoint(s, url, [s])
 
 
+def link_gone(stream: ByteStream) -> str | None:
+    """Why the stream's peer is gone (FIN, RST, device unplugged, every client left), or None."""
+    return getattr(stream, "closed_reason", None)
+
+
+@contextlib.contextmanager
+def stop_on_sigterm():
+    """SIGTERM raises KeyboardInterrupt in the main thread while inside, so a tool stopped by a
+    service manager or ``timeout`` ends as on Ctrl-C (its counters printed, its file flushed)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _term(_signum, _frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def format_message(msg: GateDetection | Gap8Status, t_rx: float) -> str:
     if isinstance(msg, GateDetection):
         corners = " ".join(
             f"{name}({u:6.1f},{v:6.1f}){'*' if vis else ' '}"
             for name, (u, v), vis in zip(CORNER_ORDER, msg.corners_px, msg.visible)
         )
+        sent = "   v1  " if msg.age_at_send_s is None else f"+{1e3 * msg.age_at_send_s:5.1f}ms"
         return (
-            f"[{t_rx:9.3f}] det #{msg.seq:<6d} capture {msg.capture_time_s:9.3f} s  conf {msg.confidence:.2f}  "
+            f"[{t_rx:9.3f}] det #{msg.seq:<6d} capture {msg.capture_time_s:9.3f} s {sent}  conf {msg.confidence:.2f}  "
             f"model {msg.model_id}  {corners}"
         )
     return (
@@ -100,19 +135,41 @@ def sniff(
     duration_s: float | None = None,
     count: int | None = None,
     announce: Callable[[str], None] | None = None,
+    reconnect: bool = False,
 ) -> dict:
-    """Decode a live link and print every message (and with ``raw`` every chunk in hex)."""
+    """Decode a live link and print every message (and with ``raw`` every chunk in hex).
+
+    Returns the counters, ``disconnects``, and ``link_lost``: why the peer went away if that ended
+    the sniff (None if the duration, the count or Ctrl-C / SIGTERM did). With ``reconnect`` a lost
+    peer is announced and reached again (every ``RECONNECT_EVERY_S``), the decoder starting afresh."""
     ep = open_endpoint(url, baud, announce)
     decoder = GateLinkDecoder()
     t0 = time.monotonic()
     end = _deadline(duration_s)
     n = 0
     nbytes = 0
+    disconnects = 0
+    lost = None
     try:
         while time.monotonic() < end and (count is None or n < count):
             data = ep.stream.read(65536)
             if not data:
-                time.sleep(_POLL_S)
+                gone = link_gone(ep.stream)
+                if gone is None:
+                    time.sleep(_POLL_S)
+                    continue
+                disconnects += 1
+                if not reconnect:
+                    lost = gone
+                    break
+                if announce:
+                    announce(f"{url}: {gone}; reconnecting")
+                ep = _reconnect(ep, url, baud, end)
+                if ep is None:
+                    break  # the duration ran out while waiting
+                decoder.reset()  # a new connection (perhaps a rebooted peer): no half frame, new sequences
+                if announce:
+                    announce(f"{url}: reconnected")
                 continue
             t = time.monotonic() - t0
             nbytes += len(data)
@@ -127,8 +184,27 @@ def sniff(
     except KeyboardInterrupt:
         pass
     finally:
+        if ep is not None:
+            ep.close()
+    return {"messages": n, "bytes": nbytes, "disconnects": disconnects, **_stats(decoder), "link_lost": lost}
+
+
+def _reconnect(ep: Endpoint, url: str, baud: int, end: float) -> Endpoint | None:
+    """The endpoint again, once its peer is back; None if ``end`` passes first."""
+    if isinstance(ep.stream, TcpFanout):  # we are the server: wait for a client to connect again
+        while time.monotonic() < end:
+            if ep.stream.clients:
+                return ep
+            time.sleep(_POLL_S)
         ep.close()
-    return {"messages": n, "bytes": nbytes, **_stats(decoder)}
+        return None
+    ep.close()
+    while time.monotonic() < end:
+        try:
+            return open_endpoint(url, baud)
+        except ValueError:
+            time.sleep(min(RECONNECT_EVERY_S, max(0.0, end - time.monotonic())))
+    return None
 
 
 def record(

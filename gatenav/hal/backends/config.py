@@ -4,9 +4,18 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+import re
+
+from pydantic import Field, field_validator
 
 from gatenav.hal.config_base import Section as _Section
+
+# the link drivers cflib 0.1.x picks by the URI's scheme (cflib/crtp/*driver.py)
+CFLIB_SCHEMES = ("radio", "usb", "udp", "tcp", "serial", "prrt", "debug")
+# pymavlink's mavlink_connection: these prefixes take host:port (mavutil.py); any other string with no
+# colon is a serial device or a log file, and one with a colon is read as udp host:port
+_MAVLINK_NET_PREFIXES = ("tcp:", "tcpin:", "udpin:", "udpout:", "udpbcast:", "udp:", "mcast:")
+_MAVLINK_OTHER_PREFIXES = ("uds:", "unix:", "ws:", "wss:", "wsserver:", "csv:")
 
 
 class CrazyflieConfig(_Section):
@@ -24,6 +33,14 @@ class CrazyflieConfig(_Section):
     low_battery_v: float = Field(3.3, gt=0)  # or pm.state == lowPower
     params: dict[str, float] = Field(default_factory=dict)  # set through cflib after connecting
     rw_cache: str | None = None  # cflib TOC cache folder
+
+    @field_validator("uri")
+    @classmethod
+    def _cflib_uri(cls, uri: str) -> str:
+        if not re.match(rf"^({'|'.join(CFLIB_SCHEMES)})://.+", uri):
+            raise ValueError(f"{uri!r} is not a cflib link URI (want one of {', '.join(s + '://' for s in CFLIB_SCHEMES)}, "
+                             "e.g. radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850)")
+        return uri
 
 
 class MavlinkConfig(_Section):
@@ -47,3 +64,20 @@ class MavlinkConfig(_Section):
     max_vz_mps: float = Field(0.5, gt=0)
     aideck_uart_url: str | None = None  # detections over a pyserial URL, as for crazyflie
     aideck_uart_baud: int = Field(576000, gt=0)
+
+    @field_validator("connection")
+    @classmethod
+    def _pymavlink_string(cls, conn: str) -> str:
+        if not conn or conn.startswith(_MAVLINK_OTHER_PREFIXES):
+            if not conn:
+                raise ValueError("empty (want e.g. udpout:127.0.0.1:14560, tcp:127.0.0.1:5760 or /dev/ttyACM0)")
+            return conn
+        prefix = next((p for p in _MAVLINK_NET_PREFIXES if conn.startswith(p)), None)
+        if prefix is None and ":" not in conn:
+            return conn  # a serial device (/dev/ttyACM0, COM3) or a log file
+        rest = conn[len(prefix):] if prefix else conn
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or int(port) > 65535:
+            raise ValueError(f"{conn!r}: want {prefix or 'udp:'}HOST:PORT with a port in 0..65535 "
+                             "(e.g. udpout:127.0.0.1:14560, tcp:127.0.0.1:5760) or a serial device")
+        return conn

@@ -16,10 +16,13 @@
   (``aideck_uart_url``: a USB-UART adapter on the GAP8's UART, or the SITL's
   ``socket://``).
 * The estimate is valid while log packets are fresh (``link_timeout_s``)
-  and the Kalman position variances are below ``max_position_variance``.
-  A silent link posts ``link_lost`` (the mission then sees an invalid
-  estimate and lands); cflib's connection-lost callback posts
-  ``link_lost`` too; the firmware's low-power state or ``pm.vbat`` under
+  and the Kalman position variances are below ``max_position_variance``;
+  its timestamp is when its log packet arrived, so a stale estimate says
+  how old it is, and ``invalid_reason`` says why it is invalid. A silent
+  link posts ``link_lost`` (the mission then sees an invalid estimate and
+  lands, and a landing it could not see end is reported as ``link lost``
+  with the last height heard, not as landed); cflib's connection-lost
+  callback posts ``link_lost`` too; the firmware's low-power state or ``pm.vbat`` under
   ``low_battery_v`` make ``battery.read().low`` true (the mission lands)
   and post ``battery_low``.
 """
@@ -178,12 +181,16 @@ class CrazyflieLink:
 
     def check(self) -> bool:
         """Checks the link (posting link_lost / link_restored); True while log data keeps coming."""
-        st = self.state
-        with st.lock:
-            last = max(st.rx_t.values()) if st.rx_t else None
+        last = self.last_heard()
         if last is None:
             return False
         return self.watch.check(self.clock.now() - last) and not self.connection_lost
+
+    def last_heard(self) -> float | None:
+        """HAL-clock time of the last log packet (None before the first)."""
+        st = self.state
+        with st.lock:
+            return max(st.rx_t.values()) if st.rx_t else None
 
     def check_battery(self, low: bool, vbat: float) -> None:
         if low and not self._battery_warned:
@@ -201,6 +208,9 @@ class CrazyflieLink:
             "setpoints_sent": self.setpoints_sent,
             "link_losses": self.watch.losses,
             "connection_lost": self.connection_lost,
+            # what was last heard, for a flight that ended with the link gone
+            "last_heard_s": None if rx.get("gn_pos") is None else round(rx["gn_pos"], 3),
+            "last_z_m": None if v.get("stateEstimate.z") is None else round(v["stateEstimate.z"], 3),
             "events": dict(self.events.posted),
             "vbat": v.get("pm.vbat"),
         }
@@ -262,8 +272,22 @@ class CfEstimator(StateEstimator):
             variances = [g(f"kalman.varP{a}") for a in "XYZ"]
             self._converged = "gn_misc" in _rx and all(
                 x is None or (math.isfinite(x) and x < self.link.cfg.max_position_variance) for x in variances)
-        valid = fresh and self._converged and all(math.isfinite(c) for c in pos)
-        return StateEstimate(self.link.clock.now(), pos, vel, att, height, valid)
+        finite = all(math.isfinite(c) for c in pos)
+        valid = fresh and self._converged and finite
+        now = self.link.clock.now()
+        why = ""
+        if not fresh:
+            heard = self.link.last_heard()
+            why = ("link lost: cflib lost the connection" if self.link.connection_lost else
+                   "link lost: no log data yet" if heard is None else
+                   f"link lost: no log data for {now - heard:.2f} s")
+        elif not self._converged:
+            why = "Kalman position variance not yet below crazyflie.max_position_variance"
+        elif not finite:
+            why = "position not finite"
+        # the time the values were measured (their packet's arrival): a stale estimate says how stale
+        t = _rx.get("gn_pos", now)
+        return StateEstimate(t, pos, vel, att, height, valid, invalid_reason=why)
 
 
 class CfImu(Imu):

@@ -1,15 +1,26 @@
-"""One row per control tick, and the summary figures computed from it.
+"""One row per control tick, the CSV it is streamed to, and the summary figures computed from it.
 
 Plots and summaries are made from logs, never from live state. A row is the
 vehicle's columns (``VEHICLE_COLUMNS``: estimate, truth, setpoint) and then
 the mission's own (its ``log_columns``; by default the vision columns, NaN
 when it saw nothing). Ground truth columns are NaN when the backend has no
 truth source.
+
+The log goes to disk as it is flown (:meth:`FlightLog.stream_to`): the header
+at once, then the rows, flushed every ``FLUSH_EVERY_S`` of vehicle time and at
+the end, each flush one ``write`` of whole rows, so a killed process leaves
+every row up to its last flush. The rows are also kept in memory for the
+summary and the plot; the runner's mission time limit bounds them (600 s:
+60,000 rows at 100 Hz, ~1.2 kB each as Python objects, ~70 MB). ``write_csv``
+and the stream format rows the same way (``csv.writer``, ``repr`` floats,
+``\r\n``), so the streamed file is byte-identical to one written after the
+flight.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,15 +42,111 @@ LEVEL_PHASES = ("hover", "hold", "navigate", "traverse", "turn", "search")
 # hover figures skip this long after entering a hover segment (the transient of the manoeuvre before)
 HOVER_SETTLE_S = 1.0
 
+# a streamed log reaches the disk at least this often (vehicle time): a kill loses at most this much
+FLUSH_EVERY_S = 1.0
+
+
+class CsvStream:
+    """CSV rows to one or more files, buffered in memory and written as whole rows.
+
+    The files are opened unbuffered, so each :meth:`flush` is one ``write`` per file of complete
+    lines: a process killed between flushes leaves the rows up to the last one and no cut line.
+    With ``keep_going`` (a log written in flight) a file that fails (a full disk) is closed and its
+    error kept in ``errors``, and the others go on: a flight is never stopped by its log. Without
+    it the error is raised.
+    """
+
+    def __init__(self, paths: list[Path], columns: tuple[str, ...], flush_every_s: float = FLUSH_EVERY_S,
+                 keep_going: bool = False) -> None:
+        self._buf = io.StringIO(newline="")
+        self._writer = csv.writer(self._buf)
+        self.flush_every_s = flush_every_s
+        self.keep_going = keep_going
+        self.paths = list(paths)
+        self.errors: dict[Path, str] = {}  # path -> why writing it stopped
+        self._files: dict[Path, object] = {}
+        try:
+            for p in self.paths:
+                self._files[p] = open(p, "wb", buffering=0)
+        except BaseException:
+            self.close()
+            raise
+        self._last_flush_t = -math.inf
+        self._writer.writerow(columns)
+        self.flush()
+
+    def write(self, row: tuple) -> None:
+        self._writer.writerow(row)
+        t = row[0]
+        if not t - self._last_flush_t < self.flush_every_s:  # NaN time flushes too
+            self.flush()
+            self._last_flush_t = t
+
+    def writerows(self, rows) -> None:
+        self._writer.writerows(rows)
+
+    def flush(self) -> None:
+        data = self._buf.getvalue().encode("utf-8")
+        self._buf.seek(0)
+        self._buf.truncate()
+        for path, fh in list(self._files.items()):
+            try:
+                view = memoryview(data)
+                while view:  # a regular file takes it in one write; a pipe may take less
+                    n = fh.write(view)
+                    view = view[n:]
+            except OSError as err:
+                if not self.keep_going:
+                    raise
+                self.errors[path] = err.strerror or str(err)
+                del self._files[path]
+                try:
+                    fh.close()
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        try:
+            if self._files:
+                self.flush()
+        finally:
+            for fh in self._files.values():
+                try:
+                    fh.close()
+                except OSError:
+                    if not self.keep_going:
+                        raise
+            self._files = {}
+
+    @property
+    def closed(self) -> bool:
+        return not self._files
+
 
 @dataclass
 class FlightLog:
     rows: list[tuple] = field(default_factory=list)
     mission_columns: tuple[str, ...] = VISION_LOG_COLUMNS  # the mission's log_columns
+    stream: CsvStream | None = field(default=None, repr=False, compare=False)
 
     @property
     def columns(self) -> tuple[str, ...]:
         return VEHICLE_COLUMNS + self.mission_columns
+
+    def stream_to(self, paths: list[str | Path], flush_every_s: float = FLUSH_EVERY_S) -> None:
+        """From now on write every row to ``paths`` as well (the header and the rows so far at once);
+        :meth:`close_stream` writes the rest. Opening raises ``OSError``; a later write error only
+        stops that file (``stream.errors``)."""
+        if self.stream is not None:
+            raise ValueError("the flight log is already streamed")
+        self.stream = CsvStream([Path(p) for p in paths], self.columns, flush_every_s, keep_going=True)
+        if self.rows:
+            self.stream.writerows(self.rows)
+            self.stream.flush()
+
+    def close_stream(self) -> None:
+        if self.stream is not None:
+            self.stream.close()
 
     def append(self, t: float, phase: str, est: StateEstimate, truth: TruthState | None, sp: Setpoint | None,
                extra: tuple | None = None) -> None:
@@ -56,17 +163,21 @@ class FlightLog:
             getattr(sp, "vx", math.nan), getattr(sp, "vy", math.nan), getattr(sp, "z", math.nan),
             getattr(sp, "yaw_rate_dps", math.nan),
         ) if sp is not None else (math.nan,) * 4
-        self.rows.append((t, phase, *est.position, *est.velocity, *est.attitude, *tp, *tv, *ta, kind, *spv, *extra))
+        row = (t, phase, *est.position, *est.velocity, *est.attitude, *tp, *tv, *ta, kind, *spv, *extra)
+        self.rows.append(row)
+        if self.stream is not None:
+            self.stream.write(row)
 
     def column(self, name: str) -> np.ndarray:
         i = self.columns.index(name)
         return np.array([r[i] for r in self.rows])
 
     def write_csv(self, path: str | Path) -> None:
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(self.columns)
-            w.writerows(self.rows)
+        out = CsvStream([Path(path)], self.columns)
+        try:
+            out.writerows(self.rows)
+        finally:
+            out.close()
 
     def summary(self) -> dict:
         """Distance, speed, estimator and hover-height errors (truth-based where truth exists)."""

@@ -1,16 +1,69 @@
-"""What a run leaves behind: the trajectory plot and the onboard-camera animation.
+"""What a run leaves behind: the checks that it can be written, the trajectory plot and the
+onboard-camera animation.
 
-Both are made from logs (the flight log rows, frames recorded during the
-flight), never from live state, so they can be regenerated from a run folder.
+The plot and the animation are made from logs (the flight log rows, frames recorded during the
+flight), never from live state, so they can be regenerated from a run folder. The output paths are
+checked before take-off (:func:`check_output_path`): a flight must not end with nowhere to go.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from gatenav.hal.config_base import ConfigError
+
 from .flightlog import FlightLog
+
+# what write_run puts in a run folder (each must be creatable as a file)
+RUN_FILES = ("summary.json", "flightlog.csv", "config.json", "trajectory.png", "onboard.gif")
+
+
+def check_output_path(option: str, path: str | Path, folder: bool = False) -> None:
+    """Raise :class:`ConfigError` (one line naming ``option`` and ``path``) unless ``path`` can be
+    written: as a folder (``folder``, created with its parents) or as a file (its missing parent
+    folders created). Nothing is left behind: the check writes and removes a probe file in the
+    nearest folder that exists, since permission bits alone do not tell (root passes them, yet
+    cannot create files in /proc or /sys)."""
+    text = str(path)
+
+    def fail(why: str) -> ConfigError:
+        return ConfigError(f"{option} {text}: {why}")
+
+    if not text:
+        raise fail("empty path")
+    p = Path(os.path.abspath(text))
+    if p.exists():
+        if folder and not p.is_dir():
+            raise fail("exists and is not a folder")
+        if not folder:
+            if p.is_dir():
+                raise fail("is a folder, not a file")
+            try:  # append mode: opens for writing without touching the contents
+                with open(p, "ab"):
+                    pass
+            except OSError as err:
+                raise fail(f"cannot be written ({err.strerror or err})") from None
+            return
+        for name in RUN_FILES:
+            if (p / name).is_dir():
+                raise fail(f"{name} in it is a folder")
+        probe_in = p
+    else:
+        probe_in = p.parent
+        while not probe_in.exists() and probe_in != probe_in.parent:
+            probe_in = probe_in.parent
+        if not probe_in.is_dir():
+            raise fail(f"{probe_in} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".gatenav-write-check-", dir=probe_in)
+    except OSError as err:
+        raise fail(f"cannot create files in {probe_in} ({err.strerror or err})") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def plot_trajectory(log: FlightLog, path: str | Path, gates: list[dict] | None = None, room: dict | None = None,

@@ -2,7 +2,10 @@
 
 The models they offer are the detector registry's (``perception/registry.py``).
 Usage errors raise ``ConfigError`` (gatenav's ``main`` prints one line and
-exits 2). See docs/models.md.
+exits 2). Every weight file they read is verified first (its ``SHA256SUMS``
+entry or ``.sha256`` sidecar, ``model_files.verify``), every shard against its
+dataset's manifest; ``export`` and ``quantize`` write a ``.sha256`` sidecar
+next to their output. See docs/models.md ("Integrity").
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from pathlib import Path
 from gatenav.hal.config_base import ConfigError
 from gatenav.perception.registry import canonical_name, detector_choices, detector_names
 
-from .datasets.cli import _positive_int
+from .datasets.cli import _positive_int, _seed
 
 
 def _dataset_dir(d: str) -> str:
@@ -40,7 +43,17 @@ def cmd_train(args) -> int:
                       patience=args.patience, lr=args.lr, lr_schedule=args.lr_schedule, batch_size=args.batch_size, augment=not args.no_augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
                       limit=args.limit)
-    r = train(cfg)
+    if args.device:  # before any data is read: a device this machine lacks is the user's to fix
+        import torch
+
+        try:
+            torch.empty(0, device=args.device)
+        except Exception as err:  # noqa: BLE001 - RuntimeError for a bad name, AssertionError for no CUDA
+            why = str(err).splitlines()[0] if str(err) else type(err).__name__
+            if why.startswith("Expected one of"):  # torch lists every device type it knows
+                why = "not a torch device (e.g. cpu, cuda, cuda:0)"
+            raise ConfigError(f"train error: --device {args.device!r}: {why}") from None
+    r = train(cfg, log=sys.stdout)
     h = r["history"][-1] if r["history"] else {}
     print(f"stopped: {r['stopped']}; best weights {r['best']}; last val RMSE {h.get('val_rmse_px', float('nan')):.2f} px")
     return 0
@@ -53,6 +66,8 @@ def cmd_eval(args) -> int:
     if args.unseen:
         splits["unseen"] = _dataset_dir(args.unseen)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
+    if not models:
+        raise ConfigError(f"eval error: --models {args.models!r} names no model (choose from {', '.join(detector_choices())})")
     try:
         models = [canonical_name(m) for m in models]
     except KeyError as err:
@@ -68,13 +83,16 @@ def cmd_eval(args) -> int:
 def cmd_export(args) -> int:
     from .export import export_onnx, load_torch_model
 
+    from gatenav.perception.model_files import write_sidecar
+
     w = _file(args.weights, "weights")
     try:
-        m = load_torch_model(args.model, w)
+        m = load_torch_model(args.model, w, "export")
     except (RuntimeError, KeyError) as err:
         raise ConfigError(f"export error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
     p = export_onnx(m, args.out, args.model)
-    print(f"float ONNX written to {p} ({p.stat().st_size / 1024:.0f} KiB)")
+    write_sidecar(p)
+    print(f"float ONNX written to {p} ({p.stat().st_size / 1024:.0f} KiB; checksum in {p.name}.sha256)")
     return 0
 
 
@@ -85,21 +103,27 @@ def cmd_quantize(args) -> int:
     from .export import export_onnx, load_torch_model
     from .quantize import quantize_onnx
 
+    from gatenav.perception.model_files import load_onnx, write_sidecar
+
     w = _file(args.weights, "weights")
+    if w.suffix not in (".pt", ".onnx"):
+        raise ConfigError(f"quantize error: --weights must be a .pt or a float .onnx, got {w.name}")
     calib = load_arrays(_dataset_dir(args.calib), args.n_calib)["image"]
     with tempfile.TemporaryDirectory() as td:
-        src = w
         if w.suffix == ".pt":
             try:
-                m = load_torch_model(args.model, w)
+                m = load_torch_model(args.model, w, "quantize")
             except (RuntimeError, KeyError) as err:
                 raise ConfigError(f"quantize error: {w} does not hold {args.model} weights") from None
             src = export_onnx(m, Path(td) / "float.onnx", args.model)
-        elif w.suffix != ".onnx":
-            raise ConfigError(f"quantize error: --weights must be a .pt or a float .onnx, got {w.name}")
+        else:  # quantized from the verified bytes (a copy), not from a file that could change meanwhile
+            _, data = load_onnx(w, "quantize")
+            src = Path(td) / "float.onnx"
+            src.write_bytes(data)
         p = quantize_onnx(src, args.out, calib)
+    write_sidecar(p)
     print(f"int8 ONNX (QDQ, per-tensor, calibrated on {len(calib)} images of {args.calib}) written to {p} "
-          f"({p.stat().st_size / 1024:.0f} KiB)")
+          f"({p.stat().st_size / 1024:.0f} KiB; checksum in {p.name}.sha256)")
     return 0
 
 
@@ -108,8 +132,8 @@ def _pos_float(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    if not 0 < v < float("inf"):  # NaN fails both
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {v}")
     return v
 
 
@@ -129,7 +153,7 @@ def register(subparsers) -> None:
                     help="constant (the paper's) or cosine decay to 0 over --epochs")
     tr.add_argument("--batch-size", type=_positive_int, default=64)
     tr.add_argument("--time-budget", type=_pos_float, metavar="S", help="stop after the epoch that passes S seconds")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--seed", type=_seed, default=0)
     tr.add_argument("--threads", type=_positive_int, help="torch CPU threads")
     tr.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     tr.add_argument("--limit", type=_positive_int, help="use at most N training images")

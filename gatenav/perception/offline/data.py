@@ -2,7 +2,10 @@
 
 ``load_arrays(dirs)`` reads whole datasets (``DatasetReader``) into numpy:
 12k images are ~300 MB as uint8, so the training loop indexes tensors
-instead of streaming shards. ``TorchAugmenter`` is the paper's augmentation
+instead of streaming shards. Every shard it will read is checked against its
+dataset's manifest (``DatasetReader.check``: size and sha256) before any is
+loaded, so a damaged or rewritten shard stops training before the first epoch
+with a ``DatasetError`` naming it. ``TorchAugmenter`` is the paper's augmentation
 set applied to a whole batch at once (the per-sample numpy ``Augmenter`` costs
 more than a Frontnet step on this CPU): horizontal flip with TL<->TR,
 BL<->BR relabelling, one affine warp (rotation, scale-increase, shift; corners
@@ -23,29 +26,42 @@ import torch.nn.functional as F
 
 from .augment import FLIP_ORDER, vignette_gain
 from .datasets.format import DatasetReader
+from .datasets.spec import DatasetError
 
 FIELDS = ("image", "corners", "visible", "gate_present")
 
 
 def load_arrays(dirs, limit: int | None = None) -> dict[str, np.ndarray]:
-    """Concatenate image, corners, visible, gate_present of one or more dataset directories."""
+    """Concatenate image, corners, visible, gate_present of one or more dataset directories.
+
+    The shards that hold the first ``limit`` samples (all without one) are verified first."""
     if isinstance(dirs, (str, os.PathLike)):
         dirs = [dirs]
-    parts = {k: [] for k in FIELDS}
+    plan: list[tuple[DatasetReader, list[int]]] = []  # (reader, its shards to read), by the manifests' counts
     n = 0
     for d in dirs:
+        if limit is not None and n >= limit:
+            break
         reader = DatasetReader(d)
-        for i in range(len(reader.shards)):
+        idx = []
+        for i, sh in enumerate(reader.shards):
+            if limit is not None and n >= limit:
+                break
+            idx.append(i)
+            n += int(sh["n"])
+        plan.append((reader, idx))
+    for reader, idx in plan:
+        reader.check(idx)
+    parts = {k: [] for k in FIELDS}
+    n = 0
+    for reader, idx in plan:
+        for i in idx:
             a = reader.load_shard(i)
             for k in FIELDS:
                 parts[k].append(a[k])
             n += len(a["image"])
-            if limit is not None and n >= limit:
-                break
-        if limit is not None and n >= limit:
-            break
     if not n:
-        raise ValueError(f"no samples in {', '.join(map(str, dirs))}")
+        raise DatasetError(f"dataset error: no samples in {', '.join(map(str, dirs))}")
     out = {k: np.concatenate(v) for k, v in parts.items()}
     if limit is not None:
         out = {k: v[:limit] for k, v in out.items()}

@@ -20,6 +20,15 @@ stops a run at the end of the epoch that crosses it (the budgets of this
 machine are far below 100 epochs); the history says why a run stopped. A run
 stopped by its time budget or epoch cap continues when resumed with a larger
 one; an early-stopped run stays stopped.
+
+Integrity: ``checkpoint.pt`` and ``best.pt`` are written with a ``.sha256``
+sidecar (``model_files.save_torch``: file and sidecar each written to a
+``.tmp`` and renamed, the file first), and verified before they are read: a
+resumed checkpoint and the ``--init`` weights are checked before any dataset
+is loaded, and every shard the run reads is checked against its dataset's
+manifest (``data.load_arrays``) before the first epoch. A mismatch is an
+``IntegrityError`` naming the file (exit 2 from ``gatenav train``); a
+checkpoint written before the sidecars existed loads with a warning line.
 """
 
 from __future__ import annotations
@@ -37,7 +46,8 @@ import torch.nn.functional as F
 
 from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
 from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
-from gatenav.perception.model_files import load_weights, save_weights  # noqa: F401 (re-exported)
+from gatenav.hal.config_base import ConfigError
+from gatenav.perception.model_files import load_torch, load_weights, save_torch, save_weights  # noqa: F401 (re-exported)
 from gatenav.perception.registry import build_model, canonical_name
 
 
@@ -61,6 +71,10 @@ class TrainConfig:
     threads: int | None = None
     device: str | None = None  # None: cuda if available
     limit: int | None = None  # use at most this many training images
+
+
+# what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
+CHECKPOINT_REMEDY = "the file is damaged; restore it, or delete it and its .sha256 to start the run over"
 
 
 def pick_device(name: str | None = None) -> torch.device:
@@ -144,8 +158,13 @@ def plot_history(history: list[dict], path: str | Path, title: str = "") -> None
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, log=sys.stdout) -> dict:
-    """Train (or resume) per ``cfg``; returns the final history and paths."""
+_STDOUT = object()  # the default log: sys.stdout as it is at the call (not at import: tests swap it)
+
+
+def train(cfg: TrainConfig, log=_STDOUT) -> dict:
+    """Train (or resume) per ``cfg``; returns the final history and paths. ``log=None``: silent."""
+    if log is _STDOUT:
+        log = sys.stdout
     name = canonical_name(cfg.model)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -156,6 +175,21 @@ def train(cfg: TrainConfig, log=sys.stdout) -> dict:
     np.random.seed(cfg.seed)
     model = build_model(name)
     kind = model.kind
+    ck_path = out / "checkpoint.pt"
+    ck = None
+    if name != "dummy":  # the files this run starts from, verified before any dataset is read
+        if cfg.init:
+            try:
+                load_weights(model, cfg.init, "train", warn=True)
+            except (RuntimeError, KeyError) as err:
+                raise ConfigError(f"train error: {cfg.init} does not hold {name} weights "
+                                  f"({str(err).splitlines()[0]})") from None
+        if ck_path.exists():
+            ck = load_torch(ck_path, "train", CHECKPOINT_REMEDY, warn=True)
+            if not isinstance(ck, dict) or ck.get("model_name") != name:
+                got = ck.get("model_name") if isinstance(ck, dict) else type(ck).__name__
+                raise ConfigError(f"train error: {ck_path} is a {got} checkpoint, not {name} "
+                                  f"(another --out, or delete it to start over)")
     t_load = time.time()
     train_np, val_np = _split(cfg)
     print(f"[train] {name} on {device}: {len(train_np['image'])} train / {len(val_np['image'])} val images "
@@ -170,23 +204,21 @@ def train(cfg: TrainConfig, log=sys.stdout) -> dict:
                                                      indent=1))
         print(f"[train] dummy fitted: val RMSE {val['rmse_px']:.2f} px", file=log, flush=True)
         return {"history": hist, "best": str(out / "best.pt"), "stopped": "fitted"}
-    if cfg.init:
-        load_weights(model, cfg.init)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     tr, va = to_tensors(train_np), to_tensors(val_np)
     history: list[dict] = []
     best_loss, bad, start_epoch, elapsed0 = float("inf"), 0, 0, 0.0
-    ck_path = out / "checkpoint.pt"
-    if ck_path.exists():
-        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
-        if ck.get("model_name") != name:
-            raise ValueError(f"{ck_path} is a {ck.get('model_name')} checkpoint, not {name}")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        history, best_loss, bad, start_epoch = ck["history"], ck["best_loss"], ck["bad_epochs"], ck["epoch"]
-        elapsed0 = ck.get("elapsed_s", 0.0)
-        torch.set_rng_state(ck["torch_rng"])
+    if ck is not None:
+        try:
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optimizer"])
+            history, best_loss, bad, start_epoch = ck["history"], ck["best_loss"], ck["bad_epochs"], ck["epoch"]
+            elapsed0 = ck.get("elapsed_s", 0.0)
+            torch.set_rng_state(ck["torch_rng"])
+        except (RuntimeError, KeyError, ValueError, TypeError) as err:  # an unverified (old) file gone wrong
+            raise ConfigError(f"train error: {ck_path}: not a usable checkpoint ({type(err).__name__}: "
+                              f"{(str(err).splitlines() or [''])[0][:120]}): {CHECKPOINT_REMEDY}") from None
         print(f"[train] resumed from {ck_path} at epoch {start_epoch} (best val loss {best_loss:.4g})", file=log,
               flush=True)
     aug = TorchAugmenter() if cfg.augment else None
@@ -247,11 +279,10 @@ def train(cfg: TrainConfig, log=sys.stdout) -> dict:
         print(f"\r[train] epoch {epoch + 1}/{cfg.epochs}: train {rec['train_loss']:.4g} val {val['loss']:.4g} "
               f"val RMSE {val['rmse_px']:.2f} px{' *' if improved else ''}  ({rec['images_per_s']:.0f} img/s, "
               f"{rec['time_s']:.0f} s)", file=log, flush=True)
-        torch.save({"model_name": name, "model": model.state_dict(), "optimizer": opt.state_dict(),
+        save_torch({"model_name": name, "model": model.state_dict(), "optimizer": opt.state_dict(),
                     "history": history, "best_loss": best_loss, "bad_epochs": bad, "epoch": epoch + 1,
                     "elapsed_s": time.time() - t0, "torch_rng": torch.get_rng_state(), "config": asdict(cfg)},
-                   ck_path.with_suffix(".tmp"))
-        ck_path.with_suffix(".tmp").replace(ck_path)
+                   ck_path)
         (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": history}, indent=1))
         plot_history(history, out / "loss.png", f"{name}: {', '.join(map(str, cfg.train))}")
         if "stop" in rec:

@@ -13,7 +13,9 @@ names; each filter is one module:
 
 What both do the same way lives in :mod:`.base` (:class:`OnboardEstimator`): gyro calibration at
 rest, the quaternion integration at the IMU rate, the prediction schedule, the ToF (``mm_tof.c``)
-and flow (``mm_flow.c``) measurement models, the covariance bounds and the outputs. A third filter
+and flow (``mm_flow.c``) measurement models, the covariance bounds, the outputs, and the judgement
+of when the estimate is lost (no usable ToF or flow for a while in flight, erratic ToF, the height or
+velocity std over a limit: ``StateEstimate.valid`` False with its ``invalid_reason``). A third filter
 is a subclass of :class:`OnboardEstimator` in its own module, registered below with
 :func:`register_filter`, and a new value of ``EstimatorConfig.attitude``.
 """

@@ -11,7 +11,16 @@
 * the prediction schedule (the mean gyro and accelerometer since the previous prediction);
 * the ToF (``mm_tof.c``: h = z / R22) and flow (``mm_flow.c``, both axes in one update) measurement
   functions, the covariance bounds and the floor constraint;
-* the outputs (:meth:`estimate`, :meth:`attitude_rpy`, :meth:`rates`, ...).
+* the outputs (:meth:`estimate`, :meth:`attitude_rpy`, :meth:`rates`, ...);
+* whether the estimate is lost (:meth:`_judge`, after every prediction), from the filter's own
+  evidence (the sensors' quality, its innovation gate, its covariance), not from the state bounds
+  alone (``kalman_supervisor.c``'s check, kept): in flight, no usable ToF
+  reading for ``TOF_LOST_S`` (out of range, refused) -> the height is lost; no usable flow for
+  ``FLOW_LOST_S`` (squal under the threshold: a textureless floor) -> the lateral velocity is lost;
+  most ToF readings of the last second refused by the innovation gate; the height or horizontal
+  velocity standard deviation (from P) above ``HEIGHT_STD_LIMIT_M`` / ``VELOCITY_STD_LIMIT_MPS``;
+  the state out of bounds (``kalman_supervisor.c``). The estimate's ``valid`` is then False and its
+  ``invalid_reason`` says which; on the ground (motors off) the sensors are not asked for.
 
 A filter subclass sets ``mode`` (its ``EstimatorConfig.attitude`` name), ``n_states`` (states 0..2
 are the world position and 3..5 the velocity in every filter; any further ones are attitude) and
@@ -52,6 +61,28 @@ MAX_PREDICT_DT_S = 0.1  # a gap longer than this (a stalled caller) is integrate
 INITIAL_POSITION_STD_M = (0.01, 0.01, 0.01)
 INITIAL_VELOCITY_STD_MPS = 0.01
 # the flow update uses the mean gyro over the flow sample (the firmware takes the latest sample)
+
+# When the estimate is lost (_judge). On the 4-minute oracle endurance flight over the lab floor (the
+# default config, seeds 0, 1 and 2) the longest gap between applied flow updates in flight was 0.14 s and between
+# ToF updates 0.14 s (a gate's bottom bar under the beam; the kalman ToF gate refuses at most 0.25 s,
+# TOF_GATE_MAX_REJECTS), at most 5 readings in a row were refused, the height std stayed under 0.01 m
+# and the horizontal velocity std under 0.074 m/s. The thresholds sit well clear of that:
+# - the height matters most (the floor and the ceiling are a metre away and a dead-reckoned z drifts
+#   with the square of time): 0.5 s without a usable ToF reading, 2x the gate's longest refusal;
+TOF_LOST_S = 0.5
+# - without flow the lateral velocity is unobserved (the kalman filter's weak prior only bounds its
+#   std near 0.2 m/s, see FLOW_LOSS_S): 1.0 s, over which a drift of <= 0.2 m/s costs <= 0.2 m, and long
+#   enough for a patchy floor's short gaps;
+FLOW_LOST_S = 1.0
+# - erratic ToF readings (not a floor step, which the gate follows after 10 refusals): more than half
+#   of the last second's readings refused by the innovation gate;
+TOF_REFUSED_WINDOW = 40  # readings, 1 s at 40 Hz
+TOF_REFUSED_MAX = 20
+# - the filter's own uncertainty: a height std 25x and a horizontal velocity std ~7x the largest of
+#   that flight (the sensors' timeouts above come first; these catch a filter that receives readings
+#   but no longer converges, e.g. a ToF reporting a std of metres)
+HEIGHT_STD_LIMIT_M = 0.25
+VELOCITY_STD_LIMIT_MPS = 0.5
 
 _NAN = float("nan")
 
@@ -206,6 +237,16 @@ class OnboardEstimator:
         self._p = self._q_rate = self._r = 0.0
         self._height = _NAN
         self._t_flow: float | None = None  # time of the last flow update
+        # lost-estimate evidence (_judge): when a ToF / flow update was last applied (or the motors last
+        # off), why the latest sample was not used, the gate's refusals over the last readings
+        self._t_range_ok: float | None = None
+        self._t_flow_ok: float | None = None
+        self._range_problem = "no reading"
+        self._flow_problem = "no sample"
+        self._refusals = [False] * TOF_REFUSED_WINDOW
+        self._refusal_i = 0
+        self._refused_n = 0
+        self._lost = ""
 
     def _set_attitude(self, roll: float, pitch: float, yaw: float) -> None:
         self._qx, self._qy, self._qz, self._qw = quat_from_rpy(roll, pitch, yaw)
@@ -336,6 +377,53 @@ class OnboardEstimator:
             dt = MAX_PREDICT_DT_S
         self._propagate(t, dt, fresh)
         self.updates["predict"] += 1
+        self._judge(t)
+
+    def _judge(self, t: float) -> None:
+        """Whether the estimate is lost, and why (module docstring): after every prediction, when the
+        covariance is at its largest."""
+        if self._flying is not True:  # on the ground nothing is asked of the sensors (the PMW3901 cannot
+            self._t_range_ok = self._t_flow_ok = t  # focus at 1.5 cm); in the air the clocks run from here
+            self._lost = ""
+            return
+        if self._t_range_ok is None:  # flying from the first prediction: the clocks start now
+            self._t_range_ok = t
+        if self._t_flow_ok is None:
+            self._t_flow_ok = t
+        lost = ""
+        if t - self._t_range_ok > TOF_LOST_S:
+            lost = f"height lost: no usable ToF reading for {TOF_LOST_S:g} s ({self._range_problem})"
+            self._height = _NAN
+        elif t - self._t_flow_ok > FLOW_LOST_S:
+            lost = f"flow lost: no usable flow for {FLOW_LOST_S:g} s ({self._flow_problem})"
+        elif self._refused_n > TOF_REFUSED_MAX:
+            lost = (f"height lost: the ToF gate refused {self._refused_n} of the last {TOF_REFUSED_WINDOW} "
+                    "readings")
+        else:
+            P = self._ekf.P
+            z_std = math.sqrt(max(0.0, float(P[2, 2])))
+            v_std = math.sqrt(max(0.0, float(max(P[3, 3], P[4, 4]))))
+            if not z_std <= HEIGHT_STD_LIMIT_M:
+                lost = f"height std {z_std:.2f} m above {HEIGHT_STD_LIMIT_M:g} m"
+            elif not v_std <= VELOCITY_STD_LIMIT_MPS:
+                lost = f"velocity std {v_std:.2f} m/s above {VELOCITY_STD_LIMIT_MPS:g} m/s"
+        self._lost = lost
+
+    def _gate_outcome(self, refused: bool) -> None:
+        """Count one ToF reading in or out of the innovation gate, over the last TOF_REFUSED_WINDOW."""
+        i = self._refusal_i
+        self._refused_n += int(refused) - int(self._refusals[i])
+        self._refusals[i] = refused
+        self._refusal_i = (i + 1) % TOF_REFUSED_WINDOW
+
+    @property
+    def lost_reason(self) -> str:
+        """Why the estimate is invalid ("" while it is valid)."""
+        if not self.calibrated:
+            return "calibrating the gyro (vehicle at rest)"
+        if not self._healthy:
+            return "state out of bounds"
+        return self._lost
 
     def _condition(self) -> None:
         """Keep the filter sane: floor constraint, symmetric bounded covariance, health flag."""
@@ -383,15 +471,18 @@ class OnboardEstimator:
         """A ToF sample: h = z / R22 (``mm_tof.c``)."""
         if not s.valid:
             self.rejected["range"] += 1
+            self._range_problem = "out of range"
             return
         r = s.range_m
         std = s.std_m
         if r - r != 0.0 or std - std != 0.0 or r < 0.0:
             self.dropped["range"] += 1
+            self._range_problem = "unreadable"
             return
         r20, r21, r22 = self._rot_row2()
         if r22 < MIN_R22:
             self.rejected["range"] += 1
+            self._range_problem = "tilted"
             return
         self._height = r * r22
         if not self.calibrated:
@@ -409,13 +500,17 @@ class OnboardEstimator:
         H = self._range_jacobian(z, inv, r20, r21)
         if not self._range_admitted(r - h, H, rr):
             self.rejected["range_gate"] += 1
+            self._range_problem = "refused by the innovation gate"
+            self._gate_outcome(True)
             return
+        self._gate_outcome(False)
         self._H = H
         self._hx = np.array([[h]])
         ekf.update(self._z1, self._get_H, self._get_hx, R=self._R1)
         self._finalize()
         self._condition()
         self.updates["range"] += 1
+        self._t_range_ok = s.timestamp
 
     # ------------------------------------------------------------------ flow
 
@@ -432,24 +527,30 @@ class OnboardEstimator:
             wx, wy = self._p, self._q_rate
         if not s.valid:
             self.rejected["flow"] += 1
+            q, qmin = s.squal, self.flow_cfg.squal_threshold
+            self._flow_problem = f"squal {q} < {qmin}: no texture" if q < qmin else "outlier counts"
             return
         dpx, dpy, dt = s.dpixel_x, s.dpixel_y, s.dt
         chk = dpx + dpy + dt
         if chk - chk != 0.0:
             self.dropped["flow"] += 1
+            self._flow_problem = "unreadable"
             return
         if not dt > 0.0:
             self.rejected["flow"] += 1
+            self._flow_problem = "no interval"
             return
         R = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
         r22 = R[8]
         if r22 < MIN_R22:
             self.rejected["flow"] += 1
+            self._flow_problem = "tilted"
             return
         if not self.calibrated:
             return
         if self._flow_blocked():
             self.rejected["flow_gate"] += 1
+            self._flow_problem = "refused while the ToF gate refuses"
             return
         ekf = self._ekf
         x = ekf.x
@@ -470,6 +571,7 @@ class OnboardEstimator:
         self._t_flow = s.timestamp
         self._condition()
         self.updates["flow"] += 1
+        self._t_flow_ok = s.timestamp
 
     # ------------------------------------------------------------------ output
 
@@ -513,6 +615,7 @@ class OnboardEstimator:
 
     @property
     def healthy(self) -> bool:
+        """Within the state bounds (``kalman_supervisor.c``); :attr:`lost_reason` has the rest."""
         return self._healthy
 
     def body_velocity(self) -> Vec3:
@@ -528,5 +631,6 @@ class OnboardEstimator:
             velocity=self._world_velocity((x[3], x[4], x[5])),
             attitude=self.attitude_rpy(),
             height_m=self._height,
-            valid=self.calibrated and self._healthy,
+            valid=self.calibrated and self._healthy and not self._lost,
+            invalid_reason=self.lost_reason,
         )

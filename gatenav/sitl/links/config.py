@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from gatenav.hal.config_base import Section as _Section
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """``(host, port)`` of a ``host:port`` string; ValueError naming what is wrong."""
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise ValueError(f"want host:port with a port in 1..65535, got {text!r}")
+    return host, int(port)
 
 
 class SitlCrtpConfig(_Section):
@@ -16,7 +24,8 @@ class SitlCrtpConfig(_Section):
     host: str = "127.0.0.1"  # loopback unless told otherwise
     port: int = Field(19850, ge=0, le=65535)  # 19850: the CrazySim / cflib scan convention; 0 = any free port
     protocol_version: int = Field(10, ge=0, le=255)  # >= 9: cflib sends hover type 10, velocity-world type 8
-    # fault injection: from this much simulated time on, the vehicle neither answers nor listens
+    # fault injection: from this much simulated time on, the vehicle neither answers nor listens (the same
+    # as a sitl.faults link_stop at this time without for_s; sitl.faults can also end it, and stop either link)
     silence_after_s: float | None = Field(None, ge=0)
 
 
@@ -39,3 +48,10 @@ class SitlMavlinkConfig(_Section):
     land_speed_mps: float = Field(0.3, gt=0)
     takeoff_speed_mps: float = Field(0.5, gt=0)
     silence_after_s: float | None = Field(None, ge=0)  # fault injection, as sitl.crtp.silence_after_s
+
+    @field_validator("outputs")
+    @classmethod
+    def _host_ports(cls, outputs: tuple[str, ...]) -> tuple[str, ...]:
+        for out in outputs:
+            host_port(out)
+        return outputs

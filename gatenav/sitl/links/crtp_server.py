@@ -136,6 +136,8 @@ class CrtpServer:
         self._log_crc = self._crc([(g, n, c) for g, n, c in self._log_vars])
         self._param_crc = self._crc([(p.group, p.name, p.code, p.read_only) for p in self._params])
         self._closed = False
+        # set by the simulation while a link_stop fault names this link: it neither answers nor listens
+        self.silenced = False
 
     @property
     def uri(self) -> str:
@@ -210,6 +212,8 @@ class CrtpServer:
         return [] if self._closed else [self.sock]
 
     def _silenced(self) -> bool:
+        if self.silenced:  # a link_stop fault (sitl.faults) is on
+            return True
         s = self.cfg.silence_after_s
         return s is not None and self.vehicle.t >= s
 

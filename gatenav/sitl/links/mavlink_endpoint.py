@@ -141,6 +141,8 @@ class MavlinkEndpoint:
         self._f = self._camera.intrinsics.fx
         self._gate_w, self._gate_h = config.control.ibvs.gate_opening_m
         self._closed = False
+        # set by the simulation while a link_stop fault names this link: it neither answers nor listens
+        self.silenced = False
 
     @property
     def client_connection(self) -> str:
@@ -157,6 +159,8 @@ class MavlinkEndpoint:
         return [] if self._closed else [self.sock]
 
     def _silenced(self) -> bool:
+        if self.silenced:  # a link_stop fault (sitl.faults) is on
+            return True
         s = self.cfg.silence_after_s
         return s is not None and self.vehicle.t >= s
 

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
+from gatenav.hal.config_base import FieldError, positive
 from gatenav.hal.config_base import Section as _Section
 
 
@@ -34,15 +35,16 @@ class ToFConfig(_Section):
 
 class FlowConfig(_Section):
     rate_hz: float = Field(100.0, gt=0)  # flowdeck_v1v2.c task period 10 ms
-    npix: float = 35.0  # mm_flow.c
-    thetapix: float = 0.71674  # mm_flow.c, 42 deg aperture
+    npix: float = Field(35.0, gt=0)  # mm_flow.c
+    thetapix: float = Field(0.71674, gt=0)  # mm_flow.c, 42 deg aperture
     # raw counts: one count is 0.1 px (FLOW_RESOLUTION). The accumulator keeps sub-count motion,
     # so quantisation does not drift; on top, white noise (our choice, gives a few cm/min drift).
     count_noise_std: float = Field(0.25, ge=0)
-    outlier_limit_counts: float = 100.0  # flowdeck_v1v2.c drops |counts| >= 100
-    min_height_m: float = 0.1  # mm_flow.c floors z at 0.1 m
-    squal_textured: int = 60
-    squal_threshold: int = 10
+    outlier_limit_counts: float = Field(100.0, gt=0)  # flowdeck_v1v2.c drops |counts| >= 100
+    min_height_m: float = Field(0.1, gt=0)  # mm_flow.c floors z at 0.1 m (the flow divides by it)
+    # PMW3901 surface quality, one byte (datasheet register 0x07: 0..255)
+    squal_textured: int = Field(60, ge=0, le=255)
+    squal_threshold: int = Field(10, ge=0, le=255)
 
 
 class CameraConfig(_Section):
@@ -50,7 +52,7 @@ class CameraConfig(_Section):
 
     enabled: bool = True
     rate_hz: float = Field(30.0, gt=0)  # CPX streaming rate, and the paper's closed loop
-    sensor_size: tuple[int, int] = (324, 244)
+    sensor_size: tuple[int, int] = (324, 244)  # width, height in pixels
     # f = 0.6 mm lens over 3.6 um pixels (HM01B0 datasheet, paper's Webots model): 166.7 px, ~88 deg HFOV
     focal_px: float = Field(166.7, gt=0)
     # what is rendered: the network's 160x160 centre crop, or the full sensor
@@ -58,7 +60,7 @@ class CameraConfig(_Section):
     crop_size: tuple[int, int] = (160, 160)
     # AI-deck camera ~2.5 cm ahead of the centre, ~1.5 cm above (Bitcraze mechanical drawing, rounded)
     mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)
-    mount_pitch_up_deg: float = 0.0
+    mount_pitch_up_deg: float = Field(0.0, ge=-90, le=90)
     noise_std_dn: float = Field(3.0, ge=0)  # read noise in digital numbers (0..255)
     vignetting: float = Field(0.35, ge=0, le=1)  # brightness loss at the corners of the full sensor
     motion_blur: bool = False
@@ -75,6 +77,19 @@ class CameraConfig(_Section):
     # who draws the frames: a name in gatenav/sitl/camera/registry.py ("tiny": PyBullet's TinyRenderer).
     # Checked when the camera is built, so loading a config never imports a renderer's libraries
     renderer: str = "tiny"
+
+    @field_validator("sensor_size", "crop_size")
+    @classmethod
+    def _positive_size(cls, size: tuple[int, int]) -> tuple[int, int]:
+        return positive(size, "width and height")
+
+    @model_validator(mode="after")
+    def _crop_on_the_sensor(self) -> "CameraConfig":
+        # the crop is a centred window of the sensor (hal/camera_model.sensor_window)
+        (w, h), (sw, sh) = self.crop_size, self.sensor_size
+        if w > sw or h > sh:
+            raise FieldError("crop_size", f"{list(self.crop_size)} does not fit the sensor_size {list(self.sensor_size)}")
+        return self
 
 
 class SensorsConfig(_Section):

@@ -58,7 +58,8 @@ class WorldError(ConfigError):
 
 
 class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # finite numbers only: a NaN position or size would build a world that silently is not there
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _unit_interval(v: tuple[float, float, float]) -> tuple[float, float, float]:

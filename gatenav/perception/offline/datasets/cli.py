@@ -27,6 +27,17 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _seed(text: str) -> int:
+    """A random seed: numpy's SeedSequence wants >= 0, and np.random.seed (training) < 2**32."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in 0..{2**32 - 1}, got {v}")
+    return v
+
+
 def cmd_generate(args) -> int:
     from pydantic import ValidationError
 
@@ -54,7 +65,7 @@ def cmd_generate(args) -> int:
         cfg = DatasetConfig(**fields)
     except ValidationError as err:
         e = err.errors()[0]
-        raise DatasetError(f"dataset error: {'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+        raise DatasetError(f"dataset error: {'.'.join(map(str, e['loc']))}: {e['msg'].removeprefix('Value error, ')}") from None
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise DatasetError(f"dataset error: --out {out} exists and is not a directory")
@@ -72,6 +83,11 @@ def cmd_inspect(args) -> int:
     d = Path(args.dir)
     if not d.is_dir():
         raise DatasetError(f"dataset error: {d} is not a directory")
+    if args.sheet:
+        from PIL import Image
+
+        if Path(args.sheet).suffix.lower() not in Image.registered_extensions():  # PIL picks the format by it
+            raise DatasetError(f"dataset error: --sheet {args.sheet}: not an image file name (e.g. sheet.png)")
     stats = statistics(d, check=not args.no_verify)
     if args.json:
         print(json.dumps(stats, indent=1))
@@ -96,7 +112,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     gen.add_argument("--n", type=_positive_int, required=True, help="number of images")
     gen.add_argument("--out", required=True, metavar="DIR", help="output directory (under data/ or datasets/: never in git)")
     gen.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1: in this process)")
-    gen.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    gen.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     gen.add_argument("--shard-size", type=_positive_int, default=256, help="images per shard (default 256)")
     gen.add_argument("--mix", metavar="P4,P3,P2,P1,P0",
                      help="share of images with 4,3,2,1,0 visible corners (default the paper's 83.75,2.6,11.88,1.72,0.05)")

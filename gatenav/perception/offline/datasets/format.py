@@ -46,6 +46,13 @@ only when complete; it counts as part of the dataset only once the manifest,
 itself replaced atomically, lists it with its checksum. A run that stops
 leaves at worst a ``.tmp`` file (removed on resume) or a shard the manifest does
 not list (regenerated on resume: generation is deterministic).
+
+Integrity: ``verify`` checks the listed shards' presence, size and sha256
+(``model_files.sha256_file``, the package's one hashing routine) against the
+manifest; ``dataset inspect`` reports its findings, and ``DatasetReader.check``
+(which training calls on every shard it will read, before the first epoch)
+raises ``DatasetError`` naming the first bad shard. A shard rewritten after
+the manifest recorded it, even with valid arrays, fails it.
 """
 
 from __future__ import annotations
@@ -57,9 +64,11 @@ import os
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
+
+from gatenav.perception.model_files import sha256_file  # noqa: F401 (re-exported: generate, tests)
 
 from .spec import DatasetError
 
@@ -95,14 +104,6 @@ STATE_VISIBLE, STATE_BEHIND, STATE_OUTSIDE, STATE_HIDDEN, STATE_UNCONFIRMED = 0,
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.npz"
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _atomic_write_bytes(path: Path, data: bytes, suffix: str = ".tmp") -> None:
@@ -174,19 +175,24 @@ def read_manifest(directory: str | os.PathLike) -> dict:
     return manifest
 
 
-def verify(directory: str | os.PathLike, manifest: dict | None = None) -> list[str]:
-    """Problems with the shards the manifest lists (missing, wrong size, wrong sha256); [] if none."""
+def verify(directory: str | os.PathLike, manifest: dict | None = None,
+           shards: Iterable[dict] | None = None) -> list[str]:
+    """Problems with the shards the manifest lists (missing, wrong size, wrong sha256); [] if none.
+
+    ``shards``: only these entries of ``manifest["shards"]`` (default all). Each problem starts
+    with the shard's file name."""
     d = Path(directory)
     manifest = read_manifest(d) if manifest is None else manifest
     problems = []
-    for sh in manifest["shards"]:
+    for sh in manifest["shards"] if shards is None else shards:
         path = d / sh["file"]
-        if not path.exists():
+        if not path.is_file():
             problems.append(f"{sh['file']}: missing")
         elif path.stat().st_size != sh["bytes"]:
             problems.append(f"{sh['file']}: {path.stat().st_size} bytes, the manifest says {sh['bytes']}")
-        elif sha256_file(path) != sh["sha256"]:
-            problems.append(f"{sh['file']}: sha256 mismatch (corrupted)")
+        elif (got := sha256_file(path)) != sh["sha256"]:
+            problems.append(f"{sh['file']}: sha256 mismatch (corrupted: the manifest says {sh['sha256'][:16]}..., "
+                            f"the file hashes to {got[:16]}...)")
     return problems
 
 
@@ -199,19 +205,25 @@ def visibility_histogram(visible: np.ndarray) -> list[int]:
 class DatasetReader:
     """A finished (or partly generated) dataset, read shard by shard with numpy.
 
-    ``verify=True`` checks every listed shard's sha256 first and raises
-    ``DatasetError`` naming the first bad one.
+    ``verify=True`` checks every listed shard's sha256 first (``check``) and
+    raises ``DatasetError`` naming the first bad one.
     """
 
     def __init__(self, directory: str | os.PathLike, verify: bool = False) -> None:
         self.directory = Path(directory)
         self.manifest = read_manifest(self.directory)
-        if verify:
-            problems = globals()["verify"](self.directory, self.manifest)
-            if problems:
-                raise DatasetError(f"dataset error: {self.directory}: {problems[0]}" + (
-                    f" [+{len(problems) - 1} more]" if len(problems) > 1 else ""))
         self.shards = sorted(self.manifest["shards"], key=lambda s: s["index"])
+        if verify:
+            self.check()
+
+    def check(self, indices: Iterable[int] | None = None) -> None:
+        """``verify`` the listed shards ``indices`` (default all); DatasetError naming the first bad one."""
+        shards = self.shards if indices is None else [self.shards[i] for i in indices]
+        problems = verify(self.directory, self.manifest, shards)
+        if problems:
+            raise DatasetError(f"dataset error: {self.directory}{os.sep}{problems[0]}" + (
+                f" [+{len(problems) - 1} more bad shards]" if len(problems) > 1 else "")
+                + "; rerun its `gatenav dataset generate` to rewrite it")
 
     def __len__(self) -> int:
         return sum(s["n"] for s in self.shards)
@@ -222,11 +234,9 @@ class DatasetReader:
 
     def load_shard(self, i: int, check: bool = False) -> dict[str, np.ndarray]:
         """Arrays of the i-th listed shard; ``check`` compares its sha256 with the manifest's."""
-        sh = self.shards[i]
-        path = self.directory / sh["file"]
-        if check and sha256_file(path) != sh["sha256"]:
-            raise DatasetError(f"dataset error: {path}: sha256 mismatch (corrupted)")
-        return read_shard(path)
+        if check:
+            self.check([i])
+        return read_shard(self.directory / self.shards[i]["file"])
 
     def iter_samples(self, shard_order=None) -> Iterator[dict[str, np.ndarray]]:
         """One dict per sample (views into the shard's arrays), shards in ``shard_order`` (default: in order)."""

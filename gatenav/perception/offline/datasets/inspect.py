@@ -4,6 +4,11 @@ Corner marks on the sheet: TL red, BL green, BR blue, TR yellow (the label
 order), a filled dot when visible, a hollow ring when labelled but not visible
 (hidden, or unconfirmed); the gate outline joins the corners in label order. A
 thin white frame means "gate present".
+
+With ``check`` (the default) the shards are verified against the manifest
+first (``format.verify``) and the statistics cover only the shards that pass:
+the bad ones are listed under ``problems``, so a damaged shard is reported,
+not a read error that hides the others.
 """
 
 from __future__ import annotations
@@ -16,15 +21,19 @@ import numpy as np
 from gatenav.hal.camera_model import CORNER_ORDER
 
 from .format import DatasetReader, verify, visibility_histogram
+from .spec import DatasetError
 
 CORNER_COLOURS = ((255, 60, 60), (60, 220, 60), (70, 110, 255), (255, 220, 0))  # in CORNER_ORDER: TL, BL, BR, TR
 CORNER_NAMES = CORNER_ORDER
 
 
 def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
-    """Counts, histograms and label ranges, read from the shards (and the sha256 checks if ``check``)."""
+    """Counts, histograms and label ranges, read from the shards (and the sha256 checks if ``check``:
+    then only the shards that pass them are read)."""
     reader = DatasetReader(directory)
     m = reader.manifest
+    problems = verify(directory, m) if check else []
+    bad = {p.split(":", 1)[0] for p in problems}
     n = 0
     vis_hist = np.zeros(5, dtype=int)
     states = np.zeros(5, dtype=int)
@@ -33,7 +42,9 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
     shadows = 0
     front = 0
     per_corner = np.zeros(4, dtype=int)
-    for i in range(len(reader.shards)):
+    for i, sh in enumerate(reader.shards):
+        if sh["file"] in bad:
+            continue
         a = reader.load_shard(i)
         n += len(a["image"])
         vis_hist += visibility_histogram(a["visible"])
@@ -64,7 +75,7 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
         "intrinsics": m["intrinsics"],
     }
     if check:
-        stats["problems"] = verify(directory, m)
+        stats["problems"] = problems
     return stats
 
 
@@ -89,7 +100,8 @@ def format_statistics(s: dict) -> str:
     i = s["intrinsics"]
     lines.append(f"input {i['width']}x{i['height']}, fx {i['fx']}, fy {i['fy']}, cx {i['cx']}, cy {i['cy']}")
     if "problems" in s:
-        lines.append("checksums: ok" if not s["problems"] else f"checksums: {len(s['problems'])} bad: {'; '.join(s['problems'][:3])}")
+        lines.append("checksums: ok" if not s["problems"] else f"checksums: {len(s['problems'])} bad (left out of "
+                     f"the counts above): {'; '.join(s['problems'][:3])}")
     return "\n".join(lines)
 
 
@@ -121,7 +133,9 @@ def draw_labels(image: np.ndarray, corners: np.ndarray, visible: np.ndarray, gat
 
 def contact_sheet(directory: str | os.PathLike, out_png: str | os.PathLike, n: int = 48, cols: int = 8, scale: int = 1,
                   seed: int = 0) -> Path:
-    """Write a grid of ``n`` samples (spread over the dataset) with labels drawn; returns the PNG's path."""
+    """Write a grid of ``n`` samples (spread over the dataset) with labels drawn; returns the PNG's path.
+
+    A shard that cannot be read is left out of the sheet (``dataset inspect`` has reported it)."""
     from PIL import Image
 
     reader = DatasetReader(directory)
@@ -135,11 +149,17 @@ def contact_sheet(directory: str | os.PathLike, out_png: str | os.PathLike, n: i
     for i, sh in enumerate(reader.shards):
         idx = [k - offset for k in sorted(want) if offset <= k < offset + sh["n"]]
         if idx:
-            a = reader.load_shard(i)
+            try:
+                a = reader.load_shard(i)
+            except DatasetError:
+                offset += sh["n"]
+                continue
             for k in idx:
                 tiles.append(draw_labels(a["image"][k], a["corners"][k], a["visible"][k], bool(a["gate_present"][k]),
                                          scale=2 * scale))
         offset += sh["n"]
+    if not tiles:
+        raise DatasetError(f"dataset error: {directory}: no readable shard holds the sheet's samples")
     th, tw, _ = tiles[0].shape
     rows = (len(tiles) + cols - 1) // cols
     sheet = np.zeros((rows * (th + 2), cols * (tw + 2), 3), dtype=np.uint8)

@@ -12,6 +12,11 @@ Each item is a dict of tensors: ``image`` float32 (1, H, W) in [0, 1],
 ``corners`` float32 (4, 2), ``visible`` bool (4,), ``gate_present`` bool,
 ``distance`` float32, ``index`` int64. This is the only module of the package
 that imports torch.
+
+``verify`` (default on: it is what training reads) checks every listed shard
+against the manifest's size and sha256 when the dataset is opened, so a
+damaged or rewritten shard is a ``DatasetError`` naming it before the first
+epoch, not a silently different sample.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from .format import DatasetReader
 
 class GateShardDataset(IterableDataset):
     def __init__(self, directory: str | os.PathLike, shuffle: bool = False, seed: int = 0, transform=None,
-                 verify: bool = False) -> None:
+                 verify: bool = True) -> None:
         super().__init__()
         self.reader = DatasetReader(directory, verify=verify)
         self.shuffle = shuffle

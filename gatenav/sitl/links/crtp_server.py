@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .config import SitlCrtpConfig
+from .udp import bind_udp
 from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
 from gatenav.hal.geometry import GRAVITY
@@ -119,13 +120,7 @@ class CrtpServer:
     def __init__(self, vehicle: SimulatedVehicle, cfg: SitlCrtpConfig) -> None:
         self.vehicle = vehicle
         self.cfg = cfg
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind((cfg.host, int(cfg.port)))
-        except OSError as err:
-            self.sock.close()
-            raise ValueError(f"sitl.crtp: cannot bind UDP {cfg.host}:{cfg.port}: {err}") from None
-        self.sock.setblocking(False)
+        self.sock = bind_udp(cfg.host, cfg.port, "sitl.crtp")
         self.host, self.port = self.sock.getsockname()[:2]
         self.peer: tuple[str, int] | None = None
         self.c = _Counters()

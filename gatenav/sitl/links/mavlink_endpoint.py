@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .config import SitlMavlinkConfig
+from .udp import bind_udp
 from .vehicle import SimulatedVehicle
 from gatenav.hal.aideck.gate_protocol import GateDetection, GateLinkDecoder
 from gatenav.hal.mavlink_signing import read_signing_key
@@ -85,13 +86,7 @@ class MavlinkEndpoint:
         self.vehicle = vehicle
         self.cfg = cfg
         self.config = config
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind((cfg.host, int(cfg.port)))
-        except OSError as err:
-            self.sock.close()
-            raise ValueError(f"sitl.mavlink: cannot bind UDP {cfg.host}:{cfg.port}: {err}") from None
-        self.sock.setblocking(False)
+        self.sock = bind_udp(cfg.host, cfg.port, "sitl.mavlink")
         self.host, self.port = self.sock.getsockname()[:2]
         self.outputs = []
         for out in cfg.outputs:

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .config import SitlCrtpConfig
-from .udp import bind_udp
+from .udp import bind_udp, datagrams
 from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
 from gatenav.hal.geometry import GRAVITY
@@ -228,14 +228,7 @@ class CrtpServer:
         """Handle what has arrived, then send the log blocks that are due. Never raises."""
         if self._closed:
             return
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(2048)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self._drop("recv_error")
-                continue
+        for data, addr in datagrams(self.sock, 2048, lambda: self._drop("recv_error")):
             self.c.rx += 1
             if self._silenced():
                 self._drop("silenced")

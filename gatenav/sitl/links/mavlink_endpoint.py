@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .config import SitlMavlinkConfig
-from .udp import bind_udp
+from .udp import bind_udp, datagrams
 from .vehicle import SimulatedVehicle
 from gatenav.hal.aideck.gate_protocol import GateDetection, GateLinkDecoder
 from gatenav.hal.mavlink_signing import read_signing_key
@@ -180,18 +180,14 @@ class MavlinkEndpoint:
         if self._tlog is not None:
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
 
+    def _count_malformed(self) -> None:
+        self.counts["malformed"] += 1
+
     def poll(self) -> None:
         """Handle what has arrived, fly the vehicle's own modes, send what is due. Never raises."""
         if self._closed:
             return
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(4096)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self.counts["malformed"] += 1
-                continue
+        for data, addr in datagrams(self.sock, 4096, self._count_malformed):
             self.counts["rx_datagrams"] += 1
             if self._silenced():
                 self.counts["silenced"] += 1

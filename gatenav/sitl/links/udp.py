@@ -16,3 +16,15 @@ def bind_udp(host: str, port: int, section: str) -> socket.socket:
         raise ValueError(f"{section}: cannot bind UDP {host}:{port}: {err}") from None
     sock.setblocking(False)
     return sock
+
+
+def datagrams(sock: socket.socket, bufsize: int, on_error, limit: int = 256):
+    """Yield (data, addr) for what is waiting on a non-blocking socket, at most ``limit`` per call (so one
+    flooding peer cannot stall the tick); a receive error calls ``on_error()`` and goes on."""
+    for _ in range(limit):
+        try:
+            yield sock.recvfrom(bufsize)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            on_error()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from gatenav.hal.types import BatteryState, FlowSample, ImuSample, RangeSample, StateEstimate
 from gatenav.sitl.firmware.commander import ControlSetpoint
+from gatenav.sitl.firmware.parameters import ParameterTable
 from gatenav.sitl.links.vehicle import SimulatedVehicle, StartPose, VehicleEstimator
 
 
@@ -35,7 +36,7 @@ class FakeEstimator:
 class FakeVehicle:
     """Fixed, recognisable values; records what the server asks of it."""
 
-    __slots__ = ("_t", "_estimator", "submitted", "overrides", "listeners")
+    __slots__ = ("_t", "_estimator", "submitted", "overrides", "listeners", "_parameters")
 
     def __init__(self) -> None:
         self._t = 0.0
@@ -43,6 +44,7 @@ class FakeVehicle:
         self.submitted: list = []
         self.overrides: list = []
         self.listeners: list = []
+        self._parameters = ParameterTable()
 
     def advance(self, dt: float) -> None:  # the test's clock, not part of the interface
         self._t += dt
@@ -86,6 +88,13 @@ class FakeVehicle:
 
     def submit(self, sp) -> None:
         self.submitted.append(sp)
+
+    def submit_control(self, sp) -> None:
+        self.submitted.append(sp)
+
+    @property
+    def parameters(self) -> ParameterTable:
+        return self._parameters
 
     def set_motor_override(self, pwm) -> None:
         self.overrides.append(pwm)

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate
 
     from .firmware.commander import ControlSetpoint
+    from .firmware.parameters import ParameterTable
     from .links.vehicle import VehicleEstimator
 
 
@@ -182,6 +183,14 @@ class VehicleView:
     def submit(self, sp: Setpoint) -> None:
         sim = self._sim
         sim.commander.submit(sp, sim.t)
+
+    def submit_control(self, sp: ControlSetpoint) -> None:
+        sim = self._sim
+        sim.commander.submit_control(sp, sim.t)
+
+    @property
+    def parameters(self) -> ParameterTable:
+        return self._sim.parameters
 
     def set_motor_override(self, pwm: tuple[int, int, int, int] | None) -> None:
         self._sim.motor_override = pwm

@@ -147,6 +147,10 @@ class Simulation:
         self.commander = Commander(fw.watchdog_level_s, fw.watchdog_shutdown_s)
         self.cascade = PidCascade(fw, thrust_base)
         self.motor_override: tuple[int, int, int, int] | None = None
+        from .firmware.parameters import ParameterTable
+
+        # the firmware's parameters (group.name), served by the CRTP server and the MAVLink endpoint
+        self.parameters = ParameterTable()
 
         self.camera = None
         if ss.camera.enabled:

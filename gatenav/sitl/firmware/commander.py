@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from gatenav.hal.types import HoverSetpoint, Setpoint, StopSetpoint, VelocityWorldSetpoint
 
 ABS, VELOCITY, DISABLE = "abs", "velocity", "disable"
+RATE = "rate"  # mode_yaw: follow yaw_rate_dps (the generic commander's hover/velocity packets)
 
 
 @dataclass(slots=True)
@@ -32,6 +33,8 @@ class ControlSetpoint:
     roll_deg: float = 0.0  # used when mode_xy is DISABLE
     pitch_deg: float = 0.0
     yaw_rate_dps: float = 0.0
+    mode_yaw: str = RATE  # RATE (yaw_rate_dps) or ABS (hold yaw_deg, world frame, CCW positive)
+    yaw_deg: float = 0.0
     timestamp: float = -math.inf
 
 
@@ -63,6 +66,13 @@ class Commander:
             self._sp = ControlSetpoint(timestamp=now)
         else:  # pragma: no cover - the HAL only builds the three kinds above
             raise TypeError(f"not a setpoint: {sp!r}")
+        self._received_any = True
+
+    def submit_control(self, sp: ControlSetpoint, now: float) -> None:
+        """A setpoint already in the firmware's per-axis form (position, absolute yaw: the high-level
+        commander, MAVLink position targets), stamped ``now`` for the watchdog."""
+        self._sp = ControlSetpoint(**{k: getattr(sp, k) for k in ControlSetpoint.__slots__ if k != "timestamp"},
+                                   timestamp=now)
         self._received_any = True
 
     def current(self, now: float) -> ControlSetpoint:

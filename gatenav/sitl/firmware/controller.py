@@ -133,7 +133,10 @@ class PidCascade:
             self.reset(yaw)
             self.output = (0.0, 0.0, 0.0)
             return (0, 0, 0, 0)
-        self.yaw_des = (self.yaw_des + sp.yaw_rate_dps * self.dt_att + 180.0) % 360.0 - 180.0
+        if sp.mode_yaw == ABS:  # controller_pid.c: attitudeDesired.yaw = setpoint->attitude.yaw
+            self.yaw_des = (sp.yaw_deg + 180.0) % 360.0 - 180.0
+        else:
+            self.yaw_des = (self.yaw_des + sp.yaw_rate_dps * self.dt_att + 180.0) % 360.0 - 180.0
         if sp.mode_xy == DISABLE:
             self.roll_des, self.pitch_des = sp.roll_deg, sp.pitch_deg
         roll_rate_des = self.pid_roll.update(self.roll_des, roll)

@@ -16,6 +16,7 @@ from gatenav.hal.types import BatteryState, FlowSample, ImuSample, RangeSample, 
 
 if TYPE_CHECKING:
     from gatenav.sitl.firmware.commander import ControlSetpoint
+    from gatenav.sitl.firmware.parameters import ParameterTable
 
 
 class StartPose(NamedTuple):
@@ -78,6 +79,13 @@ class SimulatedVehicle(Protocol):
 
     def submit(self, sp: Setpoint) -> None:
         """Hand a setpoint to the firmware's commander, stamped now (it feeds the watchdog)."""
+
+    def submit_control(self, sp: ControlSetpoint) -> None:
+        """Hand a setpoint in the firmware's per-axis form (position, absolute yaw) to the commander, stamped now."""
+
+    @property
+    def parameters(self) -> ParameterTable:
+        """The firmware's parameter table (``group.name``), shared by every link server."""
 
     def set_motor_override(self, pwm: tuple[int, int, int, int] | None) -> None:
         """Drive the four motors directly (``motorPowerSet``); None gives them back to the controller."""

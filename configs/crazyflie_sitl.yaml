@@ -10,6 +10,7 @@
 #     uri: radio://0/80/2M/E7E7E7E7E7      # Crazyradio PA; usb://0 over USB
 #     aideck_uart_url: /dev/ttyUSB0        # a USB-UART adapter on the GAP8's UART (IDSIA links: 115200 baud)
 #     aideck_uart_baud: 115200
+# Untethered, the detections come over the AI-deck's Wi-Fi instead (aideck: wifi): configs/crazyflie_wifi_sitl.yaml.
 backend: crazyflie
 seed: 0
 

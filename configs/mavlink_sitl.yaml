@@ -59,6 +59,14 @@ sitl:
     port: 14560
     outputs: []                         # e.g. ["127.0.0.1:14550"] for QGroundControl
     telemetry_rate_hz: 50.0
-    offboard_timeout_s: 1.0             # no setpoint and no heartbeat: the vehicle lands itself
+    # Link loss, as PX4 (also PARAM_SET-able under PX4's names). The flight side above heartbeats at
+    # mavlink.heartbeat_rate_hz 1 Hz (so do MAVProxy and QGroundControl): far inside datalink_timeout_s.
+    offboard_timeout_s: 1.0             # COM_OF_LOSS_T: OFFBOARD with no setpoint this long ->
+    offboard_loss_action: hold          #   COM_OBL_RC_ACT: hold | land | return | disarm
+    datalink_timeout_s: 10.0            # COM_DL_LOSS_T: nothing at all from a ground station this long ->
+    datalink_loss_action: land          #   NAV_DLL_ACT: none | hold | land | return | disarm
+    # origin_lat_deg: 47.397742         # GLOBAL_POSITION_INT / HOME_POSITION of the world origin
+    # origin_lon_deg: 8.545594
+    # origin_alt_m: 488.0
     # signing_key_file: configs/mavlink_signing.key
     # tlog: runs/sitl.tlog              # MAVProxy / QGroundControl replay it

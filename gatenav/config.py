@@ -311,7 +311,8 @@ def check_references(cfg: GatenavConfig, source: str = "<config>") -> list[str]:
             raise ConfigError(f"config error in {source}: {err}") from None
     backend = {"crazyflie": cfg.crazyflie, "mavlink": cfg.mavlink}.get(cfg.backend)
     url = getattr(backend, "aideck_uart_url", None)
-    if backend is not None and mission.kind == "gates" and not url:
+    wifi = getattr(backend, "aideck", "uart") == "wifi"  # crazyflie: the detections over the deck's Wi-Fi
+    if backend is not None and mission.kind == "gates" and not url and not wifi:
         # as gate_mission.build_gate_mission refuses it, after connecting to the vehicle
         raise fail(f"{cfg.backend}.aideck_uart_url", "mission.kind gates needs the AI-deck's detections: set a "
                    "pyserial URL (/dev/ttyUSB0, socket://HOST:PORT)" + (" or tunnel" if cfg.backend == "mavlink" else ""))

@@ -8,6 +8,11 @@ from __future__ import annotations
 
 from gatenav.hal.types import BatteryState, FlowSample, ImuSample, RangeSample, StateEstimate
 from gatenav.sitl.firmware.commander import ControlSetpoint
+from gatenav.sitl.firmware.config import HighLevelConfig, SupervisorConfig
+from gatenav.sitl.firmware.high_level import HighLevelCommander
+from gatenav.sitl.firmware.supervisor import Supervisor
+from gatenav.sitl.firmware.firmware_tables import collect
+from gatenav.sitl.firmware.log_table import LogTable
 from gatenav.sitl.firmware.parameters import ParameterTable
 from gatenav.sitl.links.vehicle import SimulatedVehicle, StartPose, VehicleEstimator
 
@@ -36,7 +41,8 @@ class FakeEstimator:
 class FakeVehicle:
     """Fixed, recognisable values; records what the server asks of it."""
 
-    __slots__ = ("_t", "_estimator", "submitted", "overrides", "listeners", "_parameters")
+    __slots__ = ("_t", "_estimator", "submitted", "overrides", "listeners", "_parameters", "_log_table",
+                 "_supervisor", "_high_level")
 
     def __init__(self) -> None:
         self._t = 0.0
@@ -44,7 +50,10 @@ class FakeVehicle:
         self.submitted: list = []
         self.overrides: list = []
         self.listeners: list = []
-        self._parameters = ParameterTable()
+        self._high_level = HighLevelCommander(HighLevelConfig())  # the real firmware modules: no physics in them
+        self._supervisor = Supervisor(SupervisorConfig(), self._high_level)
+        # the tables a vehicle with no firmware objects has: the entries over this view and the defaults
+        self._parameters, self._log_table = collect(self)
 
     def advance(self, dt: float) -> None:  # the test's clock, not part of the interface
         self._t += dt
@@ -92,9 +101,24 @@ class FakeVehicle:
     def submit_control(self, sp) -> None:
         self.submitted.append(sp)
 
+    def notify_setpoint_stop(self) -> None:
+        self.submitted.append("notify_setpoint_stop")
+
+    @property
+    def supervisor(self) -> Supervisor:
+        return self._supervisor
+
+    @property
+    def high_level(self) -> HighLevelCommander:
+        return self._high_level
+
     @property
     def parameters(self) -> ParameterTable:
         return self._parameters
+
+    @property
+    def log_table(self) -> LogTable:
+        return self._log_table
 
     def set_motor_override(self, pwm) -> None:
         self.overrides.append(pwm)
@@ -117,6 +141,10 @@ class FakeVehicle:
 
     def on_gap8_bytes(self, callback) -> None:
         self.listeners.append(callback)
+
+    @property
+    def last_frame(self):
+        return None  # no camera on this vehicle
 
 
 assert interface_names(FakeVehicle) - {"advance"} == interface_names(), "the fake is the interface"

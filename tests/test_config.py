@@ -20,7 +20,7 @@ def test_default_config_loads_and_picks_sitl():
     "data, field, hint",
     [
         ({"sitl": {"physics": {"rate_hz": "fast"}}}, "sitl.physics.rate_hz", "valid number"),
-        ({"sitl": {"sensorz": {}}}, "sitl.sensorz", "allowed: battery, crash_speed_mps"),
+        ({"sitl": {"sensorz": {}}}, "sitl.sensorz", "allowed: aideck_wifi, battery, crash_speed_mps"),
         ({"sitl": {"sensors": {"tof": {"range": 4}}}}, "sitl.sensors.tof.range", "allowed: max_range_m"),
         ({"backend": "gazebo"}, "backend", "allowed: sitl"),
         ({"sitl": {"vehicle": {"bare_mass_kg": -0.01}}}, "sitl.vehicle.bare_mass_kg", "greater than 0"),

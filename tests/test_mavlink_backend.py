@@ -80,6 +80,7 @@ def test_unsigned_commands_are_refused_when_signing_is_on(tmp_path):
         assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
         assert _wait(conn, "HEARTBEAT", 2.5, lambda m: m.base_mode & ARMED) is not None
         conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert _wait(conn, "COMMAND_ACK", 2.0) is not None  # heard before the SIGTERM below, not raced with it
         conn.close()
         assert sitl.alive()
         report = sitl.stop()
@@ -118,15 +119,18 @@ def test_backend_arms_takes_off_and_lands_through_the_usual_commands():
             assert hal.estimator.read().position[2] < 0.1 and not hal.link.armed
         report = sitl.stop()
     assert not report["crashed"]
-    texts = [e["text"] for e in report["mavlink"]["events"]]
-    assert texts[0] == "armed" and texts[-1] == "disarmed (landed)", texts
+    texts = [e["text"] for e in report["mavlink"]["events"] if not e["text"].startswith("arming denied")]
+    assert texts[0] == "armed" and texts[-1] == "disarmed (landed)", texts  # (denied while the estimator calibrates)
 
 
 def test_heartbeat_loss_makes_the_mission_land():
-    # the vehicle's radio goes silent at t = 7 s: no heartbeat (and nothing else) either way
-    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.mavlink.silence_after_s": 7.0}) as sitl:
+    # the vehicle's radio goes silent at t = 7 s: no heartbeat (and nothing else) either way; its data-link
+    # loss (COM_DL_LOSS_T, shortened here from PX4's 10 s) makes it land itself (NAV_DLL_ACT land)
+    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.mavlink.silence_after_s": 7.0,
+                               "sitl.mavlink.datalink_timeout_s": 2.0}) as sitl:
         out = io.StringIO()
         s = run_mission(_backend_config(sitl.ready), out=out)
+        time.sleep(6.0)  # the vehicle's own landing (2 s to notice, then ~3 s down): nothing reports it but the end
         report = sitl.stop()
     assert s["outcome"] == "landed" and s["land_reason"] == "estimate invalid", s["phases"]
     assert "event: link_lost" in out.getvalue()
@@ -144,7 +148,7 @@ def test_mavlink_endpoint_serves_a_vehicle_it_sees_only_through_the_narrow_view(
     from gatenav.hal.aideck.gate_protocol import GateDetection, encode_message
     from gatenav.hal.types import VelocityWorldSetpoint
     from gatenav.sitl.links.config import SitlMavlinkConfig
-    from gatenav.sitl.links.mavlink_endpoint import GATE_TUNNEL_PAYLOAD_TYPE, MavlinkEndpoint
+    from gatenav.sitl.links.mavlink import GATE_TUNNEL_PAYLOAD_TYPE, MavlinkEndpoint
 
     M = mavutil.mavlink
     veh = FakeVehicle()

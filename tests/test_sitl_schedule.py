@@ -120,7 +120,8 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
         assert at25 == ["imu", "predict", "ray", "tof", "flow", "commander", "position", "attitude", "camera",
                         "gap8", "motors", "battery", "gates"]
         names = [e.name for e in sim.schedule.entries()]
-        assert names == ["imu", "estimator.predict", "tof", "flow", "commander", "position", "attitude", "camera",
+        assert names == ["imu", "estimator.predict", "tof", "flow", "high_level", "commander", "supervisor",
+                         "supervisor.apply", "position", "attitude", "camera",
                          "gap8", "physics", "contacts", "gates"]
 
 

@@ -17,7 +17,7 @@ from gatenav.perception.detector import GateDetector
 from gatenav.perception.registry import detector_choices, detector_spec
 
 from .firmware.config import FirmwareConfig, PidGains  # noqa: F401 (sections of this tree)
-from .links.config import SitlCrtpConfig, SitlMavlinkConfig  # noqa: F401
+from .links.config import SitlAideckWifiConfig, SitlCrtpConfig, SitlMavlinkConfig  # noqa: F401
 from .schedule import tick_period
 from .sensors.config import CameraConfig, FlowConfig, ImuConfig, SensorsConfig, ToFConfig  # noqa: F401
 
@@ -192,7 +192,7 @@ class FaultSpec(_Section):
     uart_drop: the AI-deck UART delivers nothing; uart_delay: bytes arrive ``delay_s`` late; gap8_kill:
     the GAP8 hangs (no detections, no status); flow_blind: the flow sensor reports squal 0 and no
     motion (a textureless floor); tof_cap: ranges beyond ``max_range_m`` come back out of range (a
-    VL53L1x in short mode or bright light); link_stop: the CRTP server and/or MAVLink endpoint
+    VL53L1x in short mode or bright light); link_stop: the CRTP server, MAVLink endpoint and/or AI-deck Wi-Fi
     (``link``) neither answer nor listen."""
 
     at_s: float = Field(ge=0, allow_inf_nan=False)  # simulated time it starts
@@ -200,7 +200,7 @@ class FaultSpec(_Section):
     for_s: float | None = Field(None, gt=0, allow_inf_nan=False)
     delay_s: float | None = Field(None, gt=0, allow_inf_nan=False)  # uart_delay
     max_range_m: float | None = Field(None, gt=0, allow_inf_nan=False)  # tof_cap
-    link: Literal["crtp", "mavlink", "all"] = "all"  # link_stop
+    link: Literal["crtp", "mavlink", "aideck_wifi", "all"] = "all"  # link_stop
 
     @model_validator(mode="after")
     def _params_of_the_kind(self) -> "FaultSpec":
@@ -236,6 +236,7 @@ class SitlConfig(_Section):
     battery: BatteryConfig = BatteryConfig()
     crtp: SitlCrtpConfig = SitlCrtpConfig()  # the CRTP server for cflib
     mavlink: SitlMavlinkConfig = SitlMavlinkConfig()  # the MAVLink endpoint
+    aideck_wifi: SitlAideckWifiConfig = SitlAideckWifiConfig()  # the AI-deck's CPX over TCP (Wi-Fi)
     # a contact with a wall or gate, or touching the floor faster than this, is a crash
     crash_speed_mps: float = Field(1.0, gt=0)
     faults: FaultsConfig = FaultsConfig()  # fault injection (gatenav/sitl/faults.py); declared last, it sees the rest
@@ -245,10 +246,10 @@ class SitlConfig(_Section):
     def _faults_have_something_to_act_on(cls, faults: FaultsConfig, info) -> FaultsConfig:
         # a fault with nothing to act on would pass for one the flight survived: refuse it instead
         d = info.data
-        if "gap8" not in d or "sensors" not in d or "crtp" not in d or "mavlink" not in d:
+        if any(k not in d for k in ("gap8", "sensors", "crtp", "mavlink", "aideck_wifi")):
             return faults  # an earlier field failed; its own error is reported
         gap8 = d["gap8"].enabled and d["sensors"].camera.enabled
-        links = {"crtp": d["crtp"].enabled, "mavlink": d["mavlink"].enabled}
+        links = {k: d[k].enabled for k in ("crtp", "mavlink", "aideck_wifi")}
         for i, f in enumerate(faults.inject):
             if f.kind in ("uart_drop", "uart_delay", "gap8_kill") and not gap8:
                 raise ValueError(f"inject[{i}] ({f.kind}) needs the GAP8: sitl.gap8.enabled and "

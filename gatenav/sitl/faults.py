@@ -14,8 +14,8 @@ gap8_kill      the GAP8 hangs: no detections, no status; with         the gap8 d
                ``for_s`` it carries on where it stopped
 flow_blind     squal 0 and no motion, as over a textureless floor     the flow device (textured off)
 tof_cap        ranges beyond ``max_range_m`` come back out of range   the ToF device
-link_stop      the CRTP server / MAVLink endpoint (``link``) neither  ``silenced`` of the servers
-               answers nor listens (``sitl.crtp.silence_after_s``
+link_stop      a link server (CRTP, MAVLink, AI-deck Wi-Fi: ``link``)  ``silenced`` of the servers
+               neither answers nor listens (``silence_after_s``
                is the same fault from a time on, for ever)
 =============  =====================================================  ==============================
 
@@ -97,7 +97,7 @@ class FaultInjector:
         stopped: set[str] = set()
         for f in active:
             if f.kind == "link_stop":
-                stopped |= {"crtp", "mavlink"} if f.link == "all" else {f.link}
+                stopped |= {"crtp", "mavlink", "aideck_wifi"} if f.link == "all" else {f.link}
         self.links_stopped = stopped
         for srv in self._link_servers():
             srv.silenced = srv.name in stopped

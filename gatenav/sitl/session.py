@@ -9,25 +9,18 @@ through :class:`VehicleView`, the ``SimulatedVehicle`` interface of ``gatenav.si
 
 from __future__ import annotations
 
-import math
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 from gatenav.hal.aideck.bytepipe import pipe_pair
 from gatenav.hal.aideck.serial_link import PtyPair, TcpFanout, open_stream
 from gatenav.hal.config_base import ConfigError
-from gatenav.hal.types import BatteryState, Setpoint
 
 from .config import UartConfig
-from .links.vehicle import StartPose
 from .simulator import Simulation
+from .vehicle_view import VehicleView
 
 if TYPE_CHECKING:
     from gatenav.config import GatenavConfig
-    from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate
-
-    from .firmware.commander import ControlSetpoint
-    from .firmware.parameters import ParameterTable
-    from .links.vehicle import VehicleEstimator
 
 
 class SitlSession:
@@ -131,93 +124,6 @@ class UartLink:
         self._closers = []
 
 
-class VehicleView:
-    """The :class:`~gatenav.sitl.links.vehicle.SimulatedVehicle` over one :class:`Simulation`: all a
-    link server sees of it."""
-
-    __slots__ = ("_sim",)
-
-    def __init__(self, sim: Simulation) -> None:
-        self._sim = sim
-
-    @property
-    def t(self) -> float:
-        return self._sim.t
-
-    @property
-    def estimator(self) -> VehicleEstimator:
-        return self._sim.estimator
-
-    def estimate(self) -> StateEstimate:
-        return self._sim.estimator.estimate()
-
-    @property
-    def last_imu(self) -> ImuSample | None:
-        return self._sim.last_imu
-
-    @property
-    def last_range(self) -> RangeSample | None:
-        return self._sim.last_range
-
-    @property
-    def last_flow(self) -> FlowSample | None:
-        return self._sim.last_flow
-
-    @property
-    def tof_max_range_m(self) -> float:
-        return self._sim.sc.sensors.tof.max_range_m
-
-    @property
-    def flow_rad_per_count(self) -> float:
-        fc = self._sim.sc.sensors.flow
-        return 0.1 * fc.thetapix / fc.npix  # one count is 0.1 px
-
-    def battery(self) -> BatteryState | None:
-        b = self._sim.battery
-        return b.read() if b is not None else None
-
-    def setpoint(self) -> ControlSetpoint:
-        sim = self._sim
-        return sim.commander.current(sim.t)
-
-    def submit(self, sp: Setpoint) -> None:
-        sim = self._sim
-        sim.commander.submit(sp, sim.t)
-
-    def submit_control(self, sp: ControlSetpoint) -> None:
-        sim = self._sim
-        sim.commander.submit_control(sp, sim.t)
-
-    @property
-    def parameters(self) -> ParameterTable:
-        return self._sim.parameters
-
-    def set_motor_override(self, pwm: tuple[int, int, int, int] | None) -> None:
-        self._sim.motor_override = pwm
-
-    @property
-    def thrust(self) -> float:
-        return self._sim.cascade.thrust
-
-    @property
-    def thrust_base(self) -> float:
-        return self._sim.cascade.thrust_base
-
-    @property
-    def pwm(self) -> tuple[int, int, int, int]:
-        return self._sim.pwm
-
-    @property
-    def start_pose(self) -> StartPose:
-        sim = self._sim
-        x0, y0 = sim.sc.start.position_m
-        return StartPose(x0, y0, sim.vehicle.rest_height(), math.radians(sim.sc.start.yaw_deg))
-
-    def on_gap8_bytes(self, callback: Callable[[bytes], None]) -> None:
-        if self._sim.gap8 is not None:
-            self._sim.gap8.on_bytes(callback)
-
-
 def _start_link_servers(config: GatenavConfig, sim: Simulation) -> None:
     """Bind the wire-protocol servers the config enables, each over the vehicle's narrow view; the
     simulation's "links" device polls them every tick."""
@@ -226,6 +132,10 @@ def _start_link_servers(config: GatenavConfig, sim: Simulation) -> None:
 
         sim.add_link_server(CrtpServer(VehicleView(sim), config.sitl.crtp))
     if config.sitl.mavlink.enabled:
-        from .links.mavlink_endpoint import MavlinkEndpoint
+        from .links.mavlink import MavlinkEndpoint
 
         sim.add_link_server(MavlinkEndpoint(VehicleView(sim), config.sitl.mavlink, config))
+    if config.sitl.aideck_wifi.enabled:
+        from .links.cpx_wifi import CpxWifiServer
+
+        sim.add_link_server(CpxWifiServer(VehicleView(sim), config.sitl.aideck_wifi))

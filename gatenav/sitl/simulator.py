@@ -13,7 +13,10 @@ imu         imu                IMU sample -> attitude      every tick
 predict     estimator.predict  EKF prediction              every 5, from tick 5
 sensors     tof                ToF range -> EKF            every 25 ms (by time)
 sensors     flow               optical flow -> EKF         every 5, from tick 5
+commander   high_level         HL planner -> setpoint      every 5 (if it can fly)
 commander   commander          setpoint, watchdog          every tick
+commander   supervisor         state machine, arming       every 20
+commander   supervisor.apply   override (motors off, ...)  every tick
 control     position           position/velocity loops     every 5
 control     attitude           attitude/rate loops, mixer  every tick
 payload     camera             capture and delivery        every tick (30 Hz own)
@@ -52,8 +55,10 @@ from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEs
 from .config import ORACLE_DETECTOR
 from .estimator import OnboardEstimator
 from .faults import FaultInjector, FaultyUart, capped_range
-from .firmware.commander import Commander
+from .firmware.commander import PRIORITY_HIGHLEVEL, Commander
 from .firmware.controller import PidCascade
+from .firmware.high_level import HighLevelCommander
+from .firmware.supervisor import Supervisor
 from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
@@ -145,6 +150,10 @@ class Simulation:
         fw = sc.firmware
         thrust_base = fw.thrust_base if fw.thrust_base is not None else self.vehicle.params.hover_pwm
         self.commander = Commander(fw.watchdog_level_s, fw.watchdog_shutdown_s)
+        # supervisor.c and crtp_commander_high_level.c: may it fly; takeoff/land/go_to planned onboard
+        self.high_level = HighLevelCommander(fw.high_level)
+        self.supervisor = Supervisor(fw.supervisor, self.high_level, fw.watchdog_level_s, fw.watchdog_shutdown_s)
+        self.commander.on_takeover = self.high_level.stop  # a low-level setpoint stops the planner
         self.cascade = PidCascade(fw, thrust_base)
         self.motor_override: tuple[int, int, int, int] | None = None
         from .firmware.parameters import ParameterTable
@@ -189,6 +198,15 @@ class Simulation:
         # link servers (CRTP server, MAVLink endpoint; add_link_server), polled every tick by the "links"
         # device; in realtime mode their sockets are waited on instead of sleeping
         self.link_servers: list = []
+        # the firmware's parameter and log tables (cflib, cfclient, the MAVLink endpoint): each owner's
+        # declarations, then the entries over the vehicle view and the firmware's defaults
+        from .firmware.firmware_tables import collect
+        from .vehicle_view import VehicleView
+        from .firmware.log_table import LogTable
+
+        owners = [self.cascade, self.commander, getattr(self, "supervisor", None), getattr(self, "high_level", None)]
+        self.log_table = LogTable()
+        collect(VehicleView(self), [o for o in owners if o is not None], self.parameters, self.log_table)
         self._read_state()
         try:
             self.schedule = self._build_schedule()  # ValueError: a rate that does not divide the physics rate
@@ -208,7 +226,12 @@ class Simulation:
         s.add("tof", "sensors", self._tof_tick, period_s=1.0 / ss.tof.rate_hz)  # 40 Hz does not divide 500 Hz
         s.add("flow", "sensors", self._flow_tick, rate_hz=ss.flow.rate_hz, start_tick=1)
         self._flow_dt = s.period("flow") * self.dt  # the interval one flow sample integrates
+        # stabilizer.c's order: the HL planner's setpoint, the commander's, the supervisor's update on it,
+        # then its override before the controller
+        s.add("high_level", "commander", self._high_level_tick, rate_hz=fw.high_level.rate_hz)
         s.add("commander", "commander", self._commander_tick)
+        s.add("supervisor", "commander", self._supervisor_tick, rate_hz=fw.supervisor.rate_hz)
+        s.add("supervisor.apply", "commander", self._supervisor_apply)
         s.add("position", "control", self._position_tick, rate_hz=fw.position_rate_hz)
         s.add("attitude", "control", self._attitude_tick, rate_hz=fw.attitude_rate_hz)
         if self.camera is not None:
@@ -331,6 +354,31 @@ class Simulation:
         if self.commander.state != self._watchdog_state:
             self._watchdog_transition(self.commander.state)
 
+    def _high_level_tick(self) -> None:
+        can_fly = self.supervisor.can_fly
+        hl = self.high_level
+        hl.block(not can_fly)
+        if can_fly:
+            sp = hl.setpoint(self.t, self.estimator.estimate())
+            if sp is not None:
+                self.commander.submit_control(sp, self.t, PRIORITY_HIGHLEVEL)
+
+    def _supervisor_tick(self) -> None:
+        imu = self.last_imu
+        est = self.estimator
+        self.supervisor.update(
+            self.t, None if imu is None else (imu.acc[0] / GRAVITY, imu.acc[1] / GRAVITY, imu.acc[2] / GRAVITY),
+            self.commander.setpoint_age(self.t), self.pwm, est.calibrated, est.estimate().valid)
+
+    def _supervisor_apply(self) -> None:
+        self._sp = self.supervisor.override(self._sp)
+
+    def notify_setpoint_stop(self) -> None:
+        """cflib's ``send_notify_setpoint_stop`` (``commanderRelaxPriority``): the high-level commander
+        plans from the estimate now and may set the setpoint again."""
+        self.high_level.tell_state(self.estimator.estimate())
+        self.commander.relax_priority()
+
     def _position_tick(self) -> None:
         e = self.estimator.estimate()
         self.cascade.position_step(self._sp, e.position, e.velocity, e.attitude[2])
@@ -432,11 +480,12 @@ class Simulation:
     def _wait_links(self, wall_deadline: float) -> None:
         import select
 
-        socks = [s for srv in self.link_servers for s in srv.sockets()]
         while True:
             left = wall_deadline - time.perf_counter()
             if left <= 0:
                 return
+            # collected on every wait: a server may have closed a client's socket in its last poll
+            socks = [s for srv in self.link_servers for s in srv.sockets()]
             ready = select.select(socks, [], [], left)[0] if socks else time.sleep(left)
             if ready:
                 for srv in self.link_servers:

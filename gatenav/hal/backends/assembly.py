@@ -150,6 +150,7 @@ def assemble_hardware_hal(
     open_link: Callable[[WallClock, EventBridge, ByteStream | None], L],
     parts: Callable[[L, Callable[[], None]], HardwareParts],
     uart_sources: Mapping[str, Callable[[], ByteStream]] | None = None,
+    open_aideck: Callable[[WallClock], ByteStream] | None = None,
 ) -> Hal:
     """The HAL over a hardware link, for the backend (and config section) named ``backend``.
 
@@ -157,11 +158,15 @@ def assemble_hardware_hal(
     answer); ``parts(link, on_read)`` builds the adapters, the estimator calling ``on_read`` on each
     read so that queued link events reach the HAL. The UART is opened first (a bad URL fails before
     any connection) and closed if the link cannot be had; on ``hal.close()`` the link closes first,
-    then the UART. ``hal.link`` is the link, for tests and tools; flight code must not use it.
+    then the UART. ``open_aideck(clock)``, when given, opens the AI-deck's link in place of a UART
+    (crazyflie's Wi-Fi), at the same point and with the same lifetime. ``hal.link`` is the link, for tests and tools; flight code must not use it.
     """
     clock = WallClock()
     events = EventBridge(clock)
-    uart = open_aideck_uart(uart_url, uart_baud, f"{backend}.aideck_uart_url", uart_sources)
+    if open_aideck is not None:
+        uart = open_aideck(clock)
+    else:
+        uart = open_aideck_uart(uart_url, uart_baud, f"{backend}.aideck_uart_url", uart_sources)
     link: L | None = None
     try:
         link = open_link(clock, events, uart)

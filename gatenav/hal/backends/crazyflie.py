@@ -12,9 +12,13 @@
 * Parameters: ``crazyflie.params`` are set through cflib after connecting;
   ``kalman.resetEstimation`` is pulsed before flight (``reset_estimator``);
   a motor override uses the firmware's ``motorPowerSet`` parameters.
-* Gate detections: the AI-deck UART through any pyserial URL
-  (``aideck_uart_url``: a USB-UART adapter on the GAP8's UART, or the SITL's
-  ``socket://``).
+* Gate detections (``aideck``): ``uart``, the AI-deck UART through any pyserial
+  URL (``aideck_uart_url``: a USB-UART adapter on the GAP8's UART, or the SITL's
+  ``socket://``); or ``wifi``, CPX over TCP to the deck's ESP32
+  (``aideck_wifi_address``) through cflib's CPX client, either the GAP8's own
+  detections or its camera stream with the detector run here
+  (``aideck_wifi_mode``; ``aideck_wifi.py``). Both give the mission the same
+  byte stream of gate-protocol frames.
 * The estimate is valid while log packets are fresh (``link_timeout_s``)
   and the Kalman position variances are below ``max_position_variance``;
   its timestamp is when its log packet arrived, so a stale estimate says
@@ -86,7 +90,7 @@ class _State:
 class CrazyflieLink:
     """The cflib connection and everything read from it."""
 
-    def __init__(self, cfg: CrazyflieConfig, clock: WallClock, events: EventBridge) -> None:
+    def __init__(self, cfg: CrazyflieConfig, clock: WallClock, events: EventBridge, aideck=None) -> None:
         import cflib.crtp
         from cflib.crazyflie import Crazyflie
         from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
@@ -94,6 +98,7 @@ class CrazyflieLink:
         self.cfg = cfg
         self.clock = clock
         self.events = events
+        self.aideck = aideck  # the AI-deck's link (its figures go into the report)
         self.state = _State()
         self.watch = StaleWatch(events, cfg.link_timeout_s, "log data from the Crazyflie")
         self.setpoints_sent = 0
@@ -213,6 +218,7 @@ class CrazyflieLink:
             "last_z_m": None if v.get("stateEstimate.z") is None else round(v["stateEstimate.z"], 3),
             "events": dict(self.events.posted),
             "vbat": v.get("pm.vbat"),
+            **({"aideck_wifi": self.aideck.stats()} if hasattr(self.aideck, "stats") else {}),
         }
 
     def close(self) -> None:
@@ -360,13 +366,39 @@ class CfBattery(Battery):
         return BatteryState(rx.get("gn_att", 0.0), vbat, remaining, low)
 
 
+def open_aideck_wifi(config: GatenavConfig, clock: WallClock):
+    """``crazyflie.aideck: wifi``: the deck's CPX server, as the mode asks (module doc, ``aideck_wifi.py``)."""
+    from gatenav.hal.config_base import ConfigError
+
+    from .aideck_wifi import WifiDetections, WifiStream, open_cpx
+    from .config import wifi_host_port
+
+    cfg = config.crazyflie
+    address = wifi_host_port(cfg.aideck_wifi_address)
+    detector = None
+    if cfg.aideck_wifi_mode == "stream":  # the weights first: a missing file fails before any connection
+        from gatenav.perception.registry import build_detector
+
+        try:
+            detector = build_detector(cfg.aideck_wifi_detector, cfg.aideck_wifi_weights, cfg.aideck_wifi_precision)
+        except ConfigError as err:
+            raise ConfigError(f"crazyflie.aideck_wifi_detector: {err}") from None
+    cpx, transport = open_cpx(address, cfg.connect_timeout_s, "crazyflie.aideck_wifi_address")
+    if detector is None:
+        return WifiDetections(cpx, transport, address)
+    return WifiStream(cpx, transport, address, detector, clock.now,
+                      config.control.camera.camera_model().intrinsics)
+
+
 def build_crazyflie_hal(config: GatenavConfig) -> Hal:
     cfg = config.crazyflie
+    wifi = cfg.aideck == "wifi"
     return assemble_hardware_hal(
         "crazyflie",
-        uart_url=cfg.aideck_uart_url,
+        uart_url=None if wifi else cfg.aideck_uart_url,
         uart_baud=cfg.aideck_uart_baud,
-        open_link=lambda clock, events, _uart: CrazyflieLink(cfg, clock, events),
+        open_aideck=(lambda clock: open_aideck_wifi(config, clock)) if wifi else None,
+        open_link=lambda clock, events, uart: CrazyflieLink(cfg, clock, events, aideck=uart),
         parts=lambda link, on_read: HardwareParts(
             commander=CfCommander(link),
             estimator=CfEstimator(link, on_read),

@@ -13,9 +13,15 @@
 * State: LOCAL_POSITION_NED and ATTITUDE (NED/FRD converted to gatenav's
   z-up world and FLU body), DISTANCE_SENSOR, OPTICAL_FLOW_RAD, SYS_STATUS /
   BATTERY_STATUS.
-* Heartbeats both ways (``heartbeat_rate_hz``). No vehicle heartbeat for
-  ``heartbeat_timeout_s``: a ``link_lost`` event and an invalid estimate, so
-  the mission lands. The vehicle's own failsafe lands it if our side falls silent.
+* Heartbeats both ways (``heartbeat_rate_hz``, 1 Hz as MAVProxy and QGC). No
+  vehicle heartbeat for ``heartbeat_timeout_s``: a ``link_lost`` event and an
+  invalid estimate, so the mission lands. The vehicle's own failsafes (PX4's,
+  and the SITL endpoint's alike) act if our side falls silent: setpoints
+  stopped in OFFBOARD for COM_OF_LOSS_T (1 s) -> COM_OBL_RC_ACT; nothing at
+  all from us for COM_DL_LOSS_T (10 s) -> NAV_DLL_ACT. A 1 Hz heartbeat is far
+  inside the second; the setpoint stream must not pause longer than the first.
+* Arming is asked again while the vehicle answers TEMPORARILY_REJECTED (its
+  estimator still initialising, as PX4's preflight checks answer).
 * Optional MAVLink 2 signing (``signing_key_file``): outgoing signed,
   unsigned incoming refused.
 * Gate detections: ``aideck_uart_url`` as a pyserial URL, or ``tunnel`` for
@@ -255,8 +261,15 @@ class MavCommander(Commander):
 
     # the usual commands ----------------------------------------------------
     def arm(self, wait_s: float = 2.0) -> bool:
-        r = self.link.command(self.mv.MAV_CMD_COMPONENT_ARM_DISARM, 1, wait_s=wait_s)
-        return r == self.mv.MAV_RESULT_ACCEPTED
+        """Arm; a vehicle still initialising (MAV_RESULT_TEMPORARILY_REJECTED: its estimator is not ready, as
+        PX4's preflight checks answer) is asked again until ``wait_s`` is spent."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            left = max(0.05, deadline - time.monotonic())
+            r = self.link.command(self.mv.MAV_CMD_COMPONENT_ARM_DISARM, 1, wait_s=left)
+            if r != self.mv.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() + 0.2 > deadline:
+                return r == self.mv.MAV_RESULT_ACCEPTED
+            time.sleep(0.2)
 
     def disarm(self, force: bool = False, wait_s: float = 0.0) -> int | None:
         return self.link.command(self.mv.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM if force else 0, wait_s=wait_s)

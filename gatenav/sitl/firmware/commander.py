@@ -6,12 +6,20 @@ applies the watchdog of ``commander.c``/``supervisor.c``: a setpoint older
 than ``watchdog_level_s`` (500 ms) is replaced by "level out, no yaw rate,
 keep height"; older than ``watchdog_shutdown_s`` (2 s) by the null
 setpoint, which stops the motors.
+
+Setpoints carry the priority of ``commander.c``: a source at or above the
+current priority replaces the setpoint; the high-level commander's
+(``PRIORITY_HIGHLEVEL``) is ignored while a low-level stream (CRTP, the
+HAL: ``PRIORITY_CRTP``) holds it, and a low-level setpoint stops the
+high-level planner (``on_takeover``). :meth:`Commander.relax_priority`
+(cflib's ``send_notify_setpoint_stop``) hands it back.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 from gatenav.hal.types import HoverSetpoint, Setpoint, StopSetpoint, VelocityWorldSetpoint
 
@@ -40,6 +48,9 @@ class ControlSetpoint:
 
 NULL_SETPOINT = ControlSetpoint()
 
+# commander.h COMMANDER_PRIORITY_*: DISABLE at boot; LOWEST and HIGHLEVEL are the same level
+PRIORITY_DISABLE, PRIORITY_LOWEST, PRIORITY_HIGHLEVEL, PRIORITY_CRTP, PRIORITY_EXTRX = 0, 1, 1, 2, 3
+
 
 class Commander:
     """Holds the newest setpoint and judges its age (the commander watchdog)."""
@@ -50,8 +61,31 @@ class Commander:
         self._sp = NULL_SETPOINT
         self._received_any = False
         self.state = "idle"  # idle | active | levelled | shutdown
+        self.priority = PRIORITY_DISABLE
+        # called when a setpoint above PRIORITY_HIGHLEVEL is taken: commanderSetSetpoint stops the planner
+        self.on_takeover: Callable[[], None] | None = None
 
-    def submit(self, sp: Setpoint, now: float) -> None:
+    def _accept(self, priority: int) -> bool:
+        """``commanderSetSetpoint``: a source below the current priority is ignored."""
+        if priority < self.priority:
+            return False
+        self.priority = priority
+        if priority > PRIORITY_HIGHLEVEL and self.on_takeover is not None:
+            self.on_takeover()
+        return True
+
+    def relax_priority(self) -> None:
+        """``commanderRelaxPriority``: the next setpoint of any source is taken (the high-level
+        commander's again, after a low-level stream ends with notify-setpoint-stop)."""
+        self.priority = PRIORITY_LOWEST
+
+    def setpoint_age(self, now: float) -> float:
+        """Seconds since the held setpoint was taken (inf before the first): the supervisor's watchdog input."""
+        return now - self._sp.timestamp
+
+    def submit(self, sp: Setpoint, now: float, priority: int = PRIORITY_CRTP) -> None:
+        if not self._accept(priority):
+            return
         if isinstance(sp, HoverSetpoint):
             self._sp = ControlSetpoint(
                 mode_xy=VELOCITY, mode_z=ABS, velocity_body=True, vx=sp.vx, vy=sp.vy, z=sp.z,
@@ -68,9 +102,11 @@ class Commander:
             raise TypeError(f"not a setpoint: {sp!r}")
         self._received_any = True
 
-    def submit_control(self, sp: ControlSetpoint, now: float) -> None:
+    def submit_control(self, sp: ControlSetpoint, now: float, priority: int = PRIORITY_CRTP) -> None:
         """A setpoint already in the firmware's per-axis form (position, absolute yaw: the high-level
         commander, MAVLink position targets), stamped ``now`` for the watchdog."""
+        if not self._accept(priority):
+            return
         self._sp = ControlSetpoint(**{k: getattr(sp, k) for k in ControlSetpoint.__slots__ if k != "timestamp"},
                                    timestamp=now)
         self._received_any = True

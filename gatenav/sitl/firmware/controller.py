@@ -16,11 +16,16 @@ the firmware's pitch command is our -pitch and its yaw command our -yaw.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from .config import FirmwareConfig
 
 from .commander import ABS, DISABLE, VELOCITY, ControlSetpoint
 from .pid import Pid
+
+if TYPE_CHECKING:
+    from .log_table import LogVariable
+    from .parameters import Parameter
 
 _INT16_MAX = 32767.0
 _UINT16_MAX = 65535.0
@@ -69,12 +74,18 @@ class PidCascade:
         self.pid_pitch_rate = Pid(fw.pitch_rate, dt_att)
         self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att)
         self.thrust_base = thrust_base
+        # posCtlPid.thrustMin, rLimit/pLimit, x/y/zVelMax: live values the loops read, as the firmware's
+        self.thrust_min = fw.thrust_min
+        self.r_limit = self.p_limit = fw.roll_pitch_limit_deg
+        self.vel_max = [fw.vel_max_mps] * 3
         self.thrust = 0.0
         self.roll_des = 0.0  # deg
         self.pitch_des = 0.0
         self.yaw_des = 0.0
         self.rate_des = (0.0, 0.0, 0.0)
         self.output = (0.0, 0.0, 0.0)
+        self.rates_rad = (0.0, 0.0, 0.0)  # the last attitude step's gyro (controller.r_*)
+        self.body = (0.0, 0.0, 0.0, 0.0)  # the last position step's body-frame x, y, vx, vy (posCtl.body*)
         self._all = [v for v in vars(self).values() if isinstance(v, Pid)]
 
     def reset(self, yaw_deg: float) -> None:
@@ -94,11 +105,11 @@ class PidCascade:
             return
         cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
         # desired velocity, yaw-aligned body frame
+        bx = pos[0] * cy + pos[1] * sy  # position_controller_pid.c: state_body_x/y, logged as posCtl.bodyX/Y
+        by = -pos[0] * sy + pos[1] * cy
         if sp.mode_xy == ABS:
             bx_sp = sp.x * cy + sp.y * sy
             by_sp = -sp.x * sy + sp.y * cy
-            bx = pos[0] * cy + pos[1] * sy
-            by = -pos[0] * sy + pos[1] * cy
             vbx_sp = self.pid_x.update(bx_sp, bx)
             vby_sp = self.pid_y.update(by_sp, by)
         elif sp.velocity_body:
@@ -110,15 +121,16 @@ class PidCascade:
 
         vbx = vel[0] * cy + vel[1] * sy
         vby = -vel[0] * sy + vel[1] * cy
-        lim = self.fw.roll_pitch_limit_deg
+        self.body = (bx, by, vbx, vby)
         if sp.mode_xy != DISABLE:
             # forward needs nose down (positive FLU pitch); left needs right side up (negative roll)
-            self.pitch_des = _clamp(self.pid_vx.update(vbx_sp, vbx), -lim, lim)
-            self.roll_des = _clamp(-self.pid_vy.update(vby_sp, vby), -lim, lim)
+            plim, rlim = self.p_limit, self.r_limit
+            self.pitch_des = _clamp(self.pid_vx.update(vbx_sp, vbx), -plim, plim)
+            self.roll_des = _clamp(-self.pid_vy.update(vby_sp, vby), -rlim, rlim)
         else:
             self.roll_des, self.pitch_des = sp.roll_deg, sp.pitch_deg
         thrust = self.pid_vz.update(vz_sp, vel[2]) * self.fw.thrust_scale + self.thrust_base
-        self.thrust = _clamp(max(thrust, self.fw.thrust_min), 0.0, _UINT16_MAX)
+        self.thrust = _clamp(max(thrust, self.thrust_min), 0.0, _UINT16_MAX)
 
     # ------------------------------------------------------------------ 500 Hz
     def attitude_step(
@@ -143,6 +155,7 @@ class PidCascade:
         pitch_rate_des = self.pid_pitch.update(self.pitch_des, pitch)
         yaw_rate_des = self.pid_yaw.update(self.yaw_des, yaw)
         self.rate_des = (roll_rate_des, pitch_rate_des, yaw_rate_des)
+        self.rates_rad = rates_rad
         p = math.degrees(rates_rad[0])
         q = math.degrees(rates_rad[1])
         r = math.degrees(rates_rad[2])
@@ -152,3 +165,109 @@ class PidCascade:
         out_y = _clamp(self.pid_yaw_rate.update(yaw_rate_des, r), -lim, lim)
         self.output = (out_r, out_p, out_y)
         return mix_legacy(self.thrust, out_r, out_p, out_y)
+
+    # ------------------------------------------------------------------ the firmware's tables
+    def parameters(self) -> list[Parameter]:
+        """``attitude_pid_controller.c``'s ``pid_rate`` / ``pid_attitude`` and ``position_controller_pid.c``'s
+        ``posCtlPid`` / ``velCtlPid`` groups (float gains, ``PARAM_PERSISTENT`` there), writing the live loops."""
+        from .parameters import Parameter, ParameterError
+
+        out: list[Parameter] = []
+        for group, loops in (("pid_rate", (self.pid_roll_rate, self.pid_pitch_rate, self.pid_yaw_rate)),
+                             ("pid_attitude", (self.pid_roll, self.pid_pitch, self.pid_yaw))):
+            for axis, pid in zip(("roll", "pitch", "yaw"), loops):
+                out += pid.gain_parameters(group, (f"{axis}_kp", f"{axis}_ki", f"{axis}_kd", f"{axis}_kff"))
+
+        def fixed(group: str, name: str, ctype: str, value: float, why: str) -> Parameter:
+            def refuse(v: float) -> None:
+                if v != value:
+                    raise ParameterError(f"{group}.{name}: only {value:g} is simulated ({why})")
+            return Parameter(group, name, ctype, lambda: value, refuse, why)
+
+        def stored(group: str, name: str, value: float, why: str) -> Parameter:
+            box = [value]
+            return Parameter(group, name, "float", lambda: box[0], lambda v: box.__setitem__(0, v), why)
+
+        # the firmware's attitude and rate filters are off on a CF2 (platform_defaults.h); the SITL has none
+        out += [
+            fixed("pid_rate", "rateFiltEn", "int8_t", 0, "ATTITUDE_RATE_LPF_ENABLE false; no rate filter here"),
+            stored("pid_rate", "omxFiltCut", 30.0, "ATTITUDE_ROLL_RATE_LPF_CUTOFF_FREQ; unused with the filter off"),
+            stored("pid_rate", "omyFiltCut", 30.0, "ATTITUDE_PITCH_RATE_LPF_CUTOFF_FREQ; unused with the filter off"),
+            stored("pid_rate", "omzFiltCut", 30.0, "ATTITUDE_YAW_RATE_LPF_CUTOFF_FREQ; unused with the filter off"),
+            fixed("pid_attitude", "yawMaxDelta", "float", 0.0, "YAW_MAX_DELTA 0: the yaw target is not capped"),
+            fixed("pid_attitude", "attFiltEn", "int8_t", 0, "ATTITUDE_LPF_ENABLE false; no attitude filter here"),
+            stored("pid_attitude", "attFiltCut", 15.0, "ATTITUDE_LPF_CUTOFF_FREQ; unused with the filter off"),
+        ]
+        for group, loops in (("posCtlPid", (("x", self.pid_x), ("y", self.pid_y), ("z", self.pid_z))),
+                             ("velCtlPid", (("vx", self.pid_vx), ("vy", self.pid_vy), ("vz", self.pid_vz)))):
+            for axis, pid in loops:
+                ff = "KFF" if group == "velCtlPid" else "Kff"  # the firmware spells them so
+                out += pid.gain_parameters(group, (f"{axis}Kp", f"{axis}Ki", f"{axis}Kd", f"{axis}{ff}"))
+        fw = self.fw
+
+        def attr(name: str):
+            return lambda v: setattr(self, name, float(v))
+
+        def p_limit(v: float) -> None:  # position_controller_pid.c: outputLimit = pLimit * rpLimitOverhead
+            self.p_limit = float(v)
+            self.pid_vx.output_limit = self.p_limit * fw.rp_limit_overhead
+
+        def r_limit(v: float) -> None:
+            self.r_limit = float(v)
+            self.pid_vy.output_limit = self.r_limit * fw.rp_limit_overhead
+
+        def vel_max(k: int, pid: Pid):
+            def write(v: float) -> None:  # outputLimit = xVelMax * velMaxOverhead (z: at least 0.5 m/s)
+                self.vel_max[k] = float(v)
+                pid.output_limit = (max(float(v), 0.5) if k == 2 else float(v)) * fw.vel_max_overhead
+            return write
+
+        out += [
+            Parameter("posCtlPid", "thrustBase", "uint16_t", lambda: self.thrust_base, attr("thrust_base"),
+                      "hover PWM the velocity loop adds to"),
+            Parameter("posCtlPid", "thrustMin", "uint16_t", lambda: self.thrust_min, attr("thrust_min")),
+            Parameter("posCtlPid", "rLimit", "float", lambda: self.r_limit, r_limit, "roll limit, deg"),
+            Parameter("posCtlPid", "pLimit", "float", lambda: self.p_limit, p_limit, "pitch limit, deg"),
+        ]
+        out += [Parameter("posCtlPid", f"{a}VelMax", "float", (lambda k=k: self.vel_max[k]), vel_max(k, pid), "m/s")
+                for k, (a, pid) in enumerate((("x", self.pid_x), ("y", self.pid_y), ("z", self.pid_z)))]
+        return out
+
+    def log_variables(self) -> list[LogVariable]:
+        """``controller_pid.c``'s ``controller`` group, ``position_controller_pid.c``'s ``posCtl`` and the
+        P/I/D/FF terms of ``attitude_pid_controller.c``, in the firmware's signs (pitch nose-up positive, the
+        yaw command negated) and units (deg, deg/s, rad/s for ``r_*``, the int16 command range)."""
+        from .log_table import LogVariable
+
+        L = LogVariable
+        out = [
+            L("controller", "cmd_thrust", "float", lambda: self.thrust),
+            L("controller", "cmd_roll", "float", lambda: self.output[0]),
+            L("controller", "cmd_pitch", "float", lambda: -self.output[1]),
+            L("controller", "cmd_yaw", "float", lambda: -self.output[2]),
+            L("controller", "r_roll", "float", lambda: self.rates_rad[0]),
+            L("controller", "r_pitch", "float", lambda: -self.rates_rad[1]),
+            L("controller", "r_yaw", "float", lambda: self.rates_rad[2]),
+            L("controller", "actuatorThrust", "float", lambda: self.thrust),
+            L("controller", "roll", "float", lambda: self.roll_des),
+            L("controller", "pitch", "float", lambda: -self.pitch_des),
+            L("controller", "yaw", "float", lambda: self.yaw_des),
+            L("controller", "rollRate", "float", lambda: self.rate_des[0]),
+            L("controller", "pitchRate", "float", lambda: -self.rate_des[1]),
+            L("controller", "yawRate", "float", lambda: self.rate_des[2]),
+            L("controller", "ctr_yaw", "int16_t", lambda: -self.output[2]),  # stabilizer.c: control.yaw
+        ]
+        for name, pid in (("VX", self.pid_vx), ("VY", self.pid_vy), ("VZ", self.pid_vz),
+                          ("X", self.pid_x), ("Y", self.pid_y), ("Z", self.pid_z)):
+            out.append(L("posCtl", f"target{name}", "float", (lambda pid=pid: pid.desired)))
+        for k, name in enumerate(("bodyX", "bodyY", "bodyVX", "bodyVY")):
+            out.append(L("posCtl", name, "float", (lambda k=k: self.body[k])))
+        for name, pid in (("X", self.pid_x), ("Y", self.pid_y), ("Z", self.pid_z),
+                          ("VX", self.pid_vx), ("VY", self.pid_vy), ("VZ", self.pid_vz)):
+            out += pid.output_log_variables("posCtl", (f"{name}p", f"{name}i", f"{name}d", f"{name}ff"))
+        for group, loops in (("pid_attitude", (self.pid_roll, self.pid_pitch, self.pid_yaw)),
+                             ("pid_rate", (self.pid_roll_rate, self.pid_pitch_rate, self.pid_yaw_rate))):
+            for axis, pid in zip(("roll", "pitch", "yaw"), loops):
+                names = (f"{axis}_outP", f"{axis}_outI", f"{axis}_outD", f"{axis}_outFF")
+                out += pid.output_log_variables(group, names, -1.0 if axis == "pitch" else 1.0)
+        return out

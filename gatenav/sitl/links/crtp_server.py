@@ -7,25 +7,43 @@ does, enough for ``SyncCrazyflie('udp://127.0.0.1:19850')`` to connect:
 
 1. link source ``F:1`` -> ``Bitcraze Crazyflie``; echo ``F:0`` -> the same bytes;
    the null packet ``0xFF`` (cflib's scan probe) -> ``0xFF``;
-2. platform version ``D:1 [00]`` -> ``[00, protocol_version]``;
+2. platform version ``D:1 [00]`` -> ``[00, int32 protocol_version]`` (12: cflib's supervisor
+   needs it); platform commands ``D:0``: arming request ``[01, arm]`` -> ``[01, success,
+   is armed]``, crash recovery ``[02]`` -> ``[02, success, recovered]`` (the deprecated
+   route of cflib < 12), continuous wave echoed, user notification -> empty packet;
 3. log and param TOCs (V2 commands: info ``[03]`` -> ``[03, u16 n, u32 crc]``,
    item ``[02, u16 i]`` -> ``[02, u16 i, type, group\\0, name\\0]``); the CRC
    changes with the TOC, so cflib's cache never serves a stale table;
 4. memories ``4:0 [01]`` -> ``[01, 0]`` (none);
-5. param read ``[u16 id]`` -> ``[u16 id, 0, value]``, write -> echo of the value;
+5. param read ``[u16 id]`` -> ``[u16 id, 0, value]``, write -> echo of the value
+   now held (a read-only parameter is not answered, as ``paramWriteProcess``);
+   misc channel 3: set by name, default value (V1 and V2), extended type and
+   persistence queries (no parameter is persistent here);
 6. log blocks: create/append (V1 and V2), start/stop/delete/reset; data on
    ``5:2`` as ``[block, 24-bit ms, values]`` at the block's period in
    simulated time;
 7. generic commander ``7:0``: stop (type 0), velocity world (8, legacy 1),
    hover (10, legacy 5; legacy types carry a negated yaw rate), submitted to
    the simulated firmware's commander, whose watchdog then runs as on the
-   real drone (level after 0.5 s, motors off after 2 s).
+   real drone (level after 0.5 s, motors off after 2 s); meta ``7:1 [00, u32]``
+   (notify setpoint stop) hands the commander back to the high-level commander;
+8. high-level commander ``8:0`` (``crtp_commander_high_level.c``): set group mask,
+   takeoff/land (V1, V2, with velocity), stop, go_to (V1, V2), answered
+   ``[cmd, b1, b2, result]``; trajectories and the spiral -> ENOEXEC;
+9. supervisor ``9:0`` (``crtp_supervisor.c``): one state bit ``[01..0B]`` ->
+   ``[0x80|cmd, bit]``, the bitfield ``[0C]`` -> ``[0x8C, u16 supervisor.info]``;
+   ``9:1`` commands: arm ``[01, arm]`` -> ``[0x81, success, is armed]``, recover
+   ``[02]`` -> ``[0x82, success, recovered]``, emergency stop ``[03]`` and its
+   watchdog ``[04]`` (no answer). Setpoints reach the motors only once the
+   supervisor says the vehicle can fly.
 
 Anything else is counted and dropped; a malformed datagram never raises out
 of :meth:`CrtpServer.poll`. The socket binds to 127.0.0.1 unless the config
-says otherwise. Log variables carry the firmware's names and units
-(``stateEstimate.pitch`` with the firmware's legacy sign, ``acc.*`` in g,
-``gyro.*`` in deg/s, ``range.zrange`` in mm).
+says otherwise. The TOCs are the vehicle's tables (``vehicle.parameters``,
+``vehicle.log_table``; ``gatenav.sitl.firmware.firmware_tables``): the
+firmware's names, C types, read-only flags and units (``stateEstimate.pitch``
+with the firmware's legacy sign, ``acc.*`` in g, ``gyro.*`` in deg/s,
+``range.zrange`` in mm).
 """
 
 from __future__ import annotations
@@ -41,7 +59,7 @@ from .config import SitlCrtpConfig
 from .udp import bind_udp, datagrams
 from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
-from gatenav.hal.geometry import GRAVITY
+from gatenav.sitl.firmware.parameters import ParameterError
 
 
 # CRTP ports (crtp.h)
@@ -63,6 +81,10 @@ PARAM_FMT = {0x08: "<B", 0x09: "<H", 0x0A: "<L", 0x00: "<b", 0x01: "<h", 0x02: "
 PARAM_CODE = {"uint8_t": 0x08, "uint16_t": 0x09, "uint32_t": 0x0A, "int8_t": 0x00, "int16_t": 0x01,
               "int32_t": 0x02, "float": 0x06}
 PARAM_RO = 0x40
+# param.h: misc channel commands, and the errors param_logic.c answers with
+MISC_SETBYNAME, MISC_GET_EXTENDED_TYPE, MISC_PERSISTENT_STORE, MISC_PERSISTENT_GET_STATE = 0, 2, 3, 4
+MISC_PERSISTENT_CLEAR, MISC_GET_DEFAULT_VALUE, MISC_GET_EXTENDED_TYPE_V2, MISC_GET_DEFAULT_VALUE_V2 = 5, 6, 7, 8
+EINVAL, EACCES = 22, 13
 
 _INT_RANGE = {"<B": (0, 255), "<H": (0, 65535), "<L": (0, 2**32 - 1), "<b": (-128, 127), "<h": (-32768, 32767),
               "<i": (-(2**31), 2**31 - 1)}
@@ -78,16 +100,6 @@ def _pack(fmt: str, value: float) -> bytes:
     lo, hi = _INT_RANGE[fmt]
     v = float(value)
     return struct.pack(fmt, int(min(hi, max(lo, round(v)))) if math.isfinite(v) else 0)
-
-
-@dataclass
-class _Param:
-    group: str
-    name: str
-    code: int
-    value: float
-    read_only: bool = False
-    on_write: Callable[[float], None] | None = None
 
 
 @dataclass
@@ -108,6 +120,7 @@ class _Counters:
     dropped: dict[str, int] = field(default_factory=dict)
     setpoints: dict[str, int] = field(default_factory=dict)
     params_written: int = 0
+    params_refused: int = 0  # a value the SITL cannot honour (stabilizer.controller=2, a reset in flight)
     log_packets: int = 0
 
 
@@ -125,11 +138,9 @@ class CrtpServer:
         self.peer: tuple[str, int] | None = None
         self.c = _Counters()
         self.blocks: dict[int, _Block] = {}
-        self._log_vars = self._build_log_toc()
-        self._log_names = [f"{g}.{n}" for g, n, _c in self._log_vars]
-        self._params = self._build_params()
-        self._log_crc = self._crc([(g, n, c) for g, n, c in self._log_vars])
-        self._param_crc = self._crc([(p.group, p.name, p.code, p.read_only) for p in self._params])
+        self._build_tocs()
+        # param_logic.c answers MISC_GET_DEFAULT_VALUE with the compiled-in value: here, the value at start
+        self._defaults = {i: float(p.get()) for i, p in enumerate(self._params) if not p.read_only}
         self._closed = False
         # set by the simulation while a link_stop fault names this link: it neither answers nor listens
         self.silenced = False
@@ -142,65 +153,21 @@ class CrtpServer:
     def _crc(self, items) -> int:
         return zlib.crc32(repr((self.cfg.protocol_version, items)).encode()) & 0xFFFFFFFF
 
-    @staticmethod
-    def _build_log_toc() -> list[tuple[str, str, int]]:
-        f, u8, u16, i8, i16 = LOG_CODE["float"], LOG_CODE["uint8_t"], LOG_CODE["uint16_t"], LOG_CODE["int8_t"], LOG_CODE["int16_t"]
-        toc = [("stateEstimate", n, f) for n in ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")]
-        toc += [("stabilizer", n, f) for n in ("roll", "pitch", "yaw", "thrust")]
-        toc += [("gyro", n, f) for n in "xyz"] + [("acc", n, f) for n in "xyz"]
-        toc += [("range", "zrange", u16), ("motion", "deltaX", i16), ("motion", "deltaY", i16), ("motion", "squal", u8)]
-        toc += [("pm", "vbat", f), ("pm", "batteryLevel", u8), ("pm", "state", i8)]
-        toc += [("motor", f"m{i}", u16) for i in range(1, 5)]
-        toc += [("kalman", n, f) for n in ("varPX", "varPY", "varPZ")]
-        toc += [("ctrltarget", n, f) for n in ("vx", "vy", "vz", "z", "yaw")]
-        toc += [("sitl", "time", f)]  # simulated time, s (not in the firmware; for latency checks)
-        return toc
+    def _build_tocs(self) -> None:
+        """Snapshot the vehicle's tables in TOC order; the CRCs cover every name, type and flag, so a
+        changed table never matches cflib's cached one. Tables only grow, so ids stay valid."""
+        self._params = list(self.vehicle.parameters)
+        self._log_vars = list(self.vehicle.log_table)
+        self._param_crc = self._crc([(p.group, p.name, p.ctype, p.read_only) for p in self._params])
+        self._log_crc = self._crc([(lv.group, lv.name, lv.ctype) for lv in self._log_vars])
 
-    def _build_params(self) -> list[_Param]:
-        v = self.vehicle
-        x0, y0, z0, yaw0 = v.start_pose
-        P = _Param
-        params = [
-            P("kalman", "resetEstimation", PARAM_CODE["uint8_t"], 0, on_write=self._reset_estimator),
-            P("kalman", "initialX", PARAM_CODE["float"], x0),
-            P("kalman", "initialY", PARAM_CODE["float"], y0),
-            P("kalman", "initialZ", PARAM_CODE["float"], z0),
-            P("kalman", "initialYaw", PARAM_CODE["float"], yaw0),
-            P("stabilizer", "estimator", PARAM_CODE["uint8_t"], 2),  # kalman
-            P("stabilizer", "controller", PARAM_CODE["uint8_t"], 1),  # PID
-            P("commander", "enHighLevel", PARAM_CODE["uint8_t"], 0),
-            P("motorPowerSet", "enable", PARAM_CODE["uint8_t"], 0, on_write=lambda v: self._motor_override()),
-        ]
-        params += [P("motorPowerSet", f"m{i}", PARAM_CODE["uint16_t"], 0, on_write=lambda v: self._motor_override())
-                   for i in range(1, 5)]
-        params += [
-            P("deck", "bcFlow2", PARAM_CODE["uint8_t"], 1, read_only=True),
-            P("deck", "bcAI", PARAM_CODE["uint8_t"], 1, read_only=True),
-            P("posCtlPid", "thrustBase", PARAM_CODE["uint16_t"], float(v.thrust_base or 0.0), read_only=True),
-            P("firmware", "sitl", PARAM_CODE["uint8_t"], 1, read_only=True),  # this is gatenav's simulator
-        ]
-        self._param_by_name = {f"{p.group}.{p.name}": p for p in params}
-        return params
+    def _refresh_tocs(self) -> None:
+        if len(self._params) != len(self.vehicle.parameters) or len(self._log_vars) != len(self.vehicle.log_table):
+            self._build_tocs()
 
     def param(self, name: str) -> float:
-        return self._param_by_name[name].value
-
-    def _reset_estimator(self, value: float) -> None:
-        if not value:
-            return
-        if self.vehicle.thrust > 0.0:  # the firmware resets in flight too; we refuse (and count)
-            self._drop("reset_in_flight")
-            return
-        g = self.param
-        self.vehicle.estimator.reset(position=(g("kalman.initialX"), g("kalman.initialY"), g("kalman.initialZ")),
-                                 yaw=g("kalman.initialYaw"))
-
-    def _motor_override(self) -> None:
-        g = self.param
-        if g("motorPowerSet.enable"):
-            self.vehicle.set_motor_override(tuple(int(g(f"motorPowerSet.m{i}")) for i in range(1, 5)))
-        else:
-            self.vehicle.set_motor_override(None)
+        """A parameter's value now (``group.name``)."""
+        return self.vehicle.parameters.get(name)
 
     # ------------------------------------------------------------------ I/O
     def sockets(self) -> list[socket.socket]:
@@ -257,6 +224,7 @@ class CrtpServer:
         handler = {
             P_LINK: self._link, P_PLATFORM: self._platform, P_LOG: self._log, P_PARAM: self._param,
             P_MEM: self._mem, P_GENERIC: self._generic, P_COMMANDER: self._legacy_commander,
+            P_HL_COMMANDER: self._high_level, P_SUPERVISOR: self._supervisor,
         }.get(port)
         if handler is None:
             return self._drop(f"port_{port}")
@@ -272,18 +240,64 @@ class CrtpServer:
 
     def _platform(self, ch: int, pl: bytes) -> None:
         if ch == 1 and pl:
-            if pl[0] == 0:  # protocol version
-                return self._send(P_PLATFORM, 1, bytes([0, self.cfg.protocol_version]))
+            if pl[0] == 0:  # protocol version: platformservice.c writes an int32 after the command byte
+                return self._send(P_PLATFORM, 1, bytes([0]) + struct.pack("<i", self.cfg.protocol_version))
             if pl[0] == 1:  # firmware version string
                 return self._send(P_PLATFORM, 1, b"\x01gatenav-sitl")
             if pl[0] == 2:  # device type name
                 return self._send(P_PLATFORM, 1, b"\x02CF21")
-        if ch == 0:  # continuous wave, arming request, user notification: accepted, nothing to do
-            return
+        if ch == 0 and pl:  # platformCommandProcess: the packet goes back, its data rewritten
+            sup = self.vehicle.supervisor
+            if pl[0] == 0:  # continuous wave: a radio test, nothing to do in the SITL
+                return self._send(P_PLATFORM, 0, pl)
+            if pl[0] == 1:  # arming request (deprecated for port 9; cflib < protocol 12 sends it here)
+                ok = sup.request_arming(bool(pl[1])) if len(pl) >= 2 else False
+                return self._send(P_PLATFORM, 0, bytes([1, int(ok), int(sup.is_armed)]))
+            if pl[0] == 2:  # crash recovery (deprecated likewise)
+                ok = sup.request_crash_recovery(True)
+                return self._send(P_PLATFORM, 0, bytes([2, int(ok), int(not sup.is_crashed)]))
+            if pl[0] == 3:  # user notification (LED sequence): answered with an empty packet
+                return self._send(P_PLATFORM, 0, b"")
         self._drop("platform")
+
+    def _high_level(self, ch: int, pl: bytes) -> None:
+        """Port 8 (crtp_commander_high_level.c): one command per packet, answered with its result code."""
+        if ch != 0 or not pl:
+            return self._drop("hl_channel" if pl else "hl_empty")
+        answer = self.vehicle.high_level.handle_packet(pl, self.vehicle.t)
+        if answer is None:
+            return self._drop("hl_size")
+        self.c.setpoints[f"hl_{pl[0]}"] = self.c.setpoints.get(f"hl_{pl[0]}", 0) + 1
+        self._send(P_HL_COMMANDER, 0, answer)
+
+    def _supervisor(self, ch: int, pl: bytes) -> None:
+        """Port 9 (crtp_supervisor.c): state queries on channel 0, commands on channel 1."""
+        if not pl:
+            return self._drop("supervisor_empty")
+        sup = self.vehicle.supervisor
+        if ch == 0:
+            answer = sup.info_request(pl[0])
+            return self._send(P_SUPERVISOR, 0, answer) if answer is not None else self._drop("supervisor_info")
+        if ch != 1:
+            return self._drop("supervisor_channel")
+        cmd = pl[0]
+        if cmd == 0x01:  # CMD_ARM_SYSTEM: [0x81, success, is armed]
+            ok = sup.request_arming(bool(pl[1])) if len(pl) >= 2 else False
+            return self._send(P_SUPERVISOR, 1, bytes([0x81, int(ok), int(sup.is_armed)]))
+        if cmd == 0x02:  # CMD_RECOVER_SYSTEM: [0x82, success, recovered]
+            ok = sup.request_crash_recovery(True)
+            return self._send(P_SUPERVISOR, 1, bytes([0x82, int(ok), int(not sup.is_crashed)]))
+        if cmd == 0x03:  # CMD_EMERGENCY_STOP: no answer
+            return sup.emergency_stop()
+        if cmd == 0x04:  # CMD_EMERGENCY_STOP_WATCHDOG: no answer
+            return sup.emergency_stop_watchdog(self.vehicle.t)
+        self._drop("supervisor_command")
 
     def _toc(self, port: int, pl: bytes, count: int, crc: int, element: Callable[[int], bytes]) -> None:
         cmd = pl[0]
+        if cmd in (TOC_INFO_V1, TOC_INFO_V2):  # a client starts a fetch: serve the table as it is now
+            self._refresh_tocs()
+            count, crc = (len(self._params), self._param_crc) if port == P_PARAM else (len(self._log_vars), self._log_crc)
         if cmd == TOC_INFO_V2:
             return self._send(port, 0, struct.pack("<BHI", TOC_INFO_V2, count, crc))
         if cmd == TOC_INFO_V1:
@@ -300,12 +314,13 @@ class CrtpServer:
         self._drop("toc_command")
 
     def _log_element(self, i: int) -> bytes:
-        g, n, code = self._log_vars[i]
-        return bytes([code]) + g.encode() + b"\0" + n.encode() + b"\0"
+        lv = self._log_vars[i]
+        return bytes([LOG_CODE[lv.ctype]]) + lv.group.encode() + b"\0" + lv.name.encode() + b"\0"
 
     def _param_element(self, i: int) -> bytes:
         p = self._params[i]
-        return bytes([p.code | (PARAM_RO if p.read_only else 0)]) + p.group.encode() + b"\0" + p.name.encode() + b"\0"
+        code = PARAM_CODE[p.ctype] | (PARAM_RO if p.read_only else 0)
+        return bytes([code]) + p.group.encode() + b"\0" + p.name.encode() + b"\0"
 
     # log ------------------------------------------------------------------
     def _log(self, ch: int, pl: bytes) -> None:
@@ -375,7 +390,7 @@ class CrtpServer:
         due = [(bid, b) for bid, b in self.blocks.items() if b.started and b.items and t + 1e-9 >= b.next_due]
         if not due or self.peer is None:
             return
-        values = self._sample()
+        values = self._sample({i for _bid, b in due for _c, i in b.items})
         ms = int(round(t * 1000.0)) & 0xFFFFFF
         for bid, b in due:
             body = b"".join(_pack(LOG_FMT[code], values[i]) for code, i in b.items)
@@ -385,33 +400,9 @@ class CrtpServer:
             if b.next_due < t:  # fell behind (a long pause): resynchronise, do not burst
                 b.next_due = t + b.period_s
 
-    def _sample(self) -> list[float]:
-        """Every log variable's value now, in TOC order."""
-        sim = self.vehicle
-        e = sim.estimate()
-        r2d = math.degrees
-        roll, pitch, yaw = (r2d(a) for a in e.attitude)
-        imu = sim.last_imu
-        gyro = tuple(r2d(w) for w in imu.gyro) if imu is not None else (0.0, 0.0, 0.0)
-        acc = tuple(a / GRAVITY for a in imu.acc) if imu is not None else (0.0, 0.0, 1.0)
-        rng = sim.last_range
-        zr = rng.range_m * 1000.0 if rng is not None and rng.valid and math.isfinite(rng.range_m) else 65535.0
-        fl = sim.last_flow
-        dx, dy, squal = (fl.dpixel_x, fl.dpixel_y, fl.squal) if fl is not None and fl.valid else (0.0, 0.0, 0)
-        bs = sim.battery()
-        if bs is not None:
-            vbat, level, state = bs.voltage, 100.0 * bs.remaining, 3.0 if bs.low else 0.0
-        else:
-            vbat, level, state = 4.1, 100.0, 0.0
-        var = (100.0, 100.0, 100.0)
-        if e.valid:
-            var = sim.estimator.position_variance()
-        sp = sim.setpoint()
-        # the firmware's legacy stateEstimate.pitch / stabilizer.pitch are nose-up positive
-        out = [*e.position, *e.velocity, roll, -pitch, yaw, roll, -pitch, yaw, float(sim.thrust),
-               *gyro, *acc, zr, dx, dy, float(squal), vbat, level, state, *(float(v) for v in sim.pwm), *var,
-               sp.vx, sp.vy, sp.vz, sp.z, sp.yaw_rate_dps, sim.t]
-        return out
+    def _sample(self, ids: set[int]) -> dict[int, float]:
+        """The values of the log variables ``ids`` now (each read once per emission, shared by the blocks)."""
+        return {i: float(self._log_vars[i].get()) for i in ids}
 
     # param ----------------------------------------------------------------
     def _param(self, ch: int, pl: bytes) -> None:
@@ -420,29 +411,70 @@ class CrtpServer:
         if ch == 0:
             return self._toc(P_PARAM, pl, len(self._params), self._param_crc, self._param_element)
         if ch == 3:
-            return self._drop("param_misc")  # set-by-name, persistence: not served
+            return self._param_misc(pl)
         if len(pl) < 2:
             return self._drop("param_short")
         i = pl[0] | pl[1] << 8
         if i >= len(self._params):
             return self._drop("param_id")
         p = self._params[i]
-        fmt = PARAM_FMT[p.code]
+        fmt = PARAM_FMT[PARAM_CODE[p.ctype]]
         if ch == 1:  # read
-            return self._send(P_PARAM, 1, pl[:2] + b"\0" + _pack(fmt, p.value))
+            return self._send(P_PARAM, 1, pl[:2] + b"\0" + _pack(fmt, p.get()))
         if ch == 2:  # write: the firmware answers with the (new) value
             raw = pl[2:]
             if len(raw) != struct.calcsize(fmt):
                 return self._drop("param_size")
-            if not p.read_only:
-                v = struct.unpack(fmt, raw)[0]
-                if not math.isfinite(v):
-                    return self._drop("param_value")
-                p.value = v
-                self.c.params_written += 1
-                if p.on_write is not None:
-                    p.on_write(v)
-            return self._send(P_PARAM, 2, pl[:2] + _pack(fmt, p.value))
+            if p.read_only:  # param_logic.c paramWriteProcess: no answer
+                return self._drop("param_read_only")
+            self._param_write(p, struct.unpack(fmt, raw)[0])
+            return self._send(P_PARAM, 2, pl[:2] + _pack(fmt, p.get()))
+        self._drop("param_channel")
+
+    def _param_write(self, p, value: float) -> int:
+        """Write through the vehicle's table; 0, or the errno the firmware would answer a set-by-name with."""
+        try:
+            self.vehicle.parameters.set(p.full_name, value)
+        except ParameterError:
+            self.c.params_refused += 1  # the value held stays, and the answer says so
+            return EINVAL
+        self.c.params_written += 1
+        return 0
+
+    def _param_misc(self, pl: bytes) -> None:
+        """Channel 3 (param_logic.c ``paramHandleMisc``)."""
+        cmd = pl[0]
+        if cmd == MISC_SETBYNAME:
+            parts = pl[1:].split(b"\0", 2)
+            if len(parts) < 3 or not parts[2]:
+                return self._drop("param_misc_short")
+            group, name, rest = parts[0].decode(errors="replace"), parts[1].decode(errors="replace"), parts[2]
+            head = pl[: 1 + len(parts[0]) + 1 + len(parts[1]) + 1]
+            full = f"{group}.{name}"
+            if full not in self.vehicle.parameters:
+                return self._send(P_PARAM, 3, head + bytes([ENOENT]))
+            p = self.vehicle.parameters[full]
+            code = PARAM_CODE[p.ctype]
+            fmt = PARAM_FMT[code]
+            if rest[0] != code or len(rest) - 1 != struct.calcsize(fmt):
+                return self._send(P_PARAM, 3, head + bytes([EINVAL]))
+            if p.read_only:
+                return self._send(P_PARAM, 3, head + bytes([EACCES]))
+            return self._send(P_PARAM, 3, head + bytes([self._param_write(p, struct.unpack(fmt, rest[1:])[0])]))
+        if len(pl) < 3:
+            return self._drop("param_misc_short")
+        i = pl[1] | pl[2] << 8
+        head = pl[:3]
+        if cmd in (MISC_GET_DEFAULT_VALUE, MISC_GET_DEFAULT_VALUE_V2):
+            if i not in self._defaults:  # read-only parameters have no default value
+                return self._send(P_PARAM, 3, head + bytes([ENOENT]))
+            value = _pack(PARAM_FMT[PARAM_CODE[self._params[i].ctype]], self._defaults[i])
+            return self._send(P_PARAM, 3, head + (b"\0" + value if cmd == MISC_GET_DEFAULT_VALUE_V2 else value))
+        if cmd in (MISC_GET_EXTENDED_TYPE, MISC_GET_EXTENDED_TYPE_V2, MISC_PERSISTENT_STORE,
+                   MISC_PERSISTENT_GET_STATE, MISC_PERSISTENT_CLEAR):
+            # no parameter has an extended type (none is persistent here): PARAM_NOT_FOUND / ENOENT
+            return self._send(P_PARAM, 3, head + bytes([ENOENT]))
+        self._drop("param_misc")
 
     def _mem(self, ch: int, pl: bytes) -> None:
         if ch == 0 and pl:
@@ -460,9 +492,11 @@ class CrtpServer:
     def _generic(self, ch: int, pl: bytes) -> None:
         if not pl:
             return self._drop("setpoint_empty")
-        if ch == 1:  # meta commands (notify setpoint stop): nothing to hand over to
+        if ch == 1:  # meta commands: notify setpoint stop hands the commander back to the high-level one
+            if pl[0] != 0:
+                return self._drop("meta_command")
             self.c.setpoints["notify_stop"] = self.c.setpoints.get("notify_stop", 0) + 1
-            return
+            return self.vehicle.notify_setpoint_stop()
         if ch != 0:
             return self._drop("generic_channel")
         kind = pl[0]
@@ -504,6 +538,7 @@ class CrtpServer:
             "log_blocks": len(self.blocks),
             "log_variables": len(self._log_vars),
             "params": len(self._params),
+            "params_refused": self.c.params_refused,
         }
 
     def close(self) -> None:

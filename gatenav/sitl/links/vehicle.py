@@ -4,7 +4,7 @@ A wire-protocol server (CRTP, MAVLink) answers as the vehicle's firmware would: 
 onboard estimate and the latest sensor samples, submits setpoints to the commander, drives the
 motors in a motor test, resets the estimator and forwards the AI-deck's bytes. That is all it
 gets: :class:`SimulatedVehicle` is the whole interface, implemented over the simulation by
-``gatenav.sitl.session.VehicleView`` and by a fake in the tests. It never sees the physics, the
+``gatenav.sitl.vehicle_view.VehicleView`` and by a fake in the tests. It never sees the physics, the
 ground truth or the simulation's internals.
 """
 
@@ -12,10 +12,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Callable, NamedTuple, Protocol
 
-from gatenav.hal.types import BatteryState, FlowSample, ImuSample, RangeSample, Setpoint, StateEstimate, Vec3
+from gatenav.hal.types import BatteryState, FlowSample, Frame, ImuSample, RangeSample, Setpoint, StateEstimate, Vec3
 
 if TYPE_CHECKING:
     from gatenav.sitl.firmware.commander import ControlSetpoint
+    from gatenav.sitl.firmware.high_level import HighLevelCommander
+    from gatenav.sitl.firmware.supervisor import Supervisor
+    from gatenav.sitl.firmware.log_table import LogTable
     from gatenav.sitl.firmware.parameters import ParameterTable
 
 
@@ -83,9 +86,25 @@ class SimulatedVehicle(Protocol):
     def submit_control(self, sp: ControlSetpoint) -> None:
         """Hand a setpoint in the firmware's per-axis form (position, absolute yaw) to the commander, stamped now."""
 
+    def notify_setpoint_stop(self) -> None:
+        """The low-level setpoint stream has ended (cflib's ``send_notify_setpoint_stop``): the commander
+        relaxes its priority and the high-level commander takes over again."""
+
+    @property
+    def supervisor(self) -> Supervisor:
+        """The firmware's supervisor: its info bits, arming, crash recovery, emergency stop (CRTP port 9)."""
+
+    @property
+    def high_level(self) -> HighLevelCommander:
+        """The firmware's high-level commander: takeoff, land, go_to (CRTP port 8)."""
+
     @property
     def parameters(self) -> ParameterTable:
         """The firmware's parameter table (``group.name``), shared by every link server."""
+
+    @property
+    def log_table(self) -> LogTable:
+        """The firmware's log variables (``group.name``, C type, a getter in the firmware's units)."""
 
     def set_motor_override(self, pwm: tuple[int, int, int, int] | None) -> None:
         """Drive the four motors directly (``motorPowerSet``); None gives them back to the controller."""
@@ -107,3 +126,7 @@ class SimulatedVehicle(Protocol):
 
     def on_gap8_bytes(self, callback: Callable[[bytes], None]) -> None:
         """Call ``callback(data)`` with every chunk the GAP8 writes to its UART (never, without a GAP8)."""
+
+    @property
+    def last_frame(self) -> Frame | None:
+        """The newest camera frame delivered to the AI-deck (its ``seq`` tells a new one); None without a camera."""

@@ -5,8 +5,10 @@
 The simulation is paced to the wall clock (unless ``--fast``) and serves what
 the config enables: the CRTP server (``sitl.crtp``, for cflib and
 ``backend: crazyflie``), the MAVLink endpoint (``sitl.mavlink``, for
-pymavlink, ``backend: mavlink`` and ground stations) and the simulated
-GAP8's detections on the AI-deck UART (``sitl.uart.transport: socket``).
+pymavlink, ``backend: mavlink`` and ground stations), the simulated
+GAP8's detections on the AI-deck UART (``sitl.uart.transport: socket``) and
+the AI-deck's Wi-Fi (``sitl.aideck_wifi``: CPX over TCP, ``"aideck_wifi":
+"tcp://..."`` in the ready line).
 A hardware backend in another process then flies it exactly as it would fly
 a real drone.
 
@@ -72,6 +74,8 @@ def serve(config, duration_s: float | None = None, report_path: str | None = Non
                 ready["crtp"] = srv.uri
             elif srv.name == "mavlink":
                 ready["mavlink"] = srv.client_connection
+            elif srv.name == "aideck_wifi":
+                ready["aideck_wifi"] = srv.url
         if session.uart.url:
             ready["uart"] = session.uart.url
         line = json.dumps(ready)

@@ -33,8 +33,11 @@ ground station for ``datalink_timeout_s`` (COM_DL_LOSS_T, 10 s) -> ``datalink_lo
 (NAV_DLL_ACT). A ground station's 1 Hz heartbeat (gatenav's mavlink backend: ``heartbeat_rate_hz``
 1.0) keeps the data link alive with 9 s to spare.
 
-Robustness: parsing is budgeted per poll (``rx_max_datagrams``, ``rx_budget_ms``); datagrams beyond
-it are read and dropped (``rx_dropped``) so a flood cannot slow the simulation. Malformed datagrams
+Robustness: parsing has a time budget that refills with the wall clock (``rx_cpu_share`` of it, at
+most ``rx_budget_ms`` and ``rx_max_datagrams`` a poll); in a flood the excess is read and dropped
+(``rx_dropped``) so the simulation keeps its pace (``benchmarks/bench_mavlink_flood.py``). Peers are
+capped (``MAX_PEERS``), unknown message ids share one ``by_type`` bucket, a parameter list goes out
+paced, so no input grows a table or multiplies into replies. Malformed datagrams
 are counted once each and never raised. With ``signing_key_file`` every outgoing message is signed and
 unsigned incoming ones are refused and counted; with ``tlog`` every message in and out is logged.
 """

@@ -36,6 +36,7 @@ import socket
 from typing import Any
 
 from .config import SitlAideckWifiConfig
+from .server import LinkServer
 from .vehicle import SimulatedVehicle
 from gatenav.hal.aideck.cpx import CpxDecoder, CpxRoute, CpxTarget, CpxFunction
 from gatenav.hal.aideck.cpx_wifi import WifiPacketDecoder, encode_image, encode_wifi_packet
@@ -61,14 +62,14 @@ def bind_tcp(host: str, port: int, section: str) -> socket.socket:
     return sock
 
 
-class CpxWifiServer:
+class CpxWifiServer(LinkServer):
     """CPX over TCP for one simulated AI-deck (seen through its :class:`SimulatedVehicle` view); polled
     every tick by the simulation like the other link servers."""
 
     name = "aideck_wifi"
 
     def __init__(self, vehicle: SimulatedVehicle, cfg: SitlAideckWifiConfig) -> None:
-        self.vehicle = vehicle
+        super().__init__(vehicle, cfg.silence_after_s)
         self.cfg = cfg
         self.sock = bind_tcp(cfg.host, cfg.port, "sitl.aideck_wifi")
         self.host, self.port = self.sock.getsockname()[:2]
@@ -77,9 +78,7 @@ class CpxWifiServer:
         self._tx = bytearray()
         self._uart = CpxDecoder()  # the GAP8's UART bytes back into packets, to route them to the host
         self._last_frame_seq: int | None = None
-        self._closed = False
         self._zombies: list[socket.socket] = []  # lost clients, shut down, closed at the next sockets()
-        self.silenced = False  # set while a fault silences this link (as the other link servers)
         self.clients_accepted = 0
         self.clients_lost = 0
         self.disconnects: dict[str, int] = {}  # why each client went: closed, reset, bad_stream, ...
@@ -116,12 +115,6 @@ class CpxWifiServer:
     def _drop(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
 
-    def _silent(self) -> bool:
-        if self.silenced:
-            return True
-        s = self.cfg.silence_after_s
-        return s is not None and self.vehicle.t >= s
-
     # ------------------------------------------------------------------ the deck's side
     def _on_gap8_bytes(self, data: bytes) -> None:
         """The GAP8 put ``data`` on its UART: each complete gate packet goes to the host too."""
@@ -139,7 +132,7 @@ class CpxWifiServer:
                     self.detections_sent += 1
 
     def _queue(self, wire: bytes, what: str) -> bool:
-        if self.client is None or self._silent():
+        if self.client is None or self._silenced():
             self.unheard[what] = self.unheard.get(what, 0) + 1
             return False
         if len(self._tx) + len(wire) > self.cfg.max_queued_bytes:
@@ -164,7 +157,7 @@ class CpxWifiServer:
         if self._closed:
             return
         try:
-            if self.client is None and not self._silent():
+            if self.client is None and not self._silenced():
                 self._accept()
             if self.client is not None:
                 self._read()
@@ -207,7 +200,7 @@ class CpxWifiServer:
                 return
             got += len(data)
             self.rx_bytes += len(data)
-            if self._silent():
+            if self._silenced():
                 self._drop("silenced_rx", len(data))
                 continue
             rx = self._rx

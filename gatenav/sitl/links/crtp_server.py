@@ -49,13 +49,13 @@ with the firmware's legacy sign, ``acc.*`` in g, ``gyro.*`` in deg/s,
 from __future__ import annotations
 
 import math
-import socket
 import struct
 import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .config import SitlCrtpConfig
+from .server import LinkServer
 from .udp import bind_udp, datagrams
 from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
@@ -124,14 +124,14 @@ class _Counters:
     log_packets: int = 0
 
 
-class CrtpServer:
+class CrtpServer(LinkServer):
     """CRTP over UDP for one simulated vehicle (seen through its :class:`SimulatedVehicle` view);
     polled every tick by the simulation."""
 
     name = "crtp"
 
     def __init__(self, vehicle: SimulatedVehicle, cfg: SitlCrtpConfig) -> None:
-        self.vehicle = vehicle
+        super().__init__(vehicle, cfg.silence_after_s)
         self.cfg = cfg
         self.sock = bind_udp(cfg.host, cfg.port, "sitl.crtp")
         self.host, self.port = self.sock.getsockname()[:2]
@@ -141,9 +141,6 @@ class CrtpServer:
         self._build_tocs()
         # param_logic.c answers MISC_GET_DEFAULT_VALUE with the compiled-in value: here, the value at start
         self._defaults = {i: float(p.get()) for i, p in enumerate(self._params) if not p.read_only}
-        self._closed = False
-        # set by the simulation while a link_stop fault names this link: it neither answers nor listens
-        self.silenced = False
 
     @property
     def uri(self) -> str:
@@ -170,14 +167,6 @@ class CrtpServer:
         return self.vehicle.parameters.get(name)
 
     # ------------------------------------------------------------------ I/O
-    def sockets(self) -> list[socket.socket]:
-        return [] if self._closed else [self.sock]
-
-    def _silenced(self) -> bool:
-        if self.silenced:  # a link_stop fault (sitl.faults) is on
-            return True
-        s = self.cfg.silence_after_s
-        return s is not None and self.vehicle.t >= s
 
     def _drop(self, reason: str) -> None:
         self.c.dropped[reason] = self.c.dropped.get(reason, 0) + 1
@@ -541,7 +530,3 @@ class CrtpServer:
             "params_refused": self.c.params_refused,
         }
 
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self.sock.close()

@@ -58,6 +58,7 @@ from gatenav.hal.types import StopSetpoint, VelocityWorldSetpoint
 from gatenav.sitl.firmware.commander import ABS, ControlSetpoint
 
 from ..config import SitlMavlinkConfig
+from ..server import LinkServer
 from ..udp import bind_udp
 from ..vehicle import SimulatedVehicle
 from . import modes as px4
@@ -94,14 +95,14 @@ class _Fanout:
         self.ep._send_raw(bytes(buf))
 
 
-class MavlinkEndpoint(CommandsMixin, TelemetryMixin):
+class MavlinkEndpoint(CommandsMixin, TelemetryMixin, LinkServer):
     """MAVLink 2 over UDP for one simulated vehicle (seen through its :class:`SimulatedVehicle` view);
     polled every tick by the simulation."""
 
     name = "mavlink"
 
     def __init__(self, vehicle: SimulatedVehicle, cfg: SitlMavlinkConfig, config: GatenavConfig) -> None:
-        self.vehicle = vehicle
+        LinkServer.__init__(self, vehicle, cfg.silence_after_s)
         self.cfg = cfg
         self.config = config
         self.sock = bind_udp(cfg.host, cfg.port, "sitl.mavlink")
@@ -191,9 +192,6 @@ class MavlinkEndpoint(CommandsMixin, TelemetryMixin):
         self.on_request: dict[int, Callable[[], None]] = {k: v[3] for k, v in self.streams.items()}
         self.on_request[M.MAVLINK_MSG_ID_AUTOPILOT_VERSION] = self._send_version
         self.on_request[M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED] = self._send_target
-        self._closed = False
-        # set by the simulation while a link_stop fault names this link: it neither answers nor listens
-        self.silenced = False
 
     @property
     def client_connection(self) -> str:
@@ -233,14 +231,6 @@ class MavlinkEndpoint(CommandsMixin, TelemetryMixin):
         if len(buf) > 65536:  # nobody drains it (no peer): keep the newest
             del buf[:-4096]
 
-    def sockets(self) -> list[socket.socket]:
-        return [] if self._closed else [self.sock]
-
-    def _silenced(self) -> bool:
-        if self.silenced:  # a link_stop fault (sitl.faults) is on
-            return True
-        s = self.cfg.silence_after_s
-        return s is not None and self.vehicle.t >= s
 
     def _refuse_unsigned(self, _mav, msg_id: int) -> bool:
         cls = mavlink2.mavlink_map.get(msg_id)
@@ -514,8 +504,7 @@ class MavlinkEndpoint(CommandsMixin, TelemetryMixin):
 
     def close(self) -> None:
         if not self._closed:
-            self._closed = True
-            self.sock.close()
+            LinkServer.close(self)
             if self._tlog is not None:
                 self._tlog.close()
                 self._tlog = None

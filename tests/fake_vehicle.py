@@ -13,6 +13,7 @@ from gatenav.sitl.firmware.high_level import HighLevelCommander
 from gatenav.sitl.firmware.supervisor import Supervisor
 from gatenav.sitl.firmware.firmware_tables import collect
 from gatenav.sitl.firmware.log_table import LogTable
+from gatenav.sitl.firmware.memory import MemoryTable
 from gatenav.sitl.firmware.parameters import ParameterTable
 from gatenav.sitl.links.vehicle import SimulatedVehicle, StartPose, VehicleEstimator
 
@@ -42,7 +43,7 @@ class FakeVehicle:
     """Fixed, recognisable values; records what the server asks of it."""
 
     __slots__ = ("_t", "_estimator", "submitted", "overrides", "listeners", "_parameters", "_log_table",
-                 "_supervisor", "_high_level")
+                 "_supervisor", "_high_level", "_memories")
 
     def __init__(self) -> None:
         self._t = 0.0
@@ -52,6 +53,7 @@ class FakeVehicle:
         self.listeners: list = []
         self._high_level = HighLevelCommander(HighLevelConfig())  # the real firmware modules: no physics in them
         self._supervisor = Supervisor(SupervisorConfig(), self._high_level)
+        self._memories = MemoryTable([self._high_level.trajectory_memory])
         # the tables a vehicle with no firmware objects has: the entries over this view and the defaults
         self._parameters, self._log_table = collect(self)
 
@@ -115,6 +117,10 @@ class FakeVehicle:
     @property
     def parameters(self) -> ParameterTable:
         return self._parameters
+
+    @property
+    def memories(self) -> MemoryTable:
+        return self._memories
 
     @property
     def log_table(self) -> LogTable:

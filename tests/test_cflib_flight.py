@@ -1,5 +1,6 @@
 """Unmodified cflib 0.1.34 scripts fly the SITL as a Crazyflie 2.1: its supervisor (CRTP port 9,
-protocol 12) and its high-level commander (port 8), against ``python -m gatenav.sitl.serve``.
+protocol 12) and its high-level commander (port 8; trajectories uploaded to its memory on port 4),
+against ``python -m gatenav.sitl.serve``.
 
 The serve process is paced to the wall clock (cflib's helpers sleep in wall time). What the tests
 read comes back through cflib itself: log blocks (``stateEstimate.*``, ``motor.m1``,
@@ -202,6 +203,72 @@ def test_high_level_commander_takeoff_go_to_land_reach_their_targets(flight):
     assert math.hypot(back["stateEstimate.x"] - x, back["stateEstimate.y"] - y) < 0.08 and abs(back["stateEstimate.z"] - 0.4) < 0.05
     assert down["stateEstimate.z"] < 0.08 and down["motor.m1"] == 0  # landed: the planner idles, motors off
     assert scf.cf.supervisor.can_fly and scf.cf.supervisor.is_armed and scf.cf.supervisor.is_auto_armed
+
+
+# cflib's examples/autonomy/autonomous_sequence_high_level.py: its figure-eight, one row per poly4d piece:
+# duration, x^0..x^7, y^0..y^7 (z and yaw are all zero there: the height stays the takeoff's)
+FIGURE8 = [
+    (1.05, 0.0, 0.0, 0.0, 0.0, 0.830443, -0.27614, -0.384219, 0.180493, 0.0, 0.0, 0.0, 0.0, -1.356107, 0.68843, 0.587426, -0.329106),
+    (0.71, 0.396058, 0.918033, 0.128965, -0.773546, 0.339704, 0.03431, -0.026417, -0.030049, -0.445604, -0.684403, 0.888433, 1.49363, -1.361618, -0.139316, 0.158875, 0.095799),
+    (0.62, 0.922409, 0.405715, -0.582968, -0.092188, -0.11467, 0.101046, 0.075834, -0.037926, -0.291165, 0.967514, 0.421451, -1.086348, 0.545211, 0.030109, -0.050046, -0.068177),
+    (0.7, 0.923174, -0.431533, -0.682975, 0.177173, 0.319468, -0.043852, -0.111269, 0.023166, 0.289869, 0.724722, -0.512011, -0.209623, -0.21871, 0.108797, 0.128756, -0.055461),
+    (0.56, 0.405364, -0.834716, 0.158939, 0.288175, -0.373738, -0.054995, 0.03609, 0.078627, 0.450742, -0.385534, -0.954089, 0.128288, 0.44262, 0.05563, -0.060142, -0.076163),
+    (0.56, 0.001062, -0.64627, -0.01256, -0.324065, 0.125327, 0.119738, 0.034567, -0.06313, 0.001593, -1.031457, 0.015159, 0.820816, -0.152665, -0.130729, -0.045679, 0.080444),
+    (0.7, -0.402804, -0.820508, -0.132914, 0.236278, 0.235164, -0.053551, -0.088687, 0.031253, -0.449354, -0.411507, 0.902946, 0.185335, -0.239125, -0.041696, 0.016857, 0.016709),
+    (0.62, -0.921641, -0.464596, 0.661875, 0.286582, -0.228921, -0.051987, 0.004669, 0.038463, -0.292459, 0.777682, 0.565788, -0.432472, -0.060568, -0.082048, -0.009439, 0.041158),
+    (0.71, -0.923935, 0.447832, 0.627381, -0.259808, -0.042325, -0.032258, 0.00142, 0.005294, 0.28857, 0.87335, -0.515586, -0.730207, -0.026023, 0.288755, 0.215678, -0.148061),
+    (1.053185, -0.398611, 0.85051, -0.144007, -0.485368, -0.079781, 0.17633, 0.234482, -0.153567, 0.447039, -0.532729, -0.855023, 0.878509, 0.775168, -0.391051, -0.713519, 0.391628),
+]
+
+
+def test_an_uploaded_figure_eight_flies_through_its_waypoints(flight):
+    """cflib's trajectory workflow, as its autonomous_sequence_high_level example: the trajectory memory
+    from the memory TOC, an upload with ``write_data_sync`` (read back through ``Memory.read``),
+    ``define_trajectory``, takeoff, ``start_trajectory`` relative to where it hovers, land."""
+    from cflib.crazyflie.mem import MemoryElement, Poly4D
+
+    scf, log = flight
+    cf = scf.cf
+    mems = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
+    assert len(mems) == 1 and mems[0].size == 4096  # crtp_commander_high_level.c TRAJECTORY_MEMORY_SIZE
+    mem = mems[0]
+    zero = Poly4D.Poly([0.0] * 8)
+    mem.trajectory = [Poly4D(r[0], Poly4D.Poly(list(r[1:9])), Poly4D.Poly(list(r[9:17])), zero, zero) for r in FIGURE8]
+    assert mem.write_data_sync()
+    packed = b"".join(bytes(piece.pack()) for piece in mem.trajectory)
+    read_back: list[bytes] = []
+    cf.mem.mem_read_cb.add_callback(lambda m, addr, data: read_back.append(bytes(data)) if m.id == mem.id else None)
+    cf.mem.read(mem, 0, len(packed))
+    _wait(lambda: read_back, 5.0, "the trajectory read back")
+    assert read_back[0] == packed  # 132 bytes a piece, as the firmware's struct poly4d
+    hlc = cf.high_level_commander
+    hlc.define_trajectory(1, 0, len(FIGURE8))
+    hlc.takeoff(0.8, 2.0)
+    time.sleep(2.5)
+    start = log.last()
+    x0, y0 = start["stateEstimate.x"], start["stateEstimate.y"]
+    duration = sum(r[0] for r in FIGURE8)
+    t0 = time.monotonic()
+    hlc.start_trajectory(1, 1.0, relative_position=True)
+    time.sleep(duration + 0.8)
+    hlc.land(0.0, 2.0)
+    time.sleep(2.5)
+    hlc.stop()
+    during = log.since(t0)
+    # each piece starts at its x^0, y^0 (shifted to where it hovered): passed within 1 s of its time
+    t_piece = 0.0
+    for r in FIGURE8 + [FIGURE8[0]]:  # ... and it ends where it began
+        wx, wy = x0 + r[1], y0 + r[9]
+        near = [math.hypot(s["stateEstimate.x"] - wx, s["stateEstimate.y"] - wy) for s in during
+                if t_piece <= s["wall"] - t0 <= t_piece + 1.0]
+        assert near and min(near) < 0.12, (t_piece, min(near, default=None))
+        t_piece += r[0]
+    flying = [s for s in during if s["wall"] - t0 <= duration]
+    assert max(s["stateEstimate.x"] for s in flying) - x0 > 0.85 and x0 - min(s["stateEstimate.x"] for s in flying) > 0.85
+    assert all(abs(s["stateEstimate.z"] - 0.8) < 0.12 for s in flying)
+    end = log.last()
+    assert end["stateEstimate.z"] < 0.08 and end["motor.m1"] == 0
+    assert math.hypot(end["stateEstimate.x"] - x0, end["stateEstimate.y"] - y0) < 0.15
 
 
 def test_the_watchdog_levels_out_then_stops_the_motors_and_locks(flight):

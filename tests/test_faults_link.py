@@ -398,3 +398,27 @@ def test_a_landing_ends_as_link_lost_only_when_the_estimate_went_stale(valid, he
         assert m.outcome == "landed"
     else:
         assert m.outcome == f"link lost: landing not seen (last heard at {t - heard_ago_s:.2f} s, z 0.80 m)"
+
+
+def test_silent_mavlink_link_is_reported_as_link_lost_not_landed():
+    """The same on the MAVLink side: the SITL's endpoint goes silent at t = 6 s; the backend's estimate keeps
+    the time it was last measured, so the blind landing ends as link lost, not as landed."""
+    from gatenav.config import REPO_ROOT, load_config
+    from gatenav.mission.runner import run_mission
+    from gatenav.sitl.serve import ServeProcess
+
+    config = REPO_ROOT / "configs" / "mavlink_sitl.yaml"
+    served = {"sitl.mavlink.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
+              "sitl.mavlink.silence_after_s": 6.0}
+    with ServeProcess(config, served) as sitl:
+        cfg = load_config(config, {"mavlink.connection": sitl.ready["mavlink"], "mavlink.aideck_uart_url": None,
+                                   "mission.kind": "scripted"})
+        s = run_mission(cfg, out=None)
+        sitl.stop()
+    out = s["outcome"]
+    assert out.startswith("link lost: landing not seen"), (out, s["phases"])
+    assert s["backend_report"]["link_losses"] >= 1
+    z = float(out.split(" z ")[1].split(" m")[0])
+    assert z > 0.2  # it was last heard in the air
+    heard = float(out.split("last heard at ")[1].split(" s")[0])
+    assert 3.0 < heard < 8.0 and s["sim_time_s"] - heard > 5.0

@@ -129,7 +129,8 @@ def test_packets_as_the_firmware_decodes_them():
     assert hl.planner.trajectory.piece.duration == pytest.approx(2.0)  # 0.5 m at 0.25 m/s
     assert hl.handle_packet(bytes([7, 0, 0]), 6.0) is None  # too short for its struct: dropped
     assert hl.handle_packet(struct.pack("<BBff?f", 8, 0, float("nan"), 0.0, True, 1.0), 6.0) is None
-    assert hl.handle_packet(bytes([13, 0, 0, 0, 0, 1]) + struct.pack("<f", 1.0), 6.0)[3] == ENOEXEC  # trajectories
+    # struct data_spiral {groupMask; sideways; clockwise; phi; r0; rf; dz; duration}: not served
+    assert hl.handle_packet(struct.pack("<BBBBfffff", 11, 0, 0, 0, 1.0, 0.5, 0.5, 0.0, 2.0), 6.0)[3] == ENOEXEC
 
 
 def test_the_commander_priorities_between_a_stream_and_the_planner():
@@ -187,3 +188,143 @@ def test_in_the_simulation_takeoff_go_to_and_land_end_on_the_floor_where_asked()
         assert not sim.crashed
     finally:
         sim.close()
+
+
+# ------------------------------------------------------------------------------------ uploaded trajectories
+def _poly4d(duration, x=(), y=(), z=(), yaw=()) -> bytes:
+    """One ``struct poly4d`` as cflib's ``Poly4D.pack`` writes it (coefficients c0.., zero-padded to 8)."""
+    axes = [list(a) + [0.0] * (8 - len(a)) for a in (x, y, z, yaw)]
+    return struct.pack("<33f", *axes[0], *axes[1], *axes[2], *axes[3], duration)
+
+
+def test_a_poly4d_piece_evaluates_to_the_hand_computed_values():
+    from gatenav.sitl.firmware.high_level import Piece
+
+    # x = 1 + 2t + 3t^2, y = t^3, z = 0.5 - 0.25t, yaw = 0.1t, evaluated at t = 2 by hand
+    piece = Piece.unpack(_poly4d(4.0, x=(1, 2, 3), y=(0, 0, 0, 1), z=(0.5, -0.25), yaw=(0, 0.1)))
+    ev = piece.eval(2.0)
+    assert ev.pos == pytest.approx((17.0, 8.0, 0.0)) and ev.vel == pytest.approx((14.0, 12.0, -0.25))
+    assert ev.acc == pytest.approx((6.0, 12.0, 0.0)) and ev.yaw == pytest.approx(0.2)
+    # the yaw rate as pptraj.c's omega.z: z_body.z * dyaw, z_body along the thrust (acc + g)
+    assert ev.omega_z == pytest.approx(0.1 * 9.81 / math.sqrt(6**2 + 12**2 + 9.81**2), rel=1e-3)
+    stretched = piece.stretched(2.0)  # twice as long: the same path at half the speed
+    assert stretched.duration == 8.0 and stretched.eval(4.0).pos == pytest.approx(ev.pos)
+    assert stretched.eval(4.0).vel == pytest.approx(tuple(v / 2 for v in ev.vel))
+
+
+def _uploaded(pos=(1.0, 2.0, 0.5), yaw=0.0) -> HighLevelCommander:
+    """Two pieces: 1 s along +x from (0, 0, 1) to (1, 0, 1) (x = t), then 2 s along +y to (1, 1, 1)
+    (y = t/2), the yaw turning at 0.5 rad/s throughout; defined as trajectory 3 at offset 132."""
+    hl = _hl(pos=pos, yaw=yaw)
+    data = _poly4d(1.0, x=(0, 1), y=(0,), z=(1,), yaw=(0, 0.5)) + _poly4d(2.0, x=(1,), y=(0, 0.5), z=(1,), yaw=(0.5, 0.5))
+    assert hl.trajectory_memory.write(132, data)
+    # struct data_define_trajectory {trajectoryId; location (MEM); type (POLY4D); u32 offset; n_pieces}
+    assert hl.handle_packet(struct.pack("<BBBBIB", 6, 3, 1, 0, 132, 2), 0.0) == bytes([6, 3, 1, 0])
+    return hl
+
+
+def _start(hl, now, *, rel=0, rel_yaw=0, rev=0, ts=1.0, tid=3) -> int:
+    # struct data_start_trajectory_2 {groupMask; relativePosition; relativeYaw; reversed; trajectoryId; timescale}
+    return hl.handle_packet(struct.pack("<BBBBBBf", 13, 0, rel, rel_yaw, rev, tid, ts), now)[3]
+
+
+def test_a_started_trajectory_flies_its_pieces_then_holds_the_end_at_rest():
+    hl = _uploaded()
+    assert _start(hl, 10.0) == 0 and hl.state == FLYING  # from idle at once, as the firmware
+    sp = hl.setpoint(10.5, _est((0, 0, 0)))
+    assert (sp.x, sp.y, sp.z, sp.vx, sp.vy) == pytest.approx((0.5, 0.0, 1.0, 1.0, 0.0))
+    assert sp.yaw_deg == pytest.approx(math.degrees(0.25)) and hl.info_bits(10.5) & 0x0200 == 0
+    sp = hl.setpoint(12.0, _est((0, 0, 0)))  # 1 s into the second piece
+    assert (sp.x, sp.y, sp.vx, sp.vy) == pytest.approx((1.0, 0.5, 0.0, 0.5))
+    end = hl.setpoint(20.0, _est((0, 0, 0)))
+    assert (end.x, end.y, end.z, end.vx, end.vy) == pytest.approx((1.0, 1.0, 1.0, 0.0, 0.0))
+    assert end.yaw_deg == pytest.approx(math.degrees(1.5)) and hl.state == FLYING and hl.info_bits(20.0) & 0x0200
+    assert hl.land(20.0, 0.0, 1.0) == 0  # a landing starts from where the trajectory ended
+    assert hl.setpoint(20.0, _est((0, 0, 0))).y == pytest.approx(1.0)
+
+
+def test_time_scale_relative_and_reversed_as_pptraj():
+    hl = _uploaded()
+    _start(hl, 0.0, ts=2.0)  # twice as long: the first piece takes 2 s
+    sp = hl.setpoint(1.0, _est((0, 0, 0)))
+    assert (sp.x, sp.vx) == pytest.approx((0.5, 0.5)) and not hl.planner.is_finished(5.9)
+    assert hl.planner.is_finished(6.0)
+
+    hl = _uploaded(pos=(2.0, -1.0, 0.3), yaw=0.0)  # relative: shifted to start at the estimate (idle)
+    _start(hl, 0.0, rel=1)
+    sp = hl.setpoint(2.0, _est((0, 0, 0)))
+    assert (sp.x, sp.y, sp.z) == pytest.approx((3.0, -0.5, 0.3))
+
+    hl = _uploaded(pos=(2.0, -1.0, 0.3), yaw=math.pi / 2)  # relative yaw: turned +90 deg about z, then shifted
+    _start(hl, 0.0, rel=1, rel_yaw=1)
+    sp = hl.setpoint(2.0, _est((0, 0, 0)))  # (1, 0.5, 1) rotated +90 deg is (-0.5, 1, 1); + shift (2, -1, -0.7)
+    assert (sp.x, sp.y, sp.z) == pytest.approx((1.5, 0.0, 0.3))
+    assert (sp.vx, sp.vy) == pytest.approx((-0.5, 0.0)) and sp.yaw_deg == pytest.approx(math.degrees(1.0 + math.pi / 2))
+
+    hl = _uploaded()  # reversed: from the end back to the start, the velocities negated
+    _start(hl, 0.0, rev=1)
+    sp = hl.setpoint(0.0, _est((0, 0, 0)))
+    assert (sp.x, sp.y, sp.vy) == pytest.approx((1.0, 1.0, -0.5))
+    sp = hl.setpoint(2.5, _est((0, 0, 0)))  # half-way back along the first piece
+    assert (sp.x, sp.y, sp.vx) == pytest.approx((0.5, 0.0, -1.0))
+    end = hl.setpoint(4.0, _est((0, 0, 0)))
+    assert (end.x, end.y, end.vx) == pytest.approx((0.0, 0.0, 0.0))
+
+
+def test_trajectory_commands_answer_as_the_firmware():
+    hl = _uploaded()
+    assert _start(hl, 0.0, tid=7) == 0 and hl.state == IDLE  # undefined: answered 0, nothing happens
+    assert hl.handle_packet(struct.pack("<BBBBIB", 6, 31, 1, 0, 0, 1), 0.0)[3] == ENOEXEC  # id past the 31
+    assert hl.define_trajectory(4, 0, 1, type=1) == 0 and _start(hl, 0.0, tid=4) == ENOEXEC  # compressed
+    assert hl.define_trajectory(5, 4000, 1) == 0 and _start(hl, 0.0, tid=5) == ENOEXEC  # past the memory's end
+    assert hl.define_trajectory(6, 0, 0) == 0 and _start(hl, 0.0, tid=6) == ENOEXEC  # no pieces
+    assert _start(hl, 0.0, ts=0.0) == ENOEXEC and hl.state == IDLE
+    hl.trajectory_memory.write(0, _poly4d(float("nan")))
+    assert hl.define_trajectory(8, 0, 1) == 0 and _start(hl, 0.0, tid=8) == ENOEXEC  # non-finite
+    # struct data_start_trajectory (V1) {groupMask; relative; reversed; trajectoryId; timescale}
+    assert hl.handle_packet(struct.pack("<BBBBBf", 5, 0, 0, 0, 3, 1.0), 0.0) == bytes([5, 0, 0, 0])
+    assert hl.state == FLYING and hl.setpoint(0.5, _est((0, 0, 0))).x == pytest.approx(0.5)
+    hl.block(True)
+    assert _start(hl, 1.0) == EBUSY
+
+
+def test_the_trajectory_memory_over_crtp_port_4():
+    import socket
+
+    from fake_vehicle import FakeVehicle
+
+    from gatenav.sitl.links.config import SitlCrtpConfig
+    from gatenav.sitl.links.crtp_server import CrtpServer
+
+    veh = FakeVehicle()
+    srv = CrtpServer(veh, SitlCrtpConfig(enabled=True, port=0))
+    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cli.settimeout(0.005)
+
+    def ask(ch: int, payload: bytes, answer: bool = True) -> bytes | None:
+        cli.sendto(bytes([0x4C | ch]) + payload, (srv.host, srv.port))
+        for _ in range(100 if answer else 20):
+            srv.poll()
+            try:
+                return cli.recv(64)
+            except socket.timeout:
+                pass
+        assert not answer, "no answer"
+        return None
+
+    try:
+        assert ask(0, bytes([1])) == bytes([0x4C, 1, 1])  # one memory
+        # info: [02, id, type, u32 size, 8 serial bytes]: MEM_TYPE_TRAJ (0x12), 4096 bytes
+        assert ask(0, bytes([2, 0])) == bytes([0x4C, 2, 0, 0x12]) + struct.pack("<I", 4096) + bytes(8)
+        addr = struct.pack("<I", 4090)
+        assert ask(2, bytes([0]) + addr + b"abcdef") == bytes([0x4E, 0]) + addr + bytes([0])  # written
+        assert ask(1, bytes([0]) + addr + bytes([6])) == bytes([0x4D, 0]) + addr + bytes([0]) + b"abcdef"
+        assert veh.high_level.trajectory_memory.data[4090:] == b"abcdef"
+        assert ask(2, bytes([0]) + addr + b"abcdefg") == bytes([0x4E, 0]) + addr + bytes([5])  # past the end: EIO
+        assert ask(1, bytes([0]) + addr + bytes([7])) == bytes([0x4D, 0]) + addr + bytes([5])
+        assert ask(1, bytes([1]) + addr + bytes([6]), answer=False) is None  # no memory 1
+        assert ask(1, bytes([0]) + addr + bytes([25]), answer=False) is None  # would not fit a packet
+        assert srv.report()["dropped"] == {"mem_id": 1, "mem_read_len": 1}
+    finally:
+        cli.close()
+        srv.close()

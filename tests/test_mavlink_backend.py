@@ -132,7 +132,9 @@ def test_heartbeat_loss_makes_the_mission_land():
         s = run_mission(_backend_config(sitl.ready), out=out)
         time.sleep(6.0)  # the vehicle's own landing (2 s to notice, then ~3 s down): nothing reports it but the end
         report = sitl.stop()
-    assert s["outcome"] == "landed" and s["land_reason"] == "estimate invalid", s["phases"]
+    # the flight side flew its landing blind: it cannot claim a landing it never saw
+    assert s["outcome"].startswith("link lost: landing not seen"), (s["outcome"], s["phases"])
+    assert s["land_reason"].startswith("estimate lost: link lost: no "), s["land_reason"]
     assert "event: link_lost" in out.getvalue()
     assert s["backend_report"]["link_losses"] == 1
     mav = report["mavlink"]

@@ -58,6 +58,7 @@ from .faults import FaultInjector, FaultyUart, capped_range
 from .firmware.commander import PRIORITY_HIGHLEVEL, Commander
 from .firmware.controller import PidCascade
 from .firmware.high_level import HighLevelCommander
+from .firmware.memory import MemoryTable
 from .firmware.supervisor import Supervisor
 from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
@@ -152,6 +153,7 @@ class Simulation:
         self.commander = Commander(fw.watchdog_level_s, fw.watchdog_shutdown_s)
         # supervisor.c and crtp_commander_high_level.c: may it fly; takeoff/land/go_to planned onboard
         self.high_level = HighLevelCommander(fw.high_level)
+        self.memories = MemoryTable([self.high_level.trajectory_memory])  # mem.c: what CRTP port 4 serves
         self.supervisor = Supervisor(fw.supervisor, self.high_level, fw.watchdog_level_s, fw.watchdog_shutdown_s)
         self.commander.on_takeover = self.high_level.stop  # a low-level setpoint stops the planner
         self.cascade = PidCascade(fw, thrust_base)

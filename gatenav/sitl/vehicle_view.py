@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
     from .firmware.commander import ControlSetpoint
     from .firmware.high_level import HighLevelCommander
+    from .firmware.memory import MemoryTable
     from .firmware.log_table import LogTable
     from .firmware.parameters import ParameterTable
     from .firmware.supervisor import Supervisor
@@ -98,6 +99,10 @@ class VehicleView:
     @property
     def parameters(self) -> ParameterTable:
         return self._sim.parameters
+
+    @property
+    def memories(self) -> MemoryTable:
+        return self._sim.memories
 
     @property
     def log_table(self) -> LogTable:

@@ -339,8 +339,17 @@ class MavEstimator(StateEstimator):
         vel = (lp.vx, -lp.vy, -lp.vz)
         rpy = (att.roll, -att.pitch, -att.yaw) if att is not None else (0.0, 0.0, 0.0)
         height = ds.current_distance / 100.0 if ds is not None and ds.min_distance <= ds.current_distance <= ds.max_distance else _NAN
-        valid = alive and self.link.age("LOCAL_POSITION_NED") < self.link.cfg.telemetry_timeout_s
-        return StateEstimate(now, pos, vel, rpy, height, valid)
+        age = self.link.age("LOCAL_POSITION_NED")
+        valid = alive and age < self.link.cfg.telemetry_timeout_s
+        why = ""
+        if not alive:
+            why = f"link lost: no vehicle heartbeat for {self.link.age('HEARTBEAT'):.2f} s"
+        elif not valid:
+            why = f"link lost: no LOCAL_POSITION_NED for {age:.2f} s"
+        # the time the values were measured (their message's arrival): a stale estimate says how stale, and
+        # a landing flown on it ends as "link lost", not "landed" (mission/phases.py), as on the crazyflie side
+        t = self.link.rx_t.get("LOCAL_POSITION_NED", now)
+        return StateEstimate(t, pos, vel, rpy, height, valid, invalid_reason=why)
 
 
 class MavImu(Imu):

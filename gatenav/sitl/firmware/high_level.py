@@ -1,4 +1,5 @@
-"""The high-level commander of the simulated Crazyflie: takeoff, land, go_to, planned onboard.
+"""The high-level commander of the simulated Crazyflie: takeoff, land, go_to, planned onboard, and
+uploaded trajectories.
 
 Modelled on the firmware's ``crtp_commander_high_level.c`` (the commands and their CRTP
 packets, port 8), ``planner.c`` (the planner's states and plans) and ``pptraj.c`` (the
@@ -16,8 +17,22 @@ Commands are refused with EBUSY while the supervisor blocks the commander (it ca
 takeoff unless the planner is idle, a landing while landing; a command for other groups
 (``groupMask`` not 0 and not sharing a bit with ``hlCommander.groupmask``) is ignored.
 
-Left out: uploaded trajectories (``define_trajectory`` / ``start_trajectory``, the trajectory
-memory) and the spiral, answered with ENOEXEC.
+Uploaded trajectories: cflib's ``TrajectoryMemory`` writes ``poly4d`` pieces (8 coefficients each
+for x, y, z, yaw, then the duration: 33 float32, 132 bytes) into :attr:`HighLevelCommander.trajectory_memory`
+(4 KiB, ``MEM_TYPE_TRAJ``, served on CRTP port 4); ``define_trajectory`` names a run of pieces in it
+(one of 31 ids), and ``start_trajectory`` flies it as ``pptraj.c piecewise_eval`` does: piece by piece,
+each stretched by ``time_scale`` (``polystretchtime``), then at the last piece's end point at rest;
+``relative_position`` shifts it so it starts at the last setpoint, ``relative_yaw`` also rotates it about
+the world's z axis by the turn from its first yaw to the current one, ``reversed`` runs it backwards
+(``piecewise_eval_reversed``: no rotation, as the firmware). As the firmware, a start does not check the
+planner's state (from idle it flies at once), and an undefined id is answered 0 and does nothing.
+
+Left out: the spiral, answered with ENOEXEC; compressed trajectories (type 1, ``pptraj_compressed.c``),
+whose start is answered ENOEXEC (the firmware's answer for a compressed one it cannot run). Where the
+firmware would read past the trajectory memory (no pieces, or pieces beyond its end) or evaluate
+non-finite coefficients, the start is refused with ENOEXEC, as is a time scale <= 0 (the firmware
+divides by it). The pieces are read from the memory when the trajectory starts; the firmware reads them
+while flying, so an upload during a flight changes its course there (cflib's docs warn against it).
 """
 
 from __future__ import annotations
@@ -30,6 +45,7 @@ from typing import TYPE_CHECKING
 from gatenav.hal.geometry import GRAVITY
 
 from .commander import ABS, NULL_SETPOINT, ControlSetpoint
+from .memory import TrajectoryMemory
 from .parameters import Parameter
 
 if TYPE_CHECKING:
@@ -49,12 +65,20 @@ STATE_NAMES = {IDLE: "idle", FLYING: "flying", LANDING: "landing", DISABLED: "di
  CMD_START_TRAJECTORY_2) = range(14)
 ALL_GROUPS = 0
 EBUSY, ENOEXEC = 16, 8  # errno.h, as the firmware answers
+NUM_TRAJECTORY_DEFINITIONS = 31  # crtp_commander_high_level.h
+TRAJECTORY_LOCATION_INVALID, TRAJECTORY_LOCATION_MEM = 0, 1  # enum TrajectoryLocation_e
+TRAJECTORY_TYPE_POLY4D, TRAJECTORY_TYPE_POLY4D_COMPRESSED = 0, 1  # crtpCommanderTrajectoryType_t
+POLY4D_FORMAT = "<33f"  # pptraj.h struct poly4d: float p[4][PP_SIZE]; float duration
+POLY4D_SIZE = struct.calcsize(POLY4D_FORMAT)  # 132 bytes
 
 # the packed structs after the command byte (data_*), little-endian
 _FORMATS = {
     CMD_SET_GROUP_MASK: "<B", CMD_TAKEOFF: "<Bff", CMD_LAND: "<Bff", CMD_STOP: "<B", CMD_GO_TO: "<BBfffff",
     CMD_TAKEOFF_2: "<Bff?f", CMD_LAND_2: "<Bff?f", CMD_TAKEOFF_WITH_VELOCITY: "<Bf?f?f",
     CMD_LAND_WITH_VELOCITY: "<Bf?f?f", CMD_GO_TO_2: "<BBBfffff",
+    CMD_START_TRAJECTORY: "<BBBBf",  # groupMask, relative, reversed, trajectoryId, timescale
+    CMD_START_TRAJECTORY_2: "<BBBBBf",  # groupMask, relativePosition, relativeYaw, reversed, trajectoryId, timescale
+    CMD_DEFINE_TRAJECTORY: "<BBBIB",  # trajectoryId, then trajectoryDescription: location, type, offset, n_pieces
 }
 
 
@@ -129,6 +153,24 @@ class Piece:
         n = math.sqrt(sum(v * v for v in thrust)) or 1.0
         return TrajEval(pos, vel, acc, polyval(list(self.p[3]), t), thrust[2] / n * polyval(d1[3], t))
 
+    @classmethod
+    def unpack(cls, raw: bytes) -> Piece:
+        """A ``struct poly4d`` as cflib's ``Poly4D.pack`` writes it: x, y, z, yaw coefficients, duration."""
+        v = struct.unpack(POLY4D_FORMAT, raw)
+        return cls(v[32], tuple(tuple(v[8 * k:8 * k + 8]) for k in range(4)))
+
+    def stretched(self, s: float) -> Piece:
+        """``poly4d_stretchtime``: ``s`` times as long (coefficient i divided by s^i)."""
+        return Piece(self.duration * s, tuple(tuple(c * s ** -i for i, c in enumerate(axis)) for axis in self.p))
+
+    def reflected(self) -> Piece:
+        """``polyreflect`` on every axis: p(-t)."""
+        return Piece(self.duration, tuple(tuple(-c if i % 2 else c for i, c in enumerate(axis)) for axis in self.p))
+
+    def shifted(self, dx: float, dy: float, dz: float, dyaw: float) -> Piece:
+        """``poly4d_shift``: the constant terms moved."""
+        return Piece(self.duration, tuple((axis[0] + d,) + tuple(axis[1:]) for axis, d in zip(self.p, (dx, dy, dz, dyaw))))
+
 
 def plan_7th_order_no_jerk(duration: float, p0, y0: float, v0, dy0: float, a0,
                            p1, y1: float, v1, dy1: float, a1) -> Piece:
@@ -159,13 +201,85 @@ class Trajectory:
 _ZERO = (0.0, 0.0, 0.0)
 
 
+def traj_eval_transform(ev: TrajEval, shift, rotation: float) -> TrajEval:
+    """``traj_eval_transform``: rotate position, velocity and acceleration about the world's z axis by
+    ``rotation`` (wrapped), add it to the yaw, then shift the position."""
+    r = normalize_radians(rotation)
+    c, s = math.cos(r), math.sin(r)
+
+    def rot(v):
+        return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+    pos = rot(ev.pos)
+    return TrajEval(tuple(p + d for p, d in zip(pos, shift)), rot(ev.vel), rot(ev.acc), ev.yaw + r, ev.omega_z)
+
+
+def _at_rest(ev: TrajEval) -> TrajEval:
+    return TrajEval(ev.pos, _ZERO, _ZERO, ev.yaw, 0.0)
+
+
+class PiecewiseTrajectory:
+    """An uploaded ``piecewise_traj``: ``pieces`` flown from ``t_begin``, each ``timescale`` times as long,
+    shifted by ``shift`` and rotated by ``shift_yaw`` (set by :meth:`start_relative`), or backwards."""
+
+    def __init__(self, pieces: list[Piece], t_begin: float, timescale: float = 1.0, reversed: bool = False) -> None:
+        self.pieces = list(pieces)
+        self.t_begin = t_begin
+        self.timescale = timescale
+        self.reversed = reversed
+        self.shift: tuple[float, float, float] = _ZERO
+        self.shift_yaw = 0.0
+        self._stretched = [p.stretched(timescale) for p in self.pieces]
+
+    @property
+    def duration(self) -> float:
+        """``piecewise_duration``: the pieces' durations, scaled."""
+        return sum(p.duration for p in self.pieces) * self.timescale
+
+    def start_relative(self, start_from, start_yaw: float, relative_yaw: bool) -> None:
+        """``plan_start_trajectory`` with ``relative_position``: shift the trajectory so it starts at
+        ``start_from``; with ``relative_yaw``, turn it (the short way) from its first yaw to ``start_yaw``."""
+        self.shift, self.shift_yaw = _ZERO, 0.0
+        init = self.eval(self.t_begin)
+        self.shift = tuple(a - b for a, b in zip(start_from, init.pos))
+        if relative_yaw:
+            self.shift_yaw = shortest_signed_angle_radians(normalize_radians(init.yaw), normalize_radians(start_yaw))
+
+    def eval(self, t: float) -> TrajEval:
+        return self._eval_reversed(t) if self.reversed else self._eval_forward(t)
+
+    def _eval_forward(self, t: float) -> TrajEval:
+        """``piecewise_eval``."""
+        t -= self.t_begin
+        for piece in self._stretched:
+            if t <= piece.duration:
+                return traj_eval_transform(piece.eval(t), self.shift, self.shift_yaw)
+            t -= piece.duration
+        end = self.pieces[-1]
+        return _at_rest(traj_eval_transform(end.eval(end.duration), self.shift, self.shift_yaw))
+
+    def _eval_reversed(self, t: float) -> TrajEval:
+        """``piecewise_eval_reversed``: the last piece first, each reflected in time; shifted, never rotated."""
+        t -= self.t_begin
+        for piece in reversed(self._stretched):
+            if t <= piece.duration:
+                return piece.shifted(*self.shift, 0.0).reflected().eval(t - piece.duration)
+            t -= piece.duration
+        ev = self.pieces[0].eval(0.0)
+        return _at_rest(TrajEval(tuple(p + d for p, d in zip(ev.pos, self.shift)), ev.vel, ev.acc, ev.yaw, 0.0))
+
+    def is_finished(self, t: float) -> bool:
+        """``piecewise_is_finished``."""
+        return t - self.t_begin >= self.duration
+
+
 # ---------------------------------------------------------------------- planner.c
 class Planner:
     """``struct planner`` and its ``plan_*`` functions."""
 
     def __init__(self) -> None:
         self.state = IDLE
-        self.trajectory: Trajectory | None = None
+        self.trajectory: Trajectory | PiecewiseTrajectory | None = None
 
     def stop(self) -> None:
         self.state = IDLE
@@ -231,6 +345,15 @@ class Planner:
     def go_to(self, relative: bool, linear: bool, goal, hover_yaw: float, duration: float, t: float) -> int:
         return self.go_to_from(self.current_goal(t), relative, linear, goal, hover_yaw, duration, t)
 
+    def start_trajectory(self, trajectory: PiecewiseTrajectory, relative_position: bool, relative_yaw: bool,
+                         start_from, start_yaw: float) -> int:
+        """``plan_start_trajectory``: fly ``trajectory`` whatever the state was."""
+        self.state = FLYING
+        self.trajectory = trajectory
+        if relative_position:
+            trajectory.start_relative(start_from, start_yaw, relative_yaw)
+        return 0
+
 
 # ---------------------------------------------------------------------- crtp_commander_high_level.c
 class HighLevelCommander:
@@ -249,6 +372,10 @@ class HighLevelCommander:
         self.vel: tuple[float, float, float] = _ZERO
         self.yaw = 0.0
         self.commands: dict[str, int] = {}
+        # trajectories_memory and trajectory_descriptions: (location, type, offset, n_pieces) per id
+        self.trajectory_memory = TrajectoryMemory()
+        self.trajectory_descriptions: list[tuple[int, int, int, int]] = \
+            [(TRAJECTORY_LOCATION_INVALID, 0, 0, 0)] * NUM_TRAJECTORY_DEFINITIONS
 
     @property
     def state(self) -> int:
@@ -336,6 +463,42 @@ class HighLevelCommander:
             return p.go_to_from(ev, relative, linear, (x, y, z), yaw, duration, now)
         return p.go_to(relative, linear, (x, y, z), yaw, duration, now)
 
+    def define_trajectory(self, trajectory_id: int, offset: int, n_pieces: int, type: int = TRAJECTORY_TYPE_POLY4D,
+                          location: int = TRAJECTORY_LOCATION_MEM) -> int:
+        """``define_trajectory``: name ``n_pieces`` pieces at ``offset`` in the trajectory memory (not checked
+        until it starts, as the firmware); ENOEXEC for an id past the table."""
+        if not 0 <= trajectory_id < NUM_TRAJECTORY_DEFINITIONS:
+            return ENOEXEC
+        self.trajectory_descriptions[trajectory_id] = (location, type, offset, n_pieces)
+        return 0
+
+    def _pieces(self, offset: int, n_pieces: int) -> list[Piece] | None:
+        raw = self.trajectory_memory.read(offset, n_pieces * POLY4D_SIZE) if n_pieces > 0 else None
+        if raw is None:
+            return None
+        pieces = [Piece.unpack(raw[k:k + POLY4D_SIZE]) for k in range(0, len(raw), POLY4D_SIZE)]
+        ok = all(math.isfinite(pc.duration) and all(math.isfinite(c) for a in pc.p for c in a) for pc in pieces)
+        return pieces if ok else None
+
+    def start_trajectory(self, now: float, trajectory_id: int, time_scale: float = 1.0,
+                         relative_position: bool = False, relative_yaw: bool = False, reversed: bool = False,
+                         group_mask: int = ALL_GROUPS) -> int:
+        """``start_trajectory2``: fly a defined poly4d trajectory from now (see the module docstring)."""
+        if self.blocked:
+            return EBUSY
+        if not self._in_group(group_mask) or not 0 <= trajectory_id < NUM_TRAJECTORY_DEFINITIONS:
+            return 0
+        location, kind, offset, n_pieces = self.trajectory_descriptions[trajectory_id]
+        if location != TRAJECTORY_LOCATION_MEM or kind not in (TRAJECTORY_TYPE_POLY4D, TRAJECTORY_TYPE_POLY4D_COMPRESSED):
+            return 0  # undefined, or a type the firmware does not know: nothing happens
+        if kind == TRAJECTORY_TYPE_POLY4D_COMPRESSED:
+            return ENOEXEC  # not simulated
+        pieces = self._pieces(offset, n_pieces)
+        if pieces is None or not (math.isfinite(time_scale) and time_scale > 0.0):
+            return ENOEXEC
+        traj = PiecewiseTrajectory(pieces, now, time_scale, reversed)
+        return self.planner.start_trajectory(traj, relative_position, relative_yaw, self.pos, self.yaw)
+
     def stop_command(self, group_mask: int = ALL_GROUPS) -> int:
         """COMMAND_STOP: the planner idles (motors off)."""
         if self._in_group(group_mask):
@@ -388,7 +551,16 @@ class HighLevelCommander:
         elif cmd == CMD_GO_TO_2:
             g, rel, lin, x, y, z, yaw, d = args
             ret = self.go_to(now, x, y, z, yaw, d, bool(rel), bool(lin), g)
-        else:  # trajectories and the spiral are not served
+        elif cmd == CMD_DEFINE_TRAJECTORY:
+            tid, location, kind, offset, n = args
+            ret = self.define_trajectory(tid, offset, n, kind, location)
+        elif cmd == CMD_START_TRAJECTORY:  # V1 (protocol < 10): no relative yaw
+            g, rel, rev, tid, ts = args
+            ret = self.start_trajectory(now, tid, ts, bool(rel), False, bool(rev), g)
+        elif cmd == CMD_START_TRAJECTORY_2:
+            g, rel, rel_yaw, rev, tid, ts = args
+            ret = self.start_trajectory(now, tid, ts, bool(rel), bool(rel_yaw), bool(rev), g)
+        else:  # the spiral (and unknown commands) are not served
             ret = ENOEXEC
         self.commands[str(cmd)] = self.commands.get(str(cmd), 0) + 1
         return (bytes(data[:3]) + bytes(3))[:3] + bytes([ret & 0xFF])

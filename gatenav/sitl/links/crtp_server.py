@@ -14,7 +14,10 @@ does, enough for ``SyncCrazyflie('udp://127.0.0.1:19850')`` to connect:
 3. log and param TOCs (V2 commands: info ``[03]`` -> ``[03, u16 n, u32 crc]``,
    item ``[02, u16 i]`` -> ``[02, u16 i, type, group\\0, name\\0]``); the CRC
    changes with the TOC, so cflib's cache never serves a stale table;
-4. memories ``4:0 [01]`` -> ``[01, 0]`` (none);
+4. memories (``crtp_mem.c``, the vehicle's ``memories`` table: the trajectory memory):
+   ``4:0 [01]`` -> ``[01, n]``; info ``4:0 [02, id]`` -> ``[02, id, type, u32 size, 8 serial
+   bytes]``; read ``4:1 [id, u32 addr, len]`` -> ``[id, addr, 0, data]`` (``[.., EIO]`` where
+   the memory refuses); write ``4:2 [id, u32 addr, data]`` -> ``[id, addr, status]``;
 5. param read ``[u16 id]`` -> ``[u16 id, 0, value]``, write -> echo of the value
    now held (a read-only parameter is not answered, as ``paramWriteProcess``);
    misc channel 3: set by name, default value (V1 and V2), extended type and
@@ -28,8 +31,9 @@ does, enough for ``SyncCrazyflie('udp://127.0.0.1:19850')`` to connect:
    real drone (level after 0.5 s, motors off after 2 s); meta ``7:1 [00, u32]``
    (notify setpoint stop) hands the commander back to the high-level commander;
 8. high-level commander ``8:0`` (``crtp_commander_high_level.c``): set group mask,
-   takeoff/land (V1, V2, with velocity), stop, go_to (V1, V2), answered
-   ``[cmd, b1, b2, result]``; trajectories and the spiral -> ENOEXEC;
+   takeoff/land (V1, V2, with velocity), stop, go_to (V1, V2), define / start trajectory
+   (V1, V2; poly4d pieces from the trajectory memory), answered ``[cmd, b1, b2, result]``;
+   the spiral -> ENOEXEC;
 9. supervisor ``9:0`` (``crtp_supervisor.c``): one state bit ``[01..0B]`` ->
    ``[0x80|cmd, bit]``, the bitfield ``[0C]`` -> ``[0x8C, u16 supervisor.info]``;
    ``9:1`` commands: arm ``[01, arm]`` -> ``[0x81, success, is armed]``, recover
@@ -59,6 +63,7 @@ from .server import LinkServer
 from .udp import bind_udp, datagrams
 from .vehicle import SimulatedVehicle
 from gatenav.hal.types import HoverSetpoint, StopSetpoint, VelocityWorldSetpoint
+from gatenav.sitl.firmware.memory import EIO, MEM_CMD_GET_INFO, MEM_CMD_GET_NBR, MEM_MAX_READ, MEMORY_SERIAL_LENGTH
 from gatenav.sitl.firmware.parameters import ParameterError
 
 
@@ -466,11 +471,31 @@ class CrtpServer(LinkServer):
         self._drop("param_misc")
 
     def _mem(self, ch: int, pl: bytes) -> None:
+        """Port 4 (crtp_mem.c): the memory table on channel 0, reads on 1, writes on 2."""
+        mems = self.vehicle.memories
         if ch == 0 and pl:
-            if pl[0] == 1:  # number of memories
-                return self._send(P_MEM, 0, bytes([1, 0]))
-            if pl[0] == 0:  # version
-                return self._send(P_MEM, 0, bytes([0, 1]))
+            if pl[0] == MEM_CMD_GET_NBR:
+                return self._send(P_MEM, 0, bytes([MEM_CMD_GET_NBR, len(mems)]))
+            if pl[0] == MEM_CMD_GET_INFO and len(pl) >= 2:
+                mem = mems.get(pl[1])
+                if mem is None:  # the firmware ASSERTs on an id past its table
+                    return self._drop("mem_id")
+                return self._send(P_MEM, 0, bytes([MEM_CMD_GET_INFO, pl[1], mem.type])
+                                  + struct.pack("<I", mem.size) + bytes(MEMORY_SERIAL_LENGTH))
+            return self._drop("mem_command")  # memSettingsProcess answers nothing else
+        if ch in (1, 2) and len(pl) >= (6 if ch == 1 else 5):
+            mem = mems.get(pl[0])
+            if mem is None:
+                return self._drop("mem_id")
+            addr = struct.unpack("<I", pl[1:5])[0]
+            if ch == 1:  # memReadProcess: [id, addr, status, data]
+                n = pl[5]
+                if n > MEM_MAX_READ:  # the answer would not fit a CRTP packet
+                    return self._drop("mem_read_len")
+                data = mem.read(addr, n)
+                return self._send(P_MEM, 1, pl[:5] + (bytes([0]) + data if data is not None else bytes([EIO])))
+            ok = mem.write(addr, bytes(pl[5:]))  # memWriteProcess: [id, addr, status]
+            return self._send(P_MEM, 2, pl[:5] + bytes([0 if ok else EIO]))
         self._drop("mem")
 
     # commander ------------------------------------------------------------

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from gatenav.sitl.firmware.high_level import HighLevelCommander
     from gatenav.sitl.firmware.supervisor import Supervisor
     from gatenav.sitl.firmware.log_table import LogTable
+    from gatenav.sitl.firmware.memory import MemoryTable
     from gatenav.sitl.firmware.parameters import ParameterTable
 
 
@@ -101,6 +102,10 @@ class SimulatedVehicle(Protocol):
     @property
     def parameters(self) -> ParameterTable:
         """The firmware's parameter table (``group.name``), shared by every link server."""
+
+    @property
+    def memories(self) -> MemoryTable:
+        """The firmware's memories (``mem.c``): the high-level commander's trajectory memory (CRTP port 4)."""
 
     @property
     def log_table(self) -> LogTable:

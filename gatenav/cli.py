@@ -142,6 +142,32 @@ def cmd_fly(args) -> int:
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
 
 
+def cmd_experiment(args) -> int:
+    from gatenav.experiment import builtin_names, load_experiment, run_experiment
+
+    names = builtin_names() if args.experiment == "all" else [args.experiment]
+    if args.ray_address is not None and args.executor != "ray":
+        raise ConfigError("--ray-address: only with --executor ray")
+    if args.experiment == "all" and args.out is not None:
+        raise ConfigError("--out: not with 'all' (each built-in writes runs/experiments/<name>)")
+    exps = [load_experiment(n) for n in names]  # every file checked before anything flies
+    extra = parse_set(args.set or [])
+    failed = 0
+    for exp in exps:
+        out = Path(args.out) if args.out is not None else Path("runs") / "experiments" / exp.name
+        res = run_experiment(exp, out, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
+                             retry_failed=args.retry_failed, seeds=args.seeds, limit=args.limit, extra=extra,
+                             progress=sys.stderr)
+        bad = [r for r in res["records"] if r["status"] != "ok"]
+        failed += len(bad)
+        print(f"experiment {exp.name}: {res['flights']} flights ({res['flown']} flown, {res['skipped']} from an earlier "
+              f"run, {len(bad)} failed); {out / 'table.md'}")
+        if res["note"]:
+            print(f"gatenav: {res['note']}", file=sys.stderr)
+        print((out / "table.md").read_text(), end="")
+    return EXIT_FLIGHT_FAILED if failed else EXIT_OK
+
+
 def cmd_config_check(args) -> int:
     cfg = _load(args)
     notes = check_references(cfg, args.config)  # the world, the weights, ... (ConfigError naming the field)
@@ -272,6 +298,22 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--detector", metavar="NAME",
                      help=f"the simulated GAP8's detector: {', '.join(gap8_detectors())} (default: the config's)")
     fly.set_defaults(func=cmd_fly)
+
+    ex = sub.add_parser("experiment", help="fly a grid of flights and tabulate them (docs/experiments.md)",
+                        description="Fly an experiment (a YAML file, or a built-in: configs/experiments/NAME.yaml, "
+                        "or 'all'): every flight's run folder, results.jsonl, table.md, table.json, plots/. "
+                        "A rerun flies only what results.jsonl lacks. Exit 1 if a flight failed.")
+    ex.add_argument("experiment", metavar="EXPERIMENT", help="an experiment file, a built-in's name, or all")
+    ex.add_argument("--out", metavar="DIR", help="output folder (default: runs/experiments/<name>)")
+    ex.add_argument("--workers", type=_non_negative_int, default=1, metavar="N",
+                    help="flights at once, each in its own process (0: in this process; default 1)")
+    ex.add_argument("--executor", choices=("local", "ray"), default="local", help="local process pool or Ray tasks")
+    ex.add_argument("--ray-address", metavar="ADDR", help="with --executor ray: the cluster (default: a local one)")
+    ex.add_argument("--retry-failed", action="store_true", help="fly failed and crashed flights again")
+    ex.add_argument("--seeds", type=_positive_int, metavar="N", help="only the first N seeds of the grid")
+    ex.add_argument("--limit", type=_positive_int, metavar="N", help="only the first N flights of the grid")
+    ex.add_argument("--set", action="append", metavar="KEY=VALUE", help="a config override on every flight (repeatable)")
+    ex.set_defaults(func=cmd_experiment)
 
     cfg = sub.add_parser("config", help="check or show a config", description="Validate or print a config file.")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True, metavar="ACTION")

@@ -143,11 +143,12 @@ def fly(hal: Hal, mission: Mission, control_rate_hz: float, out: TextIO | None =
 
 
 def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv: str | Path | None = None,
-                hal_factory: Callable[[GatenavConfig], Hal] = build_hal, run_dir: str | Path | None = None) -> dict:
+                hal_factory: Callable[[GatenavConfig], Hal] = build_hal, run_dir: str | Path | None = None,
+                gif: bool = True) -> dict:
     """Build the backend from ``config``, fly the configured mission, return the summary.
 
     With ``run_dir``: write summary.json, flightlog.csv, config.json, trajectory.png and (with a
-    rendering camera) onboard.gif there; with ``log_csv``: the flight log there too. Both are checked
+    rendering camera and ``gif``) onboard.gif there; with ``log_csv``: the flight log there too. Both are checked
     before the backend is built (a ``ConfigError`` naming ``--out`` / ``--log``), and the flight log
     and config.json are written as the flight starts, the log row by row (``FlightLog.stream_to``).
     A SIGINT or SIGTERM in flight ends it at the next tick with ``outcome: interrupted`` (the
@@ -160,7 +161,7 @@ def run_mission(config: GatenavConfig, out: TextIO | None = sys.stdout, log_csv:
     if log_csv is not None:
         check_output_path("--log", log_csv)
     run_dir = Path(run_dir) if run_dir is not None else None
-    frames: list | None = [] if run_dir is not None else None
+    frames: list | None = [] if run_dir is not None and gif else None
     wall0 = time.perf_counter()
     with StopSignals() as stop:
         with hal_factory(config) as hal:

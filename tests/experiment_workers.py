@@ -1,0 +1,15 @@
+"""Flight functions for tests/test_experiment.py's pool tests: module-level, so a spawned worker
+imports them by name. No simulation: they exercise the pool's bookkeeping."""
+
+from __future__ import annotations
+
+import os
+
+
+def exit_on_seed_1(task: dict) -> dict:
+    """Returns an ok line, except that the process dies (as a segfault or the OOM killer would
+    leave it, no exception, no line) for seed 1."""
+    if task["seed"] == 1:
+        os._exit(3)
+    return {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],
+            "run_dir": task["run_dir"], "status": "ok", "summary": {"pid": os.getpid()}, "wall_s": 0.01}

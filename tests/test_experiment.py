@@ -1,0 +1,170 @@
+"""`gatenav experiment`: a grid of real SITL flights (oracle, no pixels, 8 s), resumed, in a process pool,
+tabulated with bootstrap intervals; bad files and failing flights."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gatenav.cli import main
+from gatenav.experiment import builtin_names, expand, load_experiment, run_experiment
+from gatenav.mission.runner.experiment import bootstrap_ci, read_results, run_flights
+
+# what differs between two flights of one config: the wall clock, and where the folder is
+_WALL = {"wall_time_s", "setup_time_s", "real_time_factor", "run_dir"}
+
+TINY = """
+name: tiny
+config: configs/sitl.yaml
+fixed: {sitl.gap8.detector: oracle, sitl.sensors.camera.render: false, mission.gates.duration_s: 8}
+axes:
+  world: WORLDS
+  seeds: [0, 1]
+metrics: [gates_passed, distance_m, {field: mission_success, stat: rate}]
+"""
+
+
+def _write(tmp: Path, text: str, name: str = "exp.yaml") -> Path:
+    p = tmp / name
+    p.write_text(text)
+    return p
+
+
+def _lines(path: Path) -> dict:
+    out = {}
+    for line in path.read_text().splitlines():
+        r = json.loads(line)
+        summary = {k: v for k, v in r["summary"].items() if k not in _WALL} if r["status"] == "ok" else None
+        out[(r["config_hash"], r["seed"])] = (r["cell"], r["status"], summary, r.get("derived"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("exp1")
+    exp = load_experiment(str(_write(tmp, TINY.replace("WORLDS", "[two_gates]"))))
+    res = run_experiment(exp, tmp / "out", workers=1, progress=None)
+    return exp, tmp / "out", res
+
+
+def test_two_flights_end_to_end_then_resume_flies_nothing(one_worker):
+    exp, out, res = one_worker
+    assert (res["flights"], res["flown"], res["skipped"]) == (2, 2, 0)
+    recs = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert sorted(r["seed"] for r in recs) == [0, 1] and all(r["status"] == "ok" for r in recs)
+    assert len({r["config_hash"] for r in recs}) == 2
+    for r in recs:
+        assert r["summary"]["outcome"] == "landed" and r["summary"]["gates_passed"] >= 1
+        assert (Path(r["run_dir"]) / "summary.json").exists() and (Path(r["run_dir"]) / "flightlog.csv").exists()
+        assert not (Path(r["run_dir"]) / "onboard.gif").exists()
+    table = json.loads((out / "table.json").read_text())
+    (cell,) = table["cells"]
+    gp = cell["metrics"]["gates_passed"]
+    vals = [r["summary"]["gates_passed"] for r in recs]
+    assert gp["n"] == 2 and gp["value"] == pytest.approx(np.mean(vals))
+    assert gp["ci95"][0] <= gp["value"] <= gp["ci95"][1]
+    assert "| world=two_gates | 2 (2) |" in (out / "table.md").read_text()
+    if importlib.util.find_spec("matplotlib"):
+        assert (out / "plots" / "world=two_gates.png").stat().st_size > 0
+    before = (out / "results.jsonl").read_text()
+    again = run_experiment(exp, out, workers=1, progress=None)
+    assert (again["flown"], again["skipped"]) == (0, 2)
+    assert (out / "results.jsonl").read_text() == before
+    assert json.loads((out / "table.json").read_text()) == table
+
+
+def test_two_workers_fly_the_same_flights(one_worker, tmp_path):
+    exp, out1, _ = one_worker
+    run_experiment(exp, tmp_path / "out2", workers=2, progress=None)
+    assert _lines(tmp_path / "out2" / "results.jsonl") == _lines(out1 / "results.jsonl")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (optional extra)")
+def test_ray_executor_flies_the_same_flights(one_worker, tmp_path):
+    exp, out1, _ = one_worker
+    run_experiment(exp, tmp_path / "out_ray", workers=2, executor="ray", progress=None)
+    assert _lines(tmp_path / "out_ray" / "results.jsonl") == _lines(out1 / "results.jsonl")
+
+
+def test_a_flight_that_raises_is_failed_and_the_others_complete(tmp_path, capsys):
+    text = TINY.replace("WORLDS", f"[two_gates, {{name: {tmp_path}/no_such_world.yaml, label: missing}}]")
+    text = text.replace("seeds: [0, 1]", "seeds: [0]")
+    spec = _write(tmp_path, text)
+    assert main(["experiment", str(spec), "--out", str(tmp_path / "out"), "--workers", "2"]) == 1
+    recs = {r["cell"]: r for r in map(json.loads, (tmp_path / "out" / "results.jsonl").read_text().splitlines())}
+    assert recs["world=two_gates"]["status"] == "ok"
+    bad = recs["world=missing"]
+    assert bad["status"] == "failed" and "no_such_world" in bad["error"] and "\n" not in bad["error"]
+    table = json.loads((tmp_path / "out" / "table.json").read_text())
+    missing = next(c for c in table["cells"] if c["cell"] == "world=missing")
+    assert (missing["failed"], missing["metrics"]["gates_passed"]["n"]) == (1, 0)
+    # a rerun does not fly the failed one again; --retry-failed does
+    assert main(["experiment", str(spec), "--out", str(tmp_path / "out"), "--workers", "0"]) == 1
+    assert "(0 flown, 2 from an earlier run, 1 failed)" in capsys.readouterr().out
+    assert main(["experiment", str(spec), "--out", str(tmp_path / "out"), "--workers", "0", "--retry-failed"]) == 1
+    captured = capsys.readouterr()
+    assert "(1 flown, 1 from an earlier run, 1 failed)" in captured.out
+    assert "1 to fly" in captured.err and "1/1 done, 0 running, 1 failed" in captured.err
+    assert len((tmp_path / "out" / "results.jsonl").read_text().splitlines()) == 3
+
+
+def test_a_worker_that_dies_is_crashed_and_the_others_complete(tmp_path):
+    from experiment_workers import exit_on_seed_1
+
+    tasks = [{"index": i, "cell": "c", "seed": i, "config_hash": f"h{i}", "run_dir": ""} for i in range(4)]
+    run_flights(exit_on_seed_1, tasks, tmp_path / "results.jsonl", workers=2)
+    recs = read_results(tmp_path / "results.jsonl")
+    assert sorted(recs) == [(f"h{i}", i) for i in range(4)]
+    assert recs[("h1", 1)]["status"] == "crashed-process" and "died" in recs[("h1", 1)]["error"]
+    assert all(recs[(f"h{i}", i)]["status"] == "ok" for i in (0, 2, 3))
+    # one flight per process
+    assert len({recs[(f"h{i}", i)]["summary"]["pid"] for i in (0, 2, 3)}) == 3
+
+
+def test_bootstrap_interval():
+    assert bootstrap_ci([3.0] * 7, resamples=500, seed=1) == (3.0, 3.0)
+    # the mean of two draws from {0, 1}: 0, 0.5, 1 with p = 1/4, 1/2, 1/4, so the 2.5 % and 97.5 %
+    # quantiles of 4000 resamples are 0 and 1
+    assert bootstrap_ci([0.0, 1.0], resamples=4000, seed=0) == (0.0, 1.0)
+    x = [1.0, 2.0, 3.0, 4.0, 10.0]
+    rng = np.random.default_rng(7)
+    means = np.asarray(x)[rng.integers(0, 5, size=(300, 5))].mean(axis=1)
+    assert bootstrap_ci(x, resamples=300, seed=7) == pytest.approx(tuple(np.quantile(means, [0.025, 0.975])))
+    assert bootstrap_ci(x, resamples=300, seed=7) == bootstrap_ci(x, resamples=300, seed=7)
+    lo, hi = bootstrap_ci(x, "max", resamples=300, seed=7)
+    assert lo <= 10.0 and hi == 10.0
+    assert bootstrap_ci([], resamples=10) is None
+
+
+@pytest.mark.parametrize("edit, field", [
+    (("metrics: [", "metrics: [{field: gates_passed, stat: average}, "), "metrics.0.stat"),
+    (("axes:", "axez: {}\naxes:"), "axez: unknown key"),
+    (("world: WORLDS", "worlds: [two_gates]"), "axes.worlds: unknown axis"),
+    (("seeds: [0, 1]", "seeds: [0, 0]"), "axes.seeds"),
+    (("mission.gates.duration_s: 8", "mission.gates.duration_s: soon"), "mission.gates.duration_s"),
+    (("world: WORLDS", "start: [{gate: gate_z, distance_m: 2}]"), "axes.start.0.gate"),
+])
+def test_a_bad_experiment_file_is_one_line_naming_the_field(tmp_path, capsys, edit, field):
+    spec = _write(tmp_path, TINY.replace(*edit).replace("WORLDS", "[two_gates]"))
+    assert main(["experiment", str(spec), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and str(spec) in err
+    assert not (tmp_path / "out" / "results.jsonl").exists()
+
+
+def test_builtins_expand_to_the_papers_tables():
+    assert {"approaches", "endurance"} <= set(builtin_names())
+    endurance = expand(load_experiment("endurance"))
+    assert len(endurance) == 15 and {f.overrides["sitl.gap8.detector"] for f in endurance} == {"cnn", "fcnn", "oracle"}
+    appr = expand(load_experiment("approaches"))
+    assert len(appr) == 30 and sorted({f.seed for f in appr}) == [100, 101, 102, 103, 104]
+    # -45 deg at 2.0 m from gate_a (1.5, 0), facing it, as benchmarks/bench_mission.py approaches
+    f = next(f for f in appr if "start=-45deg" in f.cell)
+    x, y = f.overrides["sitl.start.position_m"]
+    assert (x, y) == pytest.approx((1.5 - 2 ** 0.5, 2 ** 0.5), abs=1e-5) and f.overrides["sitl.start.yaw_deg"] == pytest.approx(-45.0)
+    assert len(expand(load_experiment("approaches"), seeds=1)) == 6
+    assert len(expand(load_experiment("approaches"), limit=4)) == 4

@@ -203,7 +203,11 @@ def test_hidden_nan_and_jumping_corners_leave_the_law():
     jump[1] += 100.0
     c = ib.command(jump, np.ones(4, bool))
     assert c.n_corners == 3 and ib.outliers == 1
-    assert ib.command(far, np.array([True, False, False, False])) is None  # 1 corner < min_corners
+    # 1 corner < min_corners: the reduced law (no vy, never a standoff); partial_law off: no command
+    one = ib.command(far, np.array([True, False, False, False]))
+    assert one.partial and one.n_corners == 1 and one.vy == 0.0 and one.vx == 0.0
+    off = Ibvs(cfg.model_copy(update={"partial_law": False}), cam)
+    assert off.command(far, np.array([True, False, False, False])) is None
     # every corner moving at once is a new gate, not an outlier
     c = ib.command(far + 80.0, np.ones(4, bool))
     assert c.n_corners == 4

@@ -54,12 +54,18 @@ class IbvsConfig(_Section):
     max_speed_mps: float = Field(1.0, gt=0)  # firmware PID_POS_VEL_*_MAX; per axis
     max_vz_mps: float = Field(0.5, gt=0)
     max_yaw_rate_dps: float = Field(90.0, gt=0)
-    # fewer visible corners: no IBVS command (the mission yaws toward them). 2 points determine the 4
+    # fewer visible corners: not the full law (see partial_law). 2 points determine the 4
     # unknowns only just: from 45 deg off axis the drone then circled the gate (vy and yaw fighting)
     min_corners: int = Field(3, ge=1, le=4)
+    # with 1..min_corners-1 corners: steer them towards their own desired positions, without vy
+    # (Ibvs._partial; the mission never takes it for a standoff). False: no command (the mission
+    # yawed the seen corners to the image centre, and locked with one gate edge centred: issue 12)
+    partial_law: bool = True
     smoothing: float = Field(0.0, ge=0, lt=1)  # exponential feature smoothing factor (0: off)
     # a corner moving farther than this between detections is an outlier (.inf: no outliers)
     max_jump_px: float = Field(60.0, gt=0, allow_inf_nan=True)
+    # a corner rejected as a jump this many detections in a row is taken as it is (its history reset)
+    outlier_reset_after: int = Field(3, ge=1)
     # Far from a gate, yawing and sliding sideways move its four corners alike: only the gate's
     # perspective tells them apart, a ~2 px signal at 4.5 m that the CNN's corner error swamps (the
     # law then slid full speed into a wall from +45 deg). Beyond lateral_none_beyond_m (range from the

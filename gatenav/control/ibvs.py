@@ -20,8 +20,10 @@ w_c = R^T w_b) and only the columns of vx, vy, vz and the yaw rate are kept;
 roll and pitch rates are left out because the drone cannot command them
 independently (it tilts to accelerate). Corners flagged not visible, NaN or
 jumping by more than ``max_jump_px`` since the last detection leave the law
-(their rows of ``L`` go); with fewer than ``min_corners`` there is no
-command. The output is scaled down as a whole (direction kept) to the firmware's velocity limits.
+(their rows of ``L`` go); with fewer than ``min_corners`` the command is the
+reduced law of ``_partial`` (vx, vz and yaw rate from the corners seen, no vy;
+``partial_law: false``: no command). The output is scaled down as a whole
+(direction kept) to the firmware's velocity limits.
 
 Beyond the paper: far from the gate (range from its size, ``gate_range_m``) the law drops vy and
 solves for vx, vz and yaw alone, blended in between ``lateral_none_beyond_m`` and
@@ -98,6 +100,7 @@ class IbvsCommand:
     error_px: float  # mean distance of the corners used to their desired positions
     n_corners: int
     saturated: bool
+    partial: bool = False  # fewer than min_corners: the reduced law (``Ibvs._partial``), never a standoff
 
 
 class Ibvs:
@@ -116,12 +119,14 @@ class Ibvs:
                 f"{w}x{h} image; raise desired_distance_m or use a smaller gate_opening_m"
             )
         self._filtered: np.ndarray | None = None
+        self._jumps = np.zeros(4, dtype=int)  # detections in a row each corner was rejected as a jump
         self.outliers = 0
         self.rejected_nan = 0
 
     def reset(self) -> None:
         """Forget the feature history (a new gate is the target)."""
         self._filtered = None
+        self._jumps = np.zeros(4, dtype=int)
 
     def jacobian(self, uv: np.ndarray, depth_m=None) -> np.ndarray:
         """(2N, 4): pixel velocities per (vx, vy, vz, yaw rate in rad/s) of the body; ``depth_m`` a
@@ -230,34 +235,75 @@ class Ibvs:
         return u * k, k < 1.0
 
     def features(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray]:
-        """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law."""
+        """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law.
+
+        The history is per corner: a corner not in this detection forgets its last position (it left
+        the crop or was dropped; where it comes back is news, not an outlier), and a corner rejected
+        as a jump ``outlier_reset_after`` detections in a row is taken as it is (it really is there).
+        Keeping the positions of corners that left the image rejected them for ever when they came
+        back elsewhere: with two corners left the drone hovered in a gate's plane (issue 12)."""
         c = np.asarray(corners_px, dtype=float).reshape(4, 2)
         mask = np.asarray(visible, dtype=bool).reshape(4).copy()
         finite = np.isfinite(c).all(axis=1)
         self.rejected_nan += int(np.count_nonzero(mask & ~finite))
         mask &= finite
         prev = self._filtered
+        jumped = np.zeros(4, dtype=bool)
         if prev is not None and mask.any():
             jump = np.linalg.norm(np.where(mask[:, None], c, 0.0) - np.nan_to_num(prev), axis=1)
-            jumped = mask & np.isfinite(prev).all(axis=1) & (jump > self.cfg.max_jump_px)
-            if np.count_nonzero(jumped) * 2 > np.count_nonzero(mask):
-                prev = None  # most corners moved at once: a new gate, not outliers
+            known = mask & np.isfinite(prev).all(axis=1)
+            jumped = known & (jump > self.cfg.max_jump_px)
+            if np.count_nonzero(jumped) * 2 > np.count_nonzero(known):
+                prev = None  # most corners with a history moved at once: a new gate, not outliers
+                jumped[:] = False
             else:
+                self._jumps = np.where(jumped, self._jumps + 1, 0)
+                stuck = self._jumps >= self.cfg.outlier_reset_after
+                if stuck.any():  # the same corner away again and again: its history is what is wrong
+                    prev = prev.copy()
+                    prev[stuck] = np.nan
+                    self._jumps[stuck] = 0
+                    jumped &= ~stuck
                 self.outliers += int(np.count_nonzero(jumped))
                 mask &= ~jumped
+        if not jumped.any():
+            self._jumps = np.zeros(4, dtype=int)
         a = self.cfg.smoothing
         out = c.copy()
         if prev is not None and a > 0:
             ok = mask & np.isfinite(prev).all(axis=1)
             out[ok] = a * prev[ok] + (1.0 - a) * c[ok]
-        store = np.where(mask[:, None], out, prev if prev is not None else np.nan)
+        # a rejected corner keeps its last position (the next detection is checked against it); one
+        # not detected forgets it
+        keep = jumped if prev is not None else np.zeros(4, dtype=bool)
+        store = np.full((4, 2), np.nan)
+        store[mask] = out[mask]
+        if prev is not None:
+            store[keep] = prev[keep]
         self._filtered = store
         return out, mask
+
+    def _partial(self, J: np.ndarray, e: np.ndarray, n: int, err: float) -> IbvsCommand:
+        """Fewer than ``min_corners``: steer the seen corners towards their own desired positions without
+        vy (with two points vy and yaw fight and the drone circled the gate): two corners give four
+        rows for (vx, vz, yaw), as far from the gate (``_approach_and_yaw``); one corner gives two, for
+        (vz, yaw) alone. The mission takes no standoff from it (``IbvsCommand.partial``). Yawing the
+        seen corners to the image centre instead (the old recentring) held still with one edge of
+        the gate centred and the rest out of view."""
+        c = self.cfg
+        if n >= 2:
+            u, sat = self._approach_and_yaw(J, c.gain * e)
+        else:
+            u = np.zeros(4)
+            u[[2, 3]] = np.linalg.pinv(J[:, [2, 3]]) @ (c.gain * e)
+            u, sat = self._saturate(u)
+        vx, vy, vz, r = (float(x) for x in u)
+        return IbvsCommand(vx, 0.0, vz, math.degrees(r), err, n, sat, partial=True)
 
     def command(self, corners_px, visible) -> IbvsCommand | None:
         p, mask = self.features(corners_px, visible)
         n = int(np.count_nonzero(mask))
-        if n < self.cfg.min_corners:
+        if n == 0 or (n < self.cfg.min_corners and not self.cfg.partial_law):
             return None
         uv = p[mask]
         e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
@@ -267,6 +313,8 @@ class Ibvs:
             zc = self.corner_depths(p, mask, edges)
             depth = zc[mask] if zc is not None else None
         J = self.jacobian(uv, depth)
+        if n < self.cfg.min_corners:
+            return self._partial(J, e, n, float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1))))
         u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
         w = self.lateral_weight(p, mask, edges)
         if w < 1.0:

@@ -58,10 +58,18 @@ class GateMissionConfig(_Section):
     detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
     search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one
     search_yaw_rate_dps: float = Field(30.0, gt=0)
-    # no gate after this long searching: land ("no gate found"). A full turn at 30 deg/s is 12 s, so 20 s
-    # turns the camera's ~51 deg view past every bearing once and 2/3 of the way round again (a gate at
-    # the edge of the range or behind a distractor gets a second look); .inf: search until the battery ends it
+    # the search sweeps both ways: this far to the expected side (towards a gate passed before, else the
+    # side the gate was last seen on), as far the other way, then +-180 deg (gate_mission._start_search)
+    search_sweep_deg: float = Field(90.0, gt=0, le=180)
+    # the gate's corners this far (px) off the image centre in its last detection tell the search's side
+    search_side_px: float = Field(20.0, ge=0)
+    # no gate after this long searching: land ("no gate found"). At 30 deg/s the sweeps (+-90, then to
+    # 180 on the expected side) have turned the camera's ~51 deg view past every bearing after ~17 s,
+    # the bearings within 115 deg of the start already after 9 s; .inf: search until the battery ends it
     search_timeout_s: float = Field(20.0, gt=0, allow_inf_nan=True)
+    # mission_success needs at least this many gate passages (the judge's), a planned landing and no
+    # collision (GateMission.success); 2: each gate of the two-gate circuit once
+    success_min_passages: int = Field(2, ge=0)
     # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
     recentre_gain_dps_per_px: float = Field(0.5, gt=0)
     link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land

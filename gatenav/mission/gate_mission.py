@@ -28,7 +28,10 @@ land              below the cut height                        landed
 
 navigate: the IBVS body velocities and yaw rate, its vertical speed
 integrated into the absolute height setpoint. hold: zero velocity at the
-current height. search: turn in place, for at most search_timeout_s. traverse
+current height. search: turn in place, sweeping both ways (first towards
+the side a gate is expected on: ``_search_side``), for at most
+search_timeout_s. With fewer corners than the full law needs the IBVS gives
+its reduced command (``Ibvs._partial``), never taken for a standoff. traverse
 and turn are the paper's open-loop "move forward 1.0 m, then turn 180 deg",
 measured on the estimate (ours: traverse_distance_m from our standoff, and with
 align_turn the turn adds the passed gate's yaw as its edges showed it at the
@@ -79,6 +82,10 @@ TRANSITIONS = (
 )
 
 
+# two gate positions (from standoffs) closer than this are the same gate
+_GATE_MERGE_M = 1.0
+
+
 def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
@@ -116,6 +123,12 @@ class GateMission(PhaseMachine):
         self._link_bytes = 0
         self._link_heard_t = 0.0
         self._land_pending: tuple[str, float] | None = None
+        self._last_side = 0.0
+        # where each gate passed was, in the estimate's frame (its centre from the standoff), for the
+        # search's side; the last one is the gate just passed
+        self.gates_seen_xy: list[tuple[float, float]] = []
+        self._search_legs: list[float] = []  # the search's sweep targets left (deg from its start, signed)
+        self._search_turned = 0.0
 
     # ------------------------------------------------------------------ what the runner asks
     def log_values(self) -> tuple[float, ...]:
@@ -132,11 +145,21 @@ class GateMission(PhaseMachine):
             "traversals": self.traversals,
             "turn_corrections_deg": self.turn_corrections_deg,
             # gate passages need a ground-truth judge (the SITL's); on hardware the success is unknown here
-            "mission_success": (
-                bool(self.outcome == "landed" and not summary["crashed"] and summary["gates_passed"] > 0)
-                if report.get("judge") is not None else None
-            ),
+            "mission_success": self.success(summary) if report.get("judge") is not None else None,
         }
+
+    # the landings the mission plans; the others (estimate lost, link lost, no gate found) end it early
+    PLANNED_LANDINGS = ("mission time", "battery low")
+
+    def success(self, summary: dict) -> bool:
+        """A flight flown to its end: landed on its own at a planned landing (mission time or battery
+        low: not an estimate or link loss, not "no gate found"), no crash and no collision, and at least
+        mission.gates.success_min_passages gate passages (the judge's)."""
+        return bool(
+            self.outcome == "landed" and self.land_reason in self.PLANNED_LANDINGS
+            and not summary["crashed"] and summary.get("collisions", 0) == 0
+            and summary.get("gates_passed", 0) >= self.g.success_min_passages
+        )
 
     def latest_detection(self) -> GateDetection | None:
         return self.link.latest
@@ -164,6 +187,49 @@ class GateMission(PhaseMachine):
         corr = 0.0 if psi is None else max(-g.align_max_deg, min(g.align_max_deg, math.degrees(psi)))
         self.turn_corrections_deg.append(round(corr, 2))
         return g.turn_deg + corr
+
+    def _remember_gate(self, est: StateEstimate) -> None:
+        """At a standoff: the gate's centre is desired_distance_m ahead; a new one joins gates_seen_xy
+        (one within merge distance moves to its end, the gate just passed)."""
+        yaw = est.attitude[2]
+        dist = self.ibvs.cfg.desired_distance_m
+        xy = (est.position[0] + dist * math.cos(yaw), est.position[1] + dist * math.sin(yaw))
+        self.gates_seen_xy = [p for p in self.gates_seen_xy if math.dist(p, xy) > _GATE_MERGE_M] + [xy]
+
+    def _search_side(self, est: StateEstimate) -> float:
+        """+1 (counter-clockwise) or -1: towards the nearest gate passed before the last one, where the
+        mission has passed one (in a circuit the next gate is one already flown through); else the side
+        the gate was last seen on; else counter-clockwise (the old, one-way search)."""
+        x, y = est.position[0], est.position[1]
+        others = [p for p in self.gates_seen_xy[:-1] if math.dist(p, (x, y)) > _GATE_MERGE_M]
+        if others:
+            gx, gy = min(others, key=lambda p: math.dist(p, (x, y)))
+            bearing = _wrap_deg(math.degrees(math.atan2(gy - y, gx - x) - est.attitude[2]))
+            return 1.0 if bearing >= 0 else -1.0
+        return self._last_side if self._last_side != 0.0 else 1.0
+
+    def _start_search(self, t: float, est: StateEstimate) -> None:
+        """Sweep both ways from the heading the search starts on: search_sweep_deg to the expected side
+        (``_search_side``), back past the start as far the other way, then +-180 deg (every bearing),
+        and so on, until a gate comes in view or search_timeout_s ends it."""
+        g = self.g
+        side = self._search_side(est)
+        a = min(180.0, g.search_sweep_deg)
+        self._search_legs = [side * a, -side * a] + [side * 180.0, -side * 180.0] * 50
+        self._search_turned = 0.0
+        self._yaw_prev = math.degrees(est.attitude[2])
+        self._enter("search", t)
+
+    def _search_rate(self, est: StateEstimate) -> float:
+        yaw = math.degrees(est.attitude[2])
+        self._search_turned += _wrap_deg(yaw - self._yaw_prev)
+        self._yaw_prev = yaw
+        while self._search_legs and math.copysign(1.0, self._search_legs[0]) * (
+                self._search_legs[0] - self._search_turned) <= 0.5:
+            self._search_legs.pop(0)
+        if not self._search_legs:
+            return self.g.search_yaw_rate_dps
+        return math.copysign(self.g.search_yaw_rate_dps, self._search_legs[0] - self._search_turned)
 
     def _hover(self, t: float, vx=0.0, vy=0.0, yaw_rate=0.0) -> HoverSetpoint:
         return HoverSetpoint(vx, vy, yaw_rate, self._z_sp, t)
@@ -210,6 +276,10 @@ class GateMission(PhaseMachine):
         if d is not None:
             self._last_gate_t = t
             self.tick.n_visible = sum(d.visible)
+            us = [u for (u, _v), vis in zip(d.corners_px, d.visible) if vis]
+            off = sum(us) / len(us) - 0.5 * (d.image_size[0] - 1)
+            # the side the gate was last seen on, where it was well off centre (+1 left, -1 right)
+            self._last_side = 1.0 if off < -g.search_side_px else -1.0 if off > g.search_side_px else 0.0
 
         if ph == "takeoff":
             sp = self._takeoff(t, est)
@@ -235,10 +305,12 @@ class GateMission(PhaseMachine):
                 rate = -g.recentre_gain_dps_per_px * (sum(us) / len(us) - cx) if us else 0.0
                 rate = max(-g.search_yaw_rate_dps, min(g.search_yaw_rate_dps, rate))
                 return self._hover(t, yaw_rate=rate)
-            if cmd.error_px < g.ibvs_done_px and self._land_pending is not None:
+            standoff = cmd.error_px < g.ibvs_done_px and not cmd.partial
+            if standoff and self._land_pending is not None:
                 self._land(t, self._land_pending[0])  # at the standoff: clear of every gate
                 return self._hover(t)
-            if cmd.error_px < g.ibvs_done_px:
+            if standoff:
+                self._remember_gate(est)
                 self._turn_target = self._turn_for(d)
                 self._start_xy = (est.position[0], est.position[1])
                 self.traversals += 1
@@ -253,7 +325,7 @@ class GateMission(PhaseMachine):
                 self._enter("navigate", t)
                 return self._hover(t)
             if t - max(self._last_gate_t, self.phase.start) > g.search_after_s:
-                self._enter("search", t)
+                self._start_search(t, est)
             return self._hover(t)
 
         if ph == "search":
@@ -264,7 +336,7 @@ class GateMission(PhaseMachine):
             if t - self.phase.start > g.search_timeout_s:  # turned round and round: nothing to fly to
                 self._land(t, "no gate found")
                 return self._hover(t)
-            return self._hover(t, yaw_rate=g.search_yaw_rate_dps)
+            return self._hover(t, yaw_rate=self._search_rate(est))
 
         if ph == "traverse":
             dx = est.position[0] - self._start_xy[0]

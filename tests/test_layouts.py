@@ -1,0 +1,148 @@
+"""The gate mission on layouts it was not tuned for (issue 12): offset_gates and gate_track.
+
+The lock: after the turn on offset_gates the gate's corners left the crop and came back farther than
+max_jump_px from where they were last seen; the IBVS kept their old positions and rejected them for
+ever, and with two corners it gave no command while the recentring saw the gate centred.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from gatenav.config import load_config
+from gatenav.control.config import FlightCameraConfig, IbvsConfig
+from gatenav.control.ibvs import Ibvs, desired_features
+from gatenav.mission.config import MissionConfig
+from gatenav.mission.gate_mission import GateMission
+from gatenav.mission.runner import run_mission
+from gatenav.sitl.world.loading import load_world
+
+ORACLE = {
+    "mission.kind": "gates",
+    "sitl.sensors.camera.enabled": True,
+    "sitl.sensors.camera.render": False,  # the oracle does not look at pixels
+    "sitl.gap8.detector": "oracle",
+}
+
+
+def _bearing_deg(frm, to, heading_deg: float) -> float:
+    b = math.degrees(math.atan2(to[1] - frm[1], to[0] - frm[0])) - heading_deg
+    return (b + 180.0) % 360.0 - 180.0
+
+
+def test_the_new_layouts_load_and_start_in_front_of_gate_a():
+    for name in ("offset_gates", "gate_track"):
+        w = load_world(name)
+        a = w.gate("gate_a")
+        # the sitl.start defaults, (0, 0) facing +x: gate_a 1.5 m ahead, well inside the ~51 deg crop
+        assert math.dist((0.0, 0.0), a.position_m) < 2.0
+        assert abs(_bearing_deg((0.0, 0.0), a.position_m, 0.0)) < 10.0
+    b = load_world("offset_gates").gate("gate_b")
+    assert 0.8 <= abs(b.position_m[1]) <= 1.0 and 15.0 <= abs(b.yaw_deg - 180.0) <= 20.0
+
+
+def test_gate_track_each_turn_faces_the_next_gate_and_not_the_one_before():
+    gates = load_world("gate_track").gates
+    assert len(gates) in (3, 4)
+    for prev, g, nxt in zip(gates, gates[1:], gates[2:]):
+        after_turn = g.yaw_deg + 180.0  # the mission passes along yaw_deg and turns 180 deg
+        assert abs(_bearing_deg(g.position_m, nxt.position_m, after_turn)) < 5.0
+        # the gate before stays outside the crop's half view (~25.6 deg) plus its own half width
+        assert abs(_bearing_deg(g.position_m, prev.position_m, after_turn)) > 32.0
+
+
+def test_a_corner_that_left_the_crop_is_taken_again_where_it_comes_back():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    p = desired_features(cam, cfg) + np.array([50.0, 0.0])  # the gate right of centre
+    assert ib.command(p, np.ones(4, bool)).n_corners == 4
+    # the right edge (BR, TR) leaves the crop while the drone turns ...
+    ib.command(p, np.array([True, True, False, False]))
+    # ... and comes back 80 px from where it was last seen (the drone moved meanwhile)
+    back = p.copy()
+    back[2:] -= np.array([80.0, 0.0])
+    back[:2] -= np.array([10.0, 0.0])
+    for _ in range(5):
+        c = ib.command(back, np.ones(4, bool))
+        assert c.n_corners == 4 and not c.partial  # not rejected as outliers (it was, for ever)
+
+
+def test_a_corner_rejected_again_and_again_is_taken_after_outlier_reset_after():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    p = desired_features(cam, cfg)
+    ib.command(p, np.ones(4, bool))
+    moved = p.copy()
+    moved[0] += 90.0
+    seen = [ib.command(moved, np.ones(4, bool)).n_corners for _ in range(cfg.outlier_reset_after + 2)]
+    assert seen[: cfg.outlier_reset_after - 1] == [3] * (cfg.outlier_reset_after - 1)
+    assert seen[-1] == 4 and ib.outliers == cfg.outlier_reset_after - 1
+
+
+def test_two_corners_steer_towards_the_rest_of_the_gate():
+    cam, cfg = FlightCameraConfig(), IbvsConfig()
+    ib = Ibvs(cfg, cam)
+    p = desired_features(cam, cfg)
+    # the gate's left edge (TL, BL) at the image centre, its right edge out of view on the right: the
+    # gate is to the right. The old law gave no command and the recentring held this view still
+    p = p + np.array([79.5 - p[0, 0], 0.0])
+    c = ib.command(p, np.array([True, True, False, False]))
+    assert c is not None and c.partial and c.n_corners == 2 and c.vy == 0.0
+    assert c.yaw_rate_dps < -5.0  # clockwise: towards the side the gate extends to
+
+
+def _mission(**gates) -> GateMission:
+    cfg = MissionConfig(kind="gates", gates=gates)
+    return GateMission(cfg, Ibvs(IbvsConfig(), FlightCameraConfig()), link=None)
+
+
+def _est(x, y, yaw_deg):
+    return SimpleNamespace(position=(x, y, 1.0), attitude=(0.0, 0.0, math.radians(yaw_deg)))
+
+
+def test_search_starts_towards_the_gate_passed_before_and_sweeps_both_ways():
+    m = _mission(search_sweep_deg=90.0)
+    # offset_gates after gate_b: gate_a (passed first) lies ~29 deg to the right of the heading
+    m.gates_seen_xy = [(1.5, 0.0), (-2.5, 0.9)]
+    est = _est(-2.8, 0.8, 18.0)
+    assert m._search_side(est) == -1.0
+    m._start_search(0.0, est)
+    yaw, rates = 18.0, []
+    for _ in range(2000):  # 20 s at 100 Hz, the yaw following the rate exactly
+        r = m._search_rate(_est(-2.8, 0.8, yaw))
+        rates.append(r)
+        yaw += r * 0.01
+    turned = np.cumsum(rates) * 0.01
+    assert rates[0] < 0  # clockwise first: towards gate_a
+    # back past the start as far the other way, then round to 180 deg on the expected side
+    assert turned.max() > 85.0 and turned.min() < -175.0
+    assert np.argmax(turned) < np.argmin(turned)
+    # with no gate passed before, the side the gate was last seen on; with neither, counter-clockwise
+    m2 = _mission()
+    m2._last_side = -1.0
+    assert m2._search_side(_est(0, 0, 0)) == -1.0
+    assert _mission()._search_side(_est(0, 0, 0)) == 1.0
+
+
+def test_mission_success_needs_a_planned_landing_no_collision_and_enough_passages():
+    m = _mission(success_min_passages=2)
+    m.outcome, m.land_reason = "landed", "mission time"
+    ok = {"crashed": False, "collisions": 0, "gates_passed": 2}
+    assert m.success(ok)
+    assert not m.success({**ok, "gates_passed": 1})  # one gate is not a mission
+    assert not m.success({**ok, "collisions": 1})
+    m.land_reason = "no gate found"
+    assert not m.success(ok)
+
+
+def test_offset_gates_oracle_does_not_lock_after_the_turn():
+    # before issue 12's fix this flight passed gate_a and then hovered after the turn until the end
+    cfg = load_config(None, {**ORACLE, "sitl.world": "offset_gates", "seed": 1, "mission.gates.duration_s": 30.0})
+    s = run_mission(cfg, out=None)
+    assert s["collisions"] == 0 and not s["crashed"], s["backend_report"]["collisions"]
+    gates = {p["gate"] for p in s["backend_report"]["judge"]["passages"]}
+    assert s["gates_passed"] >= 3 and gates == {"gate_a", "gate_b"}, s["backend_report"]["judge"]
+    assert s["outcome"] == "landed" and s["mission_success"] is True

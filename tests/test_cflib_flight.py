@@ -21,13 +21,15 @@ from gatenav.sitl.serve import ServeProcess
 
 CONFIG = REPO_ROOT / "configs" / "crazyflie_sitl.yaml"  # two_gates; the first gate is 1 m ahead of the start
 OVERRIDES = {"sitl.crtp.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False}
-CAN_FLY, IS_ARMED = 0x0008, 0x0002  # supervisor.info bits (cflib's BIT_CAN_FLY, BIT_IS_ARMED)
+CAN_FLY, IS_ARMED, IS_LOCKED = 0x0008, 0x0002, 0x0040  # supervisor.info bits (cflib's BIT_CAN_FLY, _IS_ARMED, _IS_LOCKED)
 LOGGED = [("stateEstimate.x", "float"), ("stateEstimate.y", "float"), ("stateEstimate.z", "float"),
           ("motor.m1", "uint16_t"), ("supervisor.info", "uint16_t"), ("range.zrange", "uint16_t")]
 
 
 class Log:
-    """One cflib log block at 100 Hz: every sample with its wall time."""
+    """One cflib log block at 100 Hz: every sample with its wall time and the vehicle's (``t``, s: the
+    block's own timestamp). A loaded machine can starve the SITL, which then falls behind the wall clock and
+    catches up later: what a test waits for and compares is the vehicle's time."""
 
     def __init__(self, cf) -> None:
         from cflib.crazyflie.log import LogConfig
@@ -36,7 +38,8 @@ class Log:
         self.lc = LogConfig("hA", 10)
         for name, ctype in LOGGED:
             self.lc.add_variable(name, ctype)
-        self.lc.data_received_cb.add_callback(lambda _ts, data, _lc: self.rows.append({**data, "wall": time.monotonic()}))
+        self.lc.data_received_cb.add_callback(
+            lambda ts, data, _lc: self.rows.append({**data, "wall": time.monotonic(), "t": ts / 1000.0}))
         cf.log.add_config(self.lc)
         self.lc.start()
 
@@ -45,6 +48,15 @@ class Log:
 
     def since(self, wall: float) -> list[dict]:
         return [r for r in self.rows if r["wall"] >= wall]
+
+    def until_t(self, t: float, wall_s: float = 60.0) -> dict:
+        """Wait until a sample of vehicle time ``t`` or later has come; that sample."""
+        _wait(lambda: self.rows and self.rows[-1]["t"] >= t, wall_s, f"vehicle time {t:.2f} s")
+        return self.last()
+
+    def after(self, seconds: float) -> dict:
+        """Let ``seconds`` of the vehicle's time pass from the newest sample; the sample then."""
+        return self.until_t(self.last()["t"] + seconds)
 
     def stop(self) -> None:
         self.lc.stop()
@@ -64,6 +76,39 @@ def _sync(uri: str, tmp_path):
     return SyncCrazyflie(uri, cf=_crazyflie(tmp_path))
 
 
+def _vehicle_time_of_the_last_packet(cf, log: Log) -> tuple[float, float]:
+    """Bounds on the vehicle time at which it handled the packet sent last: not before the newest sample
+    here, not after the first sample that follows the answer to a parameter read sent behind it (one
+    socket each way, in order; the SITL answers a tick's packets before it sends that tick's logs)."""
+    lo = log.last()["t"]
+    answered: list[int] = []
+    cb = lambda _name, _value: answered.append(len(log.rows))  # noqa: E731 - on cflib's one receiving thread
+    cf.param.add_update_callback(group="supervisor", name="infdmp", cb=cb)
+    cf.param.request_param_update("supervisor.infdmp")
+    _wait(lambda: answered and len(log.rows) > answered[0], 30.0, "the parameter's answer and a sample after it")
+    cf.param.remove_update_callback(group="supervisor", name="infdmp", cb=cb)
+    return lo, log.rows[answered[0]]["t"]
+
+
+def _supervisor(cf):
+    """``cf.supervisor`` once it has heard the vehicle answer a bitfield request made now: cflib waits 0.2 s
+    for that answer and otherwise goes on with the last value it heard, which a loaded machine makes stale."""
+    from cflib.crtp.crtpstack import CRTPPort
+
+    heard = threading.Event()
+
+    def on_packet(pk) -> None:
+        if pk.channel == 0 and pk.data and pk.data[0] == 0x8C:  # crtp_supervisor.c: the bitfield's answer
+            heard.set()
+
+    cf.add_port_callback(CRTPPort.SUPERVISOR, on_packet)
+    try:
+        _wait(lambda: cf.supervisor.read_bitfield() is not None and heard.is_set(), 30.0, "the supervisor's answer")
+    finally:
+        cf.remove_port_callback(CRTPPort.SUPERVISOR, on_packet)
+    return cf.supervisor
+
+
 def _wait(cond, timeout_s: float, what: str) -> None:
     end = time.monotonic() + timeout_s
     while not cond():
@@ -81,19 +126,20 @@ def test_setpoints_from_the_first_moment_wait_for_can_fly_then_reach_the_setpoin
         connected = threading.Event()
         cf.fully_connected.add_callback(lambda _uri: connected.set())
         cf.open_link(sitl.ready["crtp"])
-        log, first_sp = None, None
+        log, sent = None, 0
         try:
-            while time.monotonic() - t_ready < 4.5:
+            # until the vehicle's 4.5 s (its clock starts at the ready line), however late a loaded machine runs it
+            while log is None or not log.rows or log.last()["t"] < 4.5:
+                assert time.monotonic() - t_ready < 60.0, "the vehicle's clock did not reach 4.5 s"
                 cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, 0.5)
-                if first_sp is None:
-                    first_sp = time.monotonic() - t_ready
+                sent += 1
                 if log is None and connected.is_set():
-                    log = Log(cf)
+                    log = Log(cf)  # (started after the first setpoint: its first sample follows it)
                 time.sleep(0.01)
-            assert log is not None and log.rows
             at_top = log.rows[-50:]
             for i in range(150):  # down again, then the motors off
                 cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, max(0.0, 0.5 - 0.004 * i))
+                sent += 1
                 time.sleep(0.01)
             cf.commander.send_stop_setpoint()
             cf.commander.send_notify_setpoint_stop()
@@ -102,19 +148,20 @@ def test_setpoints_from_the_first_moment_wait_for_can_fly_then_reach_the_setpoin
         finally:
             cf.close_link()
         report = sitl.stop()
-    assert first_sp < 0.3  # the first setpoint left within 0.3 s of the ready line
     before = [r for r in log.rows if not r["supervisor.info"] & CAN_FLY]
     after = [r for r in log.rows if r["supervisor.info"] & CAN_FLY]
     assert len(before) >= 30, f"{len(before)} samples before it could fly"  # the gyro calibrates for 1 s
     # on the floor, motors off (the VL53L1x reads "no target" below its minimum range: 65535)
     assert all(r["motor.m1"] == 0 and (r["range.zrange"] < 60 or r["range.zrange"] == 65535) for r in before)
     assert after and max(r["motor.m1"] for r in after) > 20000
+    # the setpoints streamed (the first sample follows the first one) from 0.3 s of vehicle time before it could fly
+    assert after[0]["t"] - log.rows[0]["t"] >= 0.3, (log.rows[0]["t"], after[0]["t"])
     peak = max(r["stateEstimate.z"] for r in after)
     assert peak < 0.56, f"peak {peak:.3f} m for a 0.5 m setpoint"
     assert max(r["range.zrange"] for r in after if r["range.zrange"] != 65535) < 600  # the ToF agrees
     assert all(abs(r["stateEstimate.z"] - 0.5) < 0.06 for r in at_top)
     assert not report["crashed"] and report["n_collisions"] == 0
-    assert report["crtp"]["setpoints"]["hover"] >= 400 and report["crtp"]["dropped_total"] == 0
+    assert report["crtp"]["setpoints"]["hover"] == sent and report["crtp"]["dropped_total"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -143,13 +190,10 @@ def test_motion_commander_takes_off_moves_and_lands(flight):
     scf, log = flight
     x0 = log.last()["stateEstimate.x"]
     with MotionCommander(scf, default_height=0.4) as mc:  # resets the estimator, climbs at 0.2 m/s
-        time.sleep(0.8)  # its setpoint thread ramps the height in 0.2 s steps: let it settle
-        top = log.last()
+        top = log.after(0.8)  # its setpoint thread ramps the height in 0.2 s steps: let it settle
         mc.forward(0.3, velocity=0.3)
-        time.sleep(0.5)
-        moved = log.last()
-    time.sleep(0.3)
-    end = log.last()
+        moved = log.after(0.5)
+    end = log.after(0.3)
     assert abs(top["stateEstimate.z"] - 0.4) < 0.06, top
     assert abs(moved["stateEstimate.x"] - (top["stateEstimate.x"] + 0.3)) < 0.08, (top, moved)
     assert end["stateEstimate.z"] < 0.08 and end["motor.m1"] == 0
@@ -165,14 +209,11 @@ def test_position_hl_commander_flies_to_a_point_through_the_high_level_commander
     x, y = here["stateEstimate.x"], here["stateEstimate.y"]
     with PositionHlCommander(scf, x=x, y=y, z=0.0, default_velocity=0.4, default_height=0.5,
                              controller=PositionHlCommander.CONTROLLER_PID) as pc:
-        time.sleep(0.8)  # the PID position loop lags the plan (no feed-forward, as the firmware's)
-        top = log.last()
+        top = log.after(0.8)  # the PID position loop lags the plan (no feed-forward, as the firmware's)
         pc.go_to(x - 0.3, y + 0.2)
-        time.sleep(0.8)
-        there = log.last()
-        assert scf.cf.supervisor.hl_control_active
-    time.sleep(0.4)
-    end = log.last()
+        there = log.after(0.8)
+        assert _supervisor(scf.cf).hl_control_active
+    end = log.after(0.4)
     assert abs(top["stateEstimate.z"] - 0.5) < 0.06, top
     assert math.hypot(there["stateEstimate.x"] - (x - 0.3), there["stateEstimate.y"] - (y + 0.2)) < 0.08, there
     assert abs(there["stateEstimate.z"] - 0.5) < 0.06
@@ -185,24 +226,21 @@ def test_high_level_commander_takeoff_go_to_land_reach_their_targets(flight):
     here = log.last()
     x, y = here["stateEstimate.x"], here["stateEstimate.y"]
     hlc.takeoff(0.6, 2.0)
-    time.sleep(2.5)
-    up = log.last()
+    up = log.after(2.5)
     hlc.go_to(0.2, -0.2, 0.0, 0.0, 2.0, relative=True)
-    time.sleep(2.5)
-    there = log.last()
+    there = log.after(2.5)
     hlc.go_to(x, y, 0.4, 0.0, 1.5)  # absolute
-    time.sleep(2.0)
-    back = log.last()
+    back = log.after(2.0)
     hlc.land(0.0, 2.0)
-    time.sleep(2.5)
-    down = log.last()
+    down = log.after(2.5)
     hlc.stop()
     assert abs(up["stateEstimate.z"] - 0.6) < 0.05 and math.hypot(up["stateEstimate.x"] - x, up["stateEstimate.y"] - y) < 0.08
     assert math.hypot(there["stateEstimate.x"] - (x + 0.2), there["stateEstimate.y"] - (y - 0.2)) < 0.08, there
     assert abs(there["stateEstimate.z"] - 0.6) < 0.05
     assert math.hypot(back["stateEstimate.x"] - x, back["stateEstimate.y"] - y) < 0.08 and abs(back["stateEstimate.z"] - 0.4) < 0.05
     assert down["stateEstimate.z"] < 0.08 and down["motor.m1"] == 0  # landed: the planner idles, motors off
-    assert scf.cf.supervisor.can_fly and scf.cf.supervisor.is_armed and scf.cf.supervisor.is_auto_armed
+    sup = _supervisor(scf.cf)
+    assert sup.can_fly and sup.is_armed and sup.is_auto_armed
 
 
 # cflib's examples/autonomy/autonomous_sequence_high_level.py: its figure-eight, one row per poly4d piece:
@@ -280,16 +318,17 @@ def test_the_watchdog_levels_out_then_stops_the_motors_and_locks(flight):
     for _ in range(80):  # moving forward when the stream stops, with no notify
         cf.commander.send_hover_setpoint(0.4, 0.0, 0.0, 0.4)
         time.sleep(0.01)
-    t_last = time.monotonic()
-    time.sleep(1.4)
-    held = log.since(t_last + 0.8)
+    lo, hi = _vehicle_time_of_the_last_packet(cf, log)  # when the vehicle heard the last setpoint
+    assert hi - lo < 0.5, (lo, hi)  # (so the window below is not empty)
+    log.until_t(hi + 2.5)
+    held = [r for r in log.rows if hi + 0.8 <= r["t"] <= lo + 1.4]
     assert held and all(r["motor.m1"] > 20000 and r["stateEstimate.z"] > 0.25 for r in held)  # levelled, holding
-    time.sleep(1.0)
-    assert all(r["motor.m1"] == 0 for r in log.since(t_last + 2.15))
-    assert cf.supervisor.is_locked and not cf.supervisor.can_fly  # a reboot is needed, as on the drone
+    off = [r for r in log.rows if r["t"] >= hi + 2.15]
+    assert off and all(r["motor.m1"] == 0 and r["supervisor.info"] & IS_LOCKED for r in off)
+    sup = _supervisor(cf)
+    assert sup.is_locked and not sup.can_fly  # a reboot is needed, as on the drone
     cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, 0.4)
-    time.sleep(0.3)
-    assert log.last()["motor.m1"] == 0
+    assert log.after(0.3)["motor.m1"] == 0
 
 
 def test_arming_through_cflibs_supervisor(tmp_path):
@@ -299,14 +338,14 @@ def test_arming_through_cflibs_supervisor(tmp_path):
         with _sync(proc.ready["crtp"], tmp_path) as scf:
             cf, sup = scf.cf, scf.cf.supervisor
             log = Log(cf)
-            _wait(lambda: sup.can_be_armed, 5.0, "pre-flight checks passed")
+            _wait(lambda: sup.can_be_armed, 15.0, "pre-flight checks passed")
             assert not sup.is_armed and not sup.can_fly and not sup.is_auto_armed
             for _ in range(50):
                 cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, 0.3)
                 time.sleep(0.01)
             assert log.last()["motor.m1"] == 0  # not armed: the setpoint does not reach the motors
             sup.send_arming_request(True)
-            _wait(lambda: sup.can_fly, 1.0, "can fly after arming")
+            _wait(lambda: sup.can_fly, 10.0, "can fly after arming")  # (wall deadlines: generous)
             assert sup.is_armed
             for _ in range(100):
                 cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, 0.3)
@@ -316,7 +355,7 @@ def test_arming_through_cflibs_supervisor(tmp_path):
             cf.commander.send_notify_setpoint_stop()
             time.sleep(0.5)
             sup.send_arming_request(False)
-            _wait(lambda: not sup.is_armed, 1.0, "disarmed")
+            _wait(lambda: not sup.is_armed, 10.0, "disarmed")
             time.sleep(0.3)
             assert not sup.can_fly and sup.can_be_armed  # waits for the next arming request
             log.stop()

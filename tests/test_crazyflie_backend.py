@@ -88,9 +88,26 @@ def test_fuzzed_crtp_datagrams_leave_the_server_running(tmp_path):
         ]
         for d in crafted:
             s.sendto(d, (host, int(port)))
+        s.settimeout(0.5)
+
+        def read_so_far() -> None:
+            """A null packet behind what was sent, and its answer: the vehicle has read everything before it (a
+            starved vehicle's socket buffer would otherwise drop what a fixed pause leaves queued)."""
+            end = time.monotonic() + 30.0
+            s.sendto(b"\xff", (host, int(port)))
+            while time.monotonic() < end:
+                try:
+                    if s.recv(64) == b"\xff":
+                        return
+                except socket.timeout:
+                    s.sendto(b"\xff", (host, int(port)))
+            raise AssertionError("the vehicle did not answer a null packet")
+
         for k in range(3000):
             if k % 100 == 0:
                 time.sleep(0.005)  # a blast faster than that only fills the kernel's UDP buffer
+            if k % 500 == 499:
+                read_so_far()
             n = rng.randrange(0, 40)
             d = bytes([rng.choice((0x2C, 0x2D, 0x2E, 0x2F, 0x5C, 0x5D, 0x4C, 0x7C, 0x7D, 0xDD, 0xFD, 0x3C, 0x9C))])
             s.sendto(d + bytes(rng.randrange(256) for _ in range(n)), (host, int(port)))

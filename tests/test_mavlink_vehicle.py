@@ -371,13 +371,15 @@ def test_hostile_datagrams_are_counted_in_bounded_buckets(gcs, sitl):
         for d in (junk, frame, b"\xfd\x09" + bytes(5)):
             raw.sendto(d, (host, int(port)))
             n += 1
-        if k % 10 == 0:
-            time.sleep(0.002)  # a burst, not a flood: each datagram is parsed (a flood's excess is dropped, counted)
+        if k % 40 == 39:  # bursts, not a flood: each datagram is parsed (a flood's excess is dropped, counted)
+            # the ACK to a command sent behind a burst says the vehicle has read it: a starved vehicle's socket
+            # buffer (not the endpoint) would otherwise drop what a fixed pause leaves queued
+            assert gcs.cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT, wall_s=5.0) == M.MAV_RESULT_ACCEPTED
     raw.close()
     gcs.pump(0.5)  # what a flood leaves queued is dropped (rx_dropped); then the vehicle answers again
     assert gcs.cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT) == M.MAV_RESULT_ACCEPTED
     report = sitl.stop()["mavlink"]
     assert report["malformed"] <= report["rx_datagrams"] - report["rx_dropped"]  # once per datagram at most
-    assert report["malformed"] >= 600
+    assert report["malformed"] >= 600, report
     assert len(report["by_type"]) < 40 and not any(k.startswith("UNKNOWN") for k in report["by_type"])
     assert report["errors"] == 0

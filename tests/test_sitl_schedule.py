@@ -129,3 +129,23 @@ def test_a_simulation_with_a_rate_off_the_physics_grid_is_refused():
     # the config refuses it (one line naming the field) before the schedule would
     with pytest.raises(ValueError, match=r"sitl\.sensors\.flow\.rate_hz: 30 Hz must divide sitl\.physics\.rate_hz \(500 Hz\)"):
         sitl_hal(**{"sitl.sensors.flow.rate_hz": 30.0})
+
+
+def test_a_stall_in_realtime_slips_the_clock_instead_of_racing_through_it():
+    """Paced to the wall clock, a stall longer than the catch-up cap is let go by (and counted): the vehicle
+    must not see half a second of wall time squeezed into no simulated time, which a link client would
+    read as silence (the watchdog's level-out, PX4's offboard loss)."""
+    import time as _time
+
+    from gatenav.config import load_config
+    from gatenav.sitl.simulator import Simulation
+
+    sim = Simulation(load_config(None, {"sitl.realtime": True, "sitl.sensors.camera.enabled": False}))
+    try:
+        sim.run_until(0.1)
+        before = sim.realtime_slip_s  # a busy machine may already have stalled a little
+        _time.sleep(0.6)  # the machine stalls
+        sim.run_until(0.2)
+        assert sim.realtime_slip_s - before >= 0.4  # ~0.5 s let go by (the cap is 0.1 s), not raced through
+    finally:
+        sim.close()

@@ -61,6 +61,8 @@ class SitlSession:
             "room": {"min": [float(v) for v in sim.world.room_min], "max": [float(v) for v in sim.world.room_max]},
             "estimator_dropped": dict(getattr(sim.estimator, "dropped", {}) or {}),
         }
+        if sim.sc.realtime:  # wall time let go by while the machine stalled (beyond the catch-up cap)
+            rep["realtime_slip_s"] = round(sim.realtime_slip_s, 3)
         if sim.camera is not None:
             rep["camera"] = sim.camera.report()
         if sim.gap8 is not None:

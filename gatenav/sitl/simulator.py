@@ -74,6 +74,10 @@ if TYPE_CHECKING:
 _STREAMS = ("imu", "tof", "flow", "camera", "gap8")
 
 
+# realtime: the most the simulation may lag the wall clock and still catch up; beyond it the clock slips
+_MAX_REALTIME_LAG_S = 0.1
+
+
 class EventQueue:
     """The simulation's events, in the order they happened, until someone drains them."""
 
@@ -193,6 +197,7 @@ class Simulation:
         self._ray_tick = -1  # the tick the downward ray was cast on (ToF and flow share one cast)
         self._ray_hit: tuple[float | None, bool] = (None, False)
         self._wall_start: float | None = None
+        self.realtime_slip_s = 0.0  # wall time the realtime pacing let go by unsimulated (stalls over the cap)
         self._floor_ids = {b for b, k in self.world.body_kinds.items() if k == "floor"}
         self._in_contact: set[int] = set()
         self._state = None
@@ -473,6 +478,13 @@ class Simulation:
         if self._wall_start is None:
             self._wall_start = time.perf_counter() - self.t
         ahead = self.t - (time.perf_counter() - self._wall_start)
+        if ahead < -_MAX_REALTIME_LAG_S:
+            # a stall (a starved CPU): slip the clock instead of racing to catch up, which would squeeze the
+            # stall's wall time into no vehicle time at all and reach the firmware as a silent link
+            # (watchdog level-out at 0.5 s, lock at 2 s; PX4's offboard loss at 1 s)
+            self._wall_start += -ahead - _MAX_REALTIME_LAG_S
+            self.realtime_slip_s += -ahead - _MAX_REALTIME_LAG_S
+            return
         if ahead > 0.005:
             if self.link_servers:  # answer link packets while waiting for the wall clock
                 self._wait_links(self._wall_start + self.t)

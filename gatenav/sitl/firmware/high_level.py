@@ -429,26 +429,23 @@ class HighLevelCommander:
     def takeoff(self, now: float, height: float, duration: float, yaw: float | None = 0.0,
                 group_mask: int = ALL_GROUPS, relative: bool = False) -> int:
         """``takeoff2`` (``yaw`` None: keep the current yaw); ``relative``: height above the current one."""
-        if self.blocked:
-            return EBUSY
-        if not self._in_group(group_mask):
-            return 0
-        hover_yaw = self.yaw if yaw is None else yaw
-        if relative:
-            height += self.pos[2]
-        return self.planner.takeoff(self.pos, self.yaw, height, hover_yaw, duration, now)
+        return self._vertical(self.planner.takeoff, now, height + self.pos[2] if relative else height,
+                              duration, yaw, group_mask)
 
     def land(self, now: float, height: float, duration: float, yaw: float | None = 0.0,
              group_mask: int = ALL_GROUPS, relative: bool = False) -> int:
         """``land2``; ``relative``: height is how far below the current one."""
+        return self._vertical(self.planner.land, now, self.pos[2] - height if relative else height,
+                              duration, yaw, group_mask)
+
+    def _vertical(self, plan, now: float, height: float, duration: float, yaw: float | None, group_mask: int) -> int:
+        """Takeoff and land alike (``crtp_commander_high_level.c``): busy while it cannot fly, ignored
+        outside the group, then planned from the current point to ``height`` and ``yaw``."""
         if self.blocked:
             return EBUSY
         if not self._in_group(group_mask):
             return 0
-        hover_yaw = self.yaw if yaw is None else yaw
-        if relative:
-            height = self.pos[2] - height
-        return self.planner.land(self.pos, self.yaw, height, hover_yaw, duration, now)
+        return plan(self.pos, self.yaw, height, self.yaw if yaw is None else yaw, duration, now)
 
     def go_to(self, now: float, x: float, y: float, z: float, yaw: float, duration: float, relative: bool = False,
               linear: bool = False, group_mask: int = ALL_GROUPS) -> int:

@@ -348,22 +348,29 @@ def test_sniff_on_sigterm_prints_the_counters():
 # ---------------------------------------------------------------- the CRTP link goes silent
 
 
-def test_silent_crtp_link_is_reported_as_link_lost_not_landed():
-    """The SITL's CRTP server stops answering at t = 4 s, mid-flight. The flight side lands blind (the
-    estimate is invalid) and its landing ends on the timeout: the outcome says the link was lost, with
-    the height and time last heard, and the flight does not count as landed."""
+def _scripted_flight_over_a_link_that_goes_silent(config_name: str, link: str, silent_at_s: float, flight_side):
+    """The scripted mission flown by a hardware backend against ``serve``, whose ``link`` server goes silent
+    at ``silent_at_s``; ``flight_side(ready)`` gives the backend's overrides from serve's ready line."""
     from gatenav.config import REPO_ROOT, load_config
     from gatenav.mission.runner import run_mission
     from gatenav.sitl.serve import ServeProcess
 
-    config = REPO_ROOT / "configs" / "crazyflie_sitl.yaml"
-    served = {"sitl.crtp.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
-              "sitl.crtp.silence_after_s": 4.0}
+    config = REPO_ROOT / "configs" / config_name
+    served = {f"sitl.{link}.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
+              f"sitl.{link}.silence_after_s": silent_at_s}
     with ServeProcess(config, served) as sitl:
-        cfg = load_config(config, {"crazyflie.uri": sitl.ready["crtp"], "crazyflie.aideck_uart_url": None,
-                                   "mission.kind": "scripted"})
-        s = run_mission(cfg, out=None)
+        s = run_mission(load_config(config, {**flight_side(sitl.ready), "mission.kind": "scripted"}), out=None)
         sitl.stop()
+    return s
+
+
+def test_silent_crtp_link_is_reported_as_link_lost_not_landed():
+    """The SITL's CRTP server stops answering at t = 4 s, mid-flight. The flight side lands blind (the
+    estimate is invalid) and its landing ends on the timeout: the outcome says the link was lost, with
+    the height and time last heard, and the flight does not count as landed."""
+    s = _scripted_flight_over_a_link_that_goes_silent("crazyflie_sitl.yaml", "crtp", 4.0,
+                                                     lambda ready: {"crazyflie.uri": ready["crtp"],
+                                                                    "crazyflie.aideck_uart_url": None})
     out = s["outcome"]
     assert out.startswith("link lost: landing not seen"), (out, s["phases"])
     br = s["backend_report"]
@@ -403,18 +410,9 @@ def test_a_landing_ends_as_link_lost_only_when_the_estimate_went_stale(valid, he
 def test_silent_mavlink_link_is_reported_as_link_lost_not_landed():
     """The same on the MAVLink side: the SITL's endpoint goes silent at t = 6 s; the backend's estimate keeps
     the time it was last measured, so the blind landing ends as link lost, not as landed."""
-    from gatenav.config import REPO_ROOT, load_config
-    from gatenav.mission.runner import run_mission
-    from gatenav.sitl.serve import ServeProcess
-
-    config = REPO_ROOT / "configs" / "mavlink_sitl.yaml"
-    served = {"sitl.mavlink.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
-              "sitl.mavlink.silence_after_s": 6.0}
-    with ServeProcess(config, served) as sitl:
-        cfg = load_config(config, {"mavlink.connection": sitl.ready["mavlink"], "mavlink.aideck_uart_url": None,
-                                   "mission.kind": "scripted"})
-        s = run_mission(cfg, out=None)
-        sitl.stop()
+    s = _scripted_flight_over_a_link_that_goes_silent("mavlink_sitl.yaml", "mavlink", 6.0,
+                                                     lambda ready: {"mavlink.connection": ready["mavlink"],
+                                                                    "mavlink.aideck_uart_url": None})
     out = s["outcome"]
     assert out.startswith("link lost: landing not seen"), (out, s["phases"])
     assert s["backend_report"]["link_losses"] >= 1

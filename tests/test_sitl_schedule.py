@@ -74,7 +74,8 @@ def test_a_rate_that_does_not_divide_the_physics_rate_is_refused():
     s.add("x", "imu", lambda: None)
     with pytest.raises(ValueError, match="twice"):
         s.add("x", "judge", lambda: None)
-    assert STAGES[0] == "imu" and STAGES[-1] == "judge"
+    # the world's moving parts first, then the firmware's order from the IMU to the judge
+    assert STAGES[:2] == ("world", "imu") and STAGES[-1] == "judge"
 
 
 def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():

@@ -109,7 +109,7 @@ def test_bare_name_and_path(tmp_path):
             MINIMAL + "objects:\n  - {name: o, shape: cylinder, position_m: [0, 1, 0.5], size_m: [1, 1, 1]}\n",
             "objects.0.size_m: a cylinder takes [radius, height]",
         ),
-        (MINIMAL + "lights: 3\n", "lights: unknown key (allowed: description, gates, name, objects, room, seed)"),
+        (MINIMAL + "lights: 3\n", "lights: unknown key (allowed: description, gates, light, name, objects, room, seed)"),
         ("room: {size_m: [4, 4]}\n", "room.size_m: too few values"),
         ("room: {size_m: [4, 4, 3, 3]}\n", "room.size_m: Tuple should have at most 3 items"),
         ("gates: []\n", "room: Field required"),

@@ -5,15 +5,25 @@ its inner opening (the crossing point, interpolated between two physics
 ticks, within half the opening's width and height of the centre). Crossing
 along the gate's normal is "forward", against it "backward"; both count as
 passages. Collisions are judged by the simulation's contact handling.
+
+A moving gate (``world.motion``) is judged where it stands at each tick: the side of its plane
+the drone is on is taken against the gate's pose of that tick, so a crossing is a sign change of
+the drone's position *relative to the gate*, whichever of the two moved (the crossing point is
+placed on the gate of the later tick: off by at most the gate's travel in one tick, < 1 mm).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .world import GateInfo
+
+if TYPE_CHECKING:
+    from .world.motion import WorldMotion
 
 
 @dataclass(frozen=True)
@@ -25,11 +35,13 @@ class GatePassage:
 
 
 class GateJudge:
-    def __init__(self, gates: list[GateInfo]) -> None:
+    def __init__(self, gates: list[GateInfo], motion: "WorldMotion | None" = None) -> None:
         self.gates = [
             (g.name, g.centre.copy(), g.normal.copy(), g.right.copy(), g.opening[0] / 2.0, g.opening[1] / 2.0)
             for g in gates
         ]
+        self.motion = motion if motion else None
+        self._moving = [k for k, g in enumerate(self.gates) if self.motion and g[0] in self.motion.tracks]
         self._prev: list[float] | None = None
         self._prev_pos: np.ndarray | None = None
         self.passages: list[GatePassage] = []
@@ -37,6 +49,8 @@ class GateJudge:
 
     def update(self, t: float, pos) -> GatePassage | None:
         p = np.asarray(pos, dtype=float)
+        if self._moving:
+            self._follow_motion()
         side = [float(np.dot(p - c, n)) for _, c, n, _, _, _ in self.gates]
         out = None
         if self._prev is not None:
@@ -56,6 +70,14 @@ class GateJudge:
         self._prev = side
         self._prev_pos = p
         return out
+
+    def _follow_motion(self) -> None:
+        current = self.motion.current
+        for k in self._moving:
+            name, c, _, _, hw, hh = self.gates[k]
+            x, y, yaw = current[name]
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            self.gates[k] = (name, np.array([x, y, c[2]]), np.array([cy, sy, 0.0]), np.array([sy, -cy, 0.0]), hw, hh)
 
     def report(self) -> dict:
         times = [q.t for q in self.passages]

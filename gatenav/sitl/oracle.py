@@ -9,6 +9,8 @@ in the image, from either side). Imperfections, each from its own seeded
 stream: Gaussian pixel noise on visible corners, whole-frame misses, and
 visible corners reported as not visible. Occlusion by other objects is not
 modelled (a gate behind a gate is seen through its opening anyway).
+Moving gates (``motion``: the flight's ``WorldMotion``) are projected where they stood at the
+frame's capture time.
 
 It is the baseline that separates perception errors from control errors:
 a mission that fails with the oracle fails in control.
@@ -40,21 +42,25 @@ class OracleDetector(GateDetector):
         camera_cfg: CameraConfig,
         gates: list[GateInfo],
         rng: np.random.Generator,
+        motion=None,
     ) -> None:
         self.cfg = cfg
         self.camera_cfg = camera_cfg
         self.intrinsics = camera_intrinsics(camera_cfg)
         self.image_size = (self.intrinsics.width, self.intrinsics.height)
         self.gates = list(gates)
+        self.motion = motion if motion else None  # a WorldMotion with moving gates, or None
         self.rng = rng
         self.last_gate: str | None = None  # which gate the last detection was of (for logs and judges)
 
-    def truth(self, cam_pos, R) -> tuple[GateInfo | None, np.ndarray, np.ndarray]:
-        """(gate, (4, 2) uv, (4,) in-image) of the nearest gate in view, noise-free."""
+    def truth(self, cam_pos, R, t: float | None = None) -> tuple[GateInfo | None, np.ndarray, np.ndarray]:
+        """(gate, (4, 2) uv, (4,) in-image) of the nearest gate in view, noise-free; moving gates
+        as they stood at simulated time ``t`` (None: now)."""
         best = (None, np.zeros((4, 2)), np.zeros(4, dtype=bool))
         best_d = np.inf
         cam_pos = np.asarray(cam_pos, dtype=float)
-        for g in self.gates:
+        gates = self.motion.gates_at(t) if self.motion is not None else self.gates
+        for g in gates:
             d = float(np.linalg.norm(g.centre - cam_pos))
             if d > self.cfg.max_range_m or d >= best_d:
                 continue
@@ -73,7 +79,7 @@ class OracleDetector(GateDetector):
         if pose is None:
             return GateEstimate.none()
         cam_pos, R = camera_pose(self.camera_cfg, pose.position, pose.quaternion)
-        gate, uv, inside = self.truth(cam_pos, R)
+        gate, uv, inside = self.truth(cam_pos, R, frame.timestamp)
         rng = self.rng
         # draw every random number every frame, so the streams do not shift with what is in view
         miss = rng.random() < self.cfg.miss_rate

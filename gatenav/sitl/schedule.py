@@ -10,6 +10,7 @@ order they registered. With the default config a tick runs:
 ==========  =================  ============================================  ====================
 stage       device             what                                          when (500 Hz ticks)
 ==========  =================  ============================================  ====================
+world       world              moving gates carried (a world with motion)    every 10 ms (time)
 imu         imu                BMI088 sample; the attitude filter eats it    every tick
 predict     estimator.predict  Kalman prediction (estimator_kalman.c)        every 5, from 5
 sensors     tof                VL53L1x range (zranger2.c) -> EKF update      every 25 ms (time)
@@ -37,9 +38,9 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-# the stages of one tick, in the firmware's order (sensors -> estimator -> commander -> control ->
-# payload -> actuators and physics -> what judges the new state)
-STAGES = ("imu", "predict", "sensors", "commander", "control", "payload", "physics", "contacts", "links", "judge")
+# the stages of one tick, in the firmware's order (the world's moving parts first, then sensors ->
+# estimator -> commander -> control -> payload -> actuators and physics -> what judges the new state)
+STAGES = ("world", "imu", "predict", "sensors", "commander", "control", "payload", "physics", "contacts", "links", "judge")
 
 
 def tick_period(rate_hz: float, physics_hz: float, what: str) -> int:

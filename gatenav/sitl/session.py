@@ -68,6 +68,9 @@ class SitlSession:
         if sim.gap8 is not None:
             rep["gap8"] = sim.gap8.report()
         rep["judge"] = sim.judge.report()
+        if sim.world_motion:  # the moving gates' paths, every 0.5 s, and how long the drone held each still
+            rep["gate_motion"] = sim.world_motion.report()
+            rep["gate_held_s"] = sim.world_motion.held_report()
         if sim.battery is not None:
             bs = sim.battery.read()
             rep["battery"] = {"voltage": round(bs.voltage, 3), "remaining": round(bs.remaining, 4), "low": bs.low}

@@ -8,6 +8,7 @@ with the default config, in the firmware's order:
 ==========  =================  ==========================  ======================
 stage       device             does                        when (500 Hz ticks)
 ==========  =================  ==========================  ======================
+world       world              moving gates carried        every 10 ms (by time)
 imu         faults             faults start and end        every tick
 imu         imu                IMU sample -> attitude      every tick
 predict     estimator.predict  EKF prediction              every 5, from tick 5
@@ -27,7 +28,8 @@ links       links              link servers polled         every tick
 judge       gates              gate passages               every tick
 ==========  =================  ==========================  ======================
 
-(faults only with ``sitl.faults.inject`` set (``faults.py``); camera and gap8 only
+(world only in a world with moving gates (``world/motion.py``); faults only with
+``sitl.faults.inject`` set (``faults.py``); camera and gap8 only
 with the camera and the GAP8; links once a link server is added; gates only in a
 world with gates.) The ToF and the flow deck share
 one ray cast per tick. The simulation's events (crash, touchdown,
@@ -76,6 +78,9 @@ _STREAMS = ("imu", "tof", "flow", "camera", "gap8")
 
 # realtime: the most the simulation may lag the wall clock and still catch up; beyond it the clock slips
 _MAX_REALTIME_LAG_S = 0.1
+# moving gates are carried 100 times a second: a person's 0.3-0.5 m/s is 3-5 mm a step (our choice:
+# every 2 ms tick would cost ~6 body moves per gate per tick for no visible difference)
+WORLD_MOTION_PERIOD_S = 0.01
 
 
 class EventQueue:
@@ -130,6 +135,10 @@ class Simulation:
             raise ConfigError(f"config error: sitl.start.position_m {list(sc.start.position_m)} is {blocked} "
                               f"in world {sc.world!r}")
         self.world = build_world(c, self.world_spec)
+        from .world.motion import WorldMotion
+
+        # the moving gates (none: a static world, and nothing of this runs)
+        self.world_motion = WorldMotion(self.world_spec, self.world.gates, config.seed)
         self.vehicle = Vehicle(sc.vehicle, c, self.dt)
         self.body = self.vehicle.body
         x0, y0 = sc.start.position_m
@@ -182,7 +191,7 @@ class Simulation:
 
         self.battery = BatteryModel(sc.battery, self.vehicle.params.hover_rpm) if sc.battery.enabled else None
 
-        self.judge = GateJudge(self.world.gates)
+        self.judge = GateJudge(self.world.gates, self.world_motion)
         self.tick = 0
         self.t = 0.0
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
@@ -225,6 +234,8 @@ class Simulation:
         """Every device of this vehicle on one schedule, in the firmware's order (module docstring)."""
         sc, ss, fw = self.sc, self.sc.sensors, self.sc.firmware
         s = Schedule(sc.physics.rate_hz)
+        if self.world_motion:  # first: every device of the tick sees the gates where they are now
+            s.add("world", "world", self._world_tick, period_s=WORLD_MOTION_PERIOD_S)
         if self.faults:  # first: a fault that starts at T acts on every device of the tick at T
             s.add("faults", "imu", self.faults.tick)
         s.add("imu", "imu", self._imu_tick, rate_hz=ss.imu.rate_hz)
@@ -267,9 +278,10 @@ class Simulation:
         # the oracle's noise-free projection is also the ground truth that the GIF draws and that scores
         # a network in flight; its own random stream is separate, so adding it changes no other draw
         self.truth_oracle = OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates,
-                                           np.random.default_rng(0))
+                                           np.random.default_rng(0), self.world_motion)
         if g8.detector == ORACLE_DETECTOR:
-            return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, rng),
+            return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, rng,
+                                                    self.world_motion),
                                  uart, sc.uart.baud)
         # a trained network on the rendered frame (ConfigError if its weights are missing)
         from gatenav.perception.registry import build_detector
@@ -285,7 +297,8 @@ class Simulation:
         pose = frame.capture_pose
         if pose is None or self.truth_oracle is None:
             return None
-        gate, uv, inside = self.truth_oracle.truth(*camera_pose(self.sc.sensors.camera, pose.position, pose.quaternion))
+        gate, uv, inside = self.truth_oracle.truth(*camera_pose(self.sc.sensors.camera, pose.position, pose.quaternion),
+                                                   frame.timestamp)
         return None if gate is None else (uv, inside)
 
     # ------------------------------------------------------------------ state
@@ -397,7 +410,13 @@ class Simulation:
 
     def _camera_tick(self) -> None:
         pos, quat, vel, omega, _ = self._state
-        self.camera.on_tick(self.t, pos, quat, vel, omega)
+        self.camera.on_tick(self.t, pos, quat, vel, omega, self.world_motion.current if self.world_motion else None)
+
+    def _world_tick(self) -> None:
+        """The moving gates carried to where they are now: the physics bodies here, the camera's
+        renderers at each capture (``on_tick``'s gate poses)."""
+        for name, pose in self.world_motion.update(self.t, self._state[0]).items():
+            self.world.place_gate(name, *pose)
 
     def _gap8_tick(self) -> None:
         if not self.faults.gap8_dead:

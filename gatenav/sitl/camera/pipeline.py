@@ -65,7 +65,9 @@ class CameraPipeline:
         self.wait_s = 0.0  # time the loop spent waiting for the workers' bands
         self.post_s = 0.0  # blur, vignetting, noise
 
-    def on_tick(self, t: float, pos, quat, vel, omega_world) -> None:
+    def on_tick(self, t: float, pos, quat, vel, omega_world, gate_poses=None) -> None:
+        """``gate_poses``: the moving gates now ({name: (x, y, yaw)}, ``WorldMotion.current``; None in a
+        static world): a frame captured this tick draws them there, in this process and the workers."""
         q = self._in_flight
         while q and q[0][1] <= t + 1e-12:
             self._deliver(q.popleft())
@@ -79,8 +81,10 @@ class CameraPipeline:
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
                 return
             for w in self._workers:  # first, so they draw while this process does
-                w.submit(seq, pos, quat)
+                w.submit(seq, pos, quat, gate_poses)
             w0 = time.perf_counter()
+            if gate_poses:
+                self._renderer.set_gate_poses(gate_poses)
             cam_pos, r = self.camera.pose(pos, quat)
             band = self._renderer.render(self._local_intr, cam_pos, r)
             self.render_s += time.perf_counter() - w0

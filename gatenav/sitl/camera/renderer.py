@@ -13,7 +13,8 @@ Contract, tested for every registered renderer in tests/test_camera.py:
   pixel (round(u), round(v)) of the (H, W) image, ``image[v, u]``, v down;
 * segmentation ids are the body ids ``gatenav.sitl.world.build_world`` gives the world's bodies
   (the builder's fixed order makes them the same in every client), -1 where nothing is hit;
-* the same call gives the same bytes (flight logs are byte-identical only if every frame is).
+* the same call gives the same bytes (flight logs are byte-identical only if every frame is);
+* ``set_gate_poses`` moves a world's moving gates (``gatenav.sitl.world.motion``) for later calls.
 """
 
 from __future__ import annotations
@@ -65,6 +66,12 @@ class Renderer(ABC):
     @abstractmethod
     def render(self, intrinsics: CameraIntrinsics, cam_pos, R_world_from_cam, *, segmentation: bool = False):
         """Grey (H, W) uint8; with ``segmentation`` the pair (grey, (H, W) int32 body ids, -1: none)."""
+
+    def set_gate_poses(self, poses) -> None:
+        """Move the world's moving gates: ``{name: (x, y, yaw [rad])}``, the gate's centre on the floor
+        plan and its passage direction (``gatenav.sitl.world.motion``); later renders draw them there.
+        A renderer that cannot must say so, never draw a gate where it no longer is."""
+        raise NotImplementedError(f"renderer {self.name!r} cannot draw moving gates")
 
     def close(self) -> None:
         """Release what the renderer holds; idempotent."""

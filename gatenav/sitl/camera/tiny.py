@@ -122,6 +122,12 @@ class TinyRenderer(Renderer):
         return render_raw(self.client, intrinsics, cam_pos, R_world_from_cam, shadows=self.shadows,
                           segmentation=segmentation, lighting=self.lighting)
 
+    def set_gate_poses(self, poses) -> None:
+        if self.world is None:  # drawing a client it did not build: the bodies are its owner's to move
+            raise RuntimeError("TinyRenderer on a borrowed client cannot move gates; move them in that client")
+        for name, (x, y, yaw) in poses.items():
+            self.world.place_gate(name, x, y, yaw)
+
     def close(self) -> None:
         if self._closed:
             return

@@ -54,8 +54,10 @@ def _worker_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rows, r
             msg = conn.recv()
             if msg is None:
                 break
-            seq, pos, quat = msg
+            seq, pos, quat, gate_poses = msg
             try:
+                if gate_poses:
+                    renderer.set_gate_poses(gate_poses)
                 cam_pos, r = camera_pose(cfg, pos, quat)
                 conn.send(("frame", seq, renderer.render(intr, cam_pos, r)))
             except Exception:
@@ -72,7 +74,7 @@ def _worker_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rows, r
 class RenderWorker:
     """Renders raw greyscale frames in a second process ("spawn" context).
 
-    ``submit(seq, body_pos, body_quat)`` returns at once; ``collect(seq)``
+    ``submit(seq, body_pos, body_quat, gate_poses=None)`` returns at once; ``collect(seq)``
     blocks until that frame is back and returns it (H, W) uint8, before noise:
     post-process in the caller with its own rng (``HimaxCamera.postprocess``).
     Frames may be submitted ahead and collected in any order. If the worker
@@ -186,7 +188,9 @@ class RenderWorker:
             self._done.clear()
 
     # -- frames
-    def submit(self, seq: int, body_pos, body_quat) -> None:
+    def submit(self, seq: int, body_pos, body_quat, gate_poses=None) -> None:
+        """Draw frame ``seq`` from this body pose; ``gate_poses`` ({name: (x, y, yaw)}) moves the
+        world's moving gates there first (they stay there for later frames)."""
         if self._closed:
             raise RuntimeError("render worker is closed")
         seq = int(seq)
@@ -194,7 +198,8 @@ class RenderWorker:
             raise ValueError(f"render worker: frame {seq} is already pending")
         self._pending.add(seq)
         try:
-            self._conn.send((seq, tuple(map(float, body_pos)), tuple(map(float, body_quat))))
+            self._conn.send((seq, tuple(map(float, body_pos)), tuple(map(float, body_quat)),
+                             dict(gate_poses) if gate_poses else None))
         except (OSError, ValueError) as err:
             self._pending.discard(seq)
             self._proc.join(timeout=1.0)

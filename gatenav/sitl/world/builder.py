@@ -35,12 +35,24 @@ class BuiltWorld:
     body_kinds: dict[int, str] = field(default_factory=dict)  # floor|wall|ceiling|gate|object
     body_names: dict[int, str] = field(default_factory=dict)
     gates: list[GateInfo] = field(default_factory=list)
+    # per gate: (body id, its centre in the gate's frame at t = 0 (along, left, up from the gate's
+    # floor point), its yaw minus the gate's): what place_gate carries along
+    gate_parts: dict[str, list[tuple[int, tuple[float, float, float]]]] = field(default_factory=dict)
 
     def gate(self, name: str) -> GateInfo:
         for g in self.gates:
             if g.name == name:
                 return g
         raise KeyError(name)
+
+    def place_gate(self, name: str, x: float, y: float, yaw: float) -> None:
+        """Move gate ``name``'s bodies so that its centre is over (x, y) and it faces ``yaw`` [rad]
+        (a moving gate: ``gatenav.sitl.world.motion``; static bodies, teleported)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        quat = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+        for body, (u, v, z) in self.gate_parts[name]:
+            p.resetBasePositionAndOrientation(body, [x + c * u - s * v, y + s * u + c * v, z], quat,
+                                              physicsClientId=self.client)
 
 
 class _Builder:
@@ -139,6 +151,7 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
           only_face=(2, -1.0))
 
     gates: list[GateInfo] = []
+    gate_parts: dict[str, list] = {}
     for gi, g in enumerate(spec.gates):
         info = gate_geometry(g)
         yaw = math.radians(g.yaw_deg)
@@ -160,6 +173,12 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
                 foot = c + sgn * (w / 2 + bar / 2) * right
                 parts.append((side, np.array([foot[0], foot[1], frame_bottom / 2]), [bar / 2, bar / 2, frame_bottom / 2]))
         ids = tuple(b.box("gate", f"{g.name}.{part}", g.surface, key, centre, half, yaw) for part, centre, half in parts)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        x0, y0 = float(c[0]), float(c[1])
+        gate_parts[g.name] = [
+            (body, (cy * (pc[0] - x0) + sy * (pc[1] - y0), -sy * (pc[0] - x0) + cy * (pc[1] - y0), float(pc[2])))
+            for body, (_, pc, _) in zip(ids, parts)
+        ]
         gates.append(
             GateInfo(
                 name=info.name,
@@ -192,4 +211,5 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
         body_kinds=b.kinds,
         body_names=b.names,
         gates=gates,
+        gate_parts=gate_parts,
     )

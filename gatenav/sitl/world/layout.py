@@ -132,3 +132,33 @@ def gate_geometry(g: GateSpec) -> GateInfo:
         inner_corners_world=frozen_array(corners(w / 2, h / 2)),
         outer_corners_world=frozen_array(corners(w / 2 + b, h / 2 + b)),
     )
+
+
+def gate_pose(g: GateInfo) -> tuple[float, float, float]:
+    """(x, y, yaw [rad]) of a gate: its centre on the floor plan and its passage direction."""
+    return float(g.centre[0]), float(g.centre[1]), math.atan2(float(g.normal[1]), float(g.normal[0]))
+
+
+def place_gate(g: GateInfo, x: float, y: float, yaw: float) -> GateInfo:
+    """The gate ``g`` moved to centre (x, y) (its height kept) and passage direction ``yaw`` [rad]:
+    every point turned about the gate's vertical axis and carried along (body ids kept)."""
+    x0, y0, yaw0 = gate_pose(g)
+    d = yaw - yaw0
+    cd, sd = math.cos(d), math.sin(d)
+    rot = np.array([[cd, -sd, 0.0], [sd, cd, 0.0], [0.0, 0.0, 1.0]])
+    pivot = np.array([x0, y0, 0.0])
+    to = np.array([x, y, 0.0])
+
+    def move(pts: np.ndarray) -> np.ndarray:
+        return frozen_array((pts - pivot) @ rot.T + to)
+
+    return GateInfo(
+        name=g.name,
+        centre=move(g.centre),
+        normal=frozen_array(np.array([math.cos(yaw), math.sin(yaw), 0.0])),
+        opening=g.opening,
+        bar_m=g.bar_m,
+        inner_corners_world=move(g.inner_corners_world),
+        outer_corners_world=move(g.outer_corners_world),
+        body_ids=g.body_ids,
+    )

@@ -81,6 +81,10 @@ def _check_world(spec: WorldSpec) -> str | None:
             return f"gates.{i}.centre_height_m: the frame's bottom would be below the floor ({bottom:.3f} m)"
         if top > lz + 1e-9:
             return f"gates.{i}.centre_height_m: the frame's top ({top:.3f} m) would be above the ceiling ({lz} m)"
+        if g.motion is not None:
+            problem = _check_motion(g, f"gates.{i}.motion", (ox - lx / 2, ox + lx / 2), (oy - ly / 2, oy + ly / 2))
+            if problem:
+                return problem
     for i, o in enumerate(spec.objects):
         if o.name in names:
             return f"objects.{i}.name: duplicate name {o.name!r}"
@@ -92,6 +96,54 @@ def _check_world(spec: WorldSpec) -> str | None:
         x, y, _ = o.position_m
         if abs(x - ox) > lx / 2 or abs(y - oy) > ly / 2:
             return f"objects.{i}.position_m: {list(o.position_m)} is outside the room"
+    return None
+
+
+def _check_motion(g, where: str, xr: tuple[float, float], yr: tuple[float, float]) -> str | None:
+    """A moving gate stays in the room, within its speed and yaw-rate limits; a loop closes."""
+    import math
+
+    from .motion import segment_limits
+    from .schema import PathMotion
+
+    m = g.motion
+    half = g.opening_m[0] / 2 + g.bar_m  # the frame's half width: it must stay inside too
+
+    def outside(x: float, y: float) -> bool:
+        return not (xr[0] + half <= x <= xr[1] - half and yr[0] + half <= y <= yr[1] - half)
+
+    if isinstance(m, PathMotion):
+        prev_t, prev = 0.0, (g.position_m[0], g.position_m[1], math.radians(g.yaw_deg))
+        for k, w in enumerate(m.waypoints):
+            wk = f"{where}.waypoints.{k}"
+            if w.t_s <= prev_t:
+                return f"{wk}.t_s: {w.t_s:g} s is not after the previous waypoint ({prev_t:g} s)"
+            if outside(*w.position_m):
+                return f"{wk}.position_m: {list(w.position_m)} puts the gate's frame outside the room"
+            pose = (w.position_m[0], w.position_m[1], math.radians(w.yaw_deg))
+            speed, rate = segment_limits(prev, pose, w.t_s - prev_t)
+            if speed > m.max_speed_mps + 1e-9:
+                return (f"{wk}.t_s: reaching it by {w.t_s:g} s takes a peak speed of {speed:.2f} m/s, over "
+                        f"max_speed_mps {m.max_speed_mps:g} (the gate stops at every waypoint: peak = 1.5x mean)")
+            if rate > m.max_yaw_rate_dps + 1e-9:
+                return (f"{wk}.t_s: reaching it by {w.t_s:g} s takes a peak yaw rate of {rate:.1f} deg/s, over "
+                        f"max_yaw_rate_dps {m.max_yaw_rate_dps:g}")
+            prev_t, prev = w.t_s, pose
+        last = m.waypoints[-1]
+        if m.loop and (math.hypot(last.position_m[0] - g.position_m[0], last.position_m[1] - g.position_m[1]) > 1e-6
+                       or abs(last.yaw_deg - g.yaw_deg) > 1e-6):
+            return (f"{where}.loop: a looping path must end where the gate starts "
+                    f"({list(g.position_m)}, yaw {g.yaw_deg:g}); the last waypoint is {list(last.position_m)}, "
+                    f"yaw {last.yaw_deg:g}")
+        return None
+    yaw = math.radians(g.yaw_deg)
+    nx, ny = math.cos(yaw), math.sin(yaw)
+    for a in (-m.along_m, m.along_m):
+        for c in (-m.across_m, m.across_m):
+            x, y = g.position_m[0] + a * nx + c * ny, g.position_m[1] + a * ny - c * nx
+            if outside(x, y):
+                return (f"{where}: along_m {m.along_m:g} / across_m {m.across_m:g} let the gate's frame leave the "
+                        f"room (at ({x:.2f}, {y:.2f}))")
     return None
 
 

@@ -17,6 +17,7 @@ A world file (``gatenav/sitl/worlds/<name>.yaml``) holds::
         bar_m: 0.05               # bar cross-section (thickness = depth)
         legs: true                # two legs from the frame's bottom corners to the floor
         surface: SURFACE
+        motion: MOTION            # optional: the gate moves (``motion``; none: it stands still)
     objects:
       - name: cabinet
         shape: box                # box | cylinder
@@ -25,6 +26,8 @@ A world file (``gatenav/sitl/worlds/<name>.yaml``) holds::
         yaw_deg: 0
         surface: SURFACE
     seed: 0                       # texture seed
+    light: {direction: [x, y, z], ambient: 0.7, diffuse: 0.35, specular: 0}   # optional: the
+                                  # room's one directional light (default: the renderer's)
 
     SURFACE = {color: [r, g, b] (0..1),
                texture: none|checker|noise|stripes|tiles|bricks|gradient|planks|cells,
@@ -37,13 +40,22 @@ for the randomized gate datasets (``gatenav/perception/offline/datasets``); the
 first four families and their cache names are unchanged by them (a
 ``contrast`` of 1 leaves every texture byte-identical).
 
+    MOTION = {kind: path, waypoints: [{t_s, position_m: [x, y], yaw_deg}, ...], loop: false,
+              max_speed_mps: 0.5, max_yaw_rate_dps: 30, hold_within_m: 1.0}
+           | {kind: random_walk, along_m: 0.3, across_m: 0.5, yaw_deg: 20, max_speed_mps: 0.3,
+              max_yaw_rate_dps: 20, hold_s: [1, 4], start_s: 5, seed: null, hold_within_m: 1.0}
+
+A moving gate's ``position_m`` / ``yaw_deg`` are its pose at t = 0; ``gatenav.sitl.world.motion``
+says how it moves (a path's waypoints are absolute; a random walk's bounds are about the start
+pose, along the gate's normal and across it).
+
 Every model is frozen and forbids unknown keys; ``loading`` turns a validation error into one
 line naming the file and the field.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -94,6 +106,58 @@ class RoomSpec(_M):
     _check_size = field_validator("size_m")(_positive)
 
 
+class LightSpec(_M):
+    """The room's one directional light (``gatenav.sitl.camera.Lighting``'s fields)."""
+
+    direction: tuple[float, float, float] = (0.35, 0.25, 1.0)  # towards the light
+    ambient: float = Field(0.7, ge=0, le=2)
+    diffuse: float = Field(0.35, ge=0, le=2)
+    specular: float = Field(0.0, ge=0, le=2)
+    distance: float = Field(2.5, gt=0)  # shadow-map light position = direction * distance
+
+
+class Waypoint(_M):
+    t_s: float = Field(gt=0)  # track time of arrival (the start pose is at t = 0)
+    position_m: tuple[float, float]
+    yaw_deg: float = 0.0  # absolute; interpolated as written (350 -> 10 turns back 340 deg)
+
+
+class PathMotion(_M):
+    """A scripted path: the gate is carried from waypoint to waypoint, stopping at each."""
+
+    kind: Literal["path"]
+    waypoints: tuple[Waypoint, ...] = Field(min_length=1)
+    loop: bool = False  # play again from the start; the last waypoint must be the start pose
+    max_speed_mps: float = Field(0.5, gt=0)  # a person walking with a gate (our choice)
+    max_yaw_rate_dps: float = Field(30.0, gt=0)
+    hold_within_m: float = Field(1.0, ge=0)  # still while the drone is this close (0: never)
+
+
+class RandomWalkMotion(_M):
+    """A person moving the gate now and then: hold, move to a random pose within bounds, hold..."""
+
+    kind: Literal["random_walk"]
+    along_m: float = Field(0.3, ge=0)  # +- along the gate's normal at t = 0
+    across_m: float = Field(0.5, ge=0)  # +- across it
+    yaw_deg: float = Field(20.0, ge=0, le=180)  # +- about the start yaw
+    max_speed_mps: float = Field(0.3, gt=0)
+    max_yaw_rate_dps: float = Field(20.0, gt=0)
+    hold_s: tuple[float, float] = (1.0, 4.0)  # pause at each pose, uniform in this range
+    start_s: float = Field(5.0, ge=0)  # still until then (the take-off)
+    seed: int | None = None  # None: drawn from the flight's seed (each seed its own walk)
+    hold_within_m: float = Field(1.0, ge=0)
+
+    @field_validator("hold_s")
+    @classmethod
+    def _check_hold(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0 < v[0] <= v[1]:
+            raise ValueError(f"expected 0 < low <= high, got {list(v)}")
+        return v
+
+
+GateMotion = Annotated[Union[PathMotion, RandomWalkMotion], Field(discriminator="kind")]
+
+
 class GateSpec(_M):
     name: str = Field(min_length=1)
     position_m: tuple[float, float]
@@ -103,6 +167,7 @@ class GateSpec(_M):
     bar_m: float = Field(0.05, gt=0)
     legs: bool = True
     surface: Surface = Surface(color=(1.0, 0.75, 0.1))
+    motion: GateMotion | None = None
 
     _check_opening = field_validator("opening_m")(_positive)
 
@@ -125,6 +190,11 @@ class WorldSpec(_M):
     room: RoomSpec
     gates: tuple[GateSpec, ...] = ()
     objects: tuple[ObjectSpec, ...] = ()
+    light: LightSpec | None = None
+
+    @property
+    def moving_gates(self) -> tuple[GateSpec, ...]:
+        return tuple(g for g in self.gates if g.motion is not None)
 
     def gate(self, name: str) -> GateSpec:
         for g in self.gates:

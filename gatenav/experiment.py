@@ -332,10 +332,13 @@ def fly_one(task: dict) -> dict:
     rec = {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],
            "run_dir": task["run_dir"]}
     try:
+        from gatenav.mission.runner.experiment.report import compress_log
         from gatenav.mission.runner.run import run_mission
 
         cfg = load_config(task["config"], task["overrides"])
         summary = run_mission(cfg, out=None, run_dir=task["run_dir"], gif=False)
+        # ~13 MB of 100 Hz text a full-battery flight, ~2.8x smaller gzipped (<1 s); the plots read either
+        compress_log(task["run_dir"])
         # a flight a SIGINT / SIGTERM stopped (Ctrl-C reaches the workers too) is flown again on resume
         status = "interrupted" if summary.get("outcome") == "interrupted" else "ok"
         rec.update(status=status, summary=scalar_fields(summary), derived=derived_fields(summary))

@@ -13,6 +13,7 @@ import pytest
 from gatenav.cli import main
 from gatenav.experiment import builtin_names, expand, load_experiment, run_experiment
 from gatenav.mission.runner.experiment import bootstrap_ci, read_results, run_flights
+from gatenav.mission.runner.experiment.report import compress_log, draw_cell, plot_cells, read_log
 
 # what differs between two flights of one config: the wall clock, and where the folder is
 _WALL = {"wall_time_s", "setup_time_s", "real_time_factor", "run_dir"}
@@ -59,8 +60,13 @@ def test_two_flights_end_to_end_then_resume_flies_nothing(one_worker):
     assert len({r["config_hash"] for r in recs}) == 2
     for r in recs:
         assert r["summary"]["outcome"] == "landed" and r["summary"]["gates_passed"] >= 1
-        assert (Path(r["run_dir"]) / "summary.json").exists() and (Path(r["run_dir"]) / "flightlog.csv").exists()
-        assert not (Path(r["run_dir"]) / "onboard.gif").exists()
+        run = Path(r["run_dir"])
+        assert (run / "summary.json").exists() and not (run / "onboard.gif").exists()
+        # the log is gzipped after the flight, the .csv removed; it holds the whole flight
+        assert (run / "flightlog.csv.gz").exists() and not (run / "flightlog.csv").exists()
+        rows = read_log(run)
+        assert rows[0]["phase"] == "preflight" and rows[-1]["phase"] == "landed" and "true_x" in rows[0]
+        assert r["summary"]["sim_time_s"] - 0.5 < float(rows[-1]["t"]) <= r["summary"]["sim_time_s"]
     table = json.loads((out / "table.json").read_text())
     (cell,) = table["cells"]
     gp = cell["metrics"]["gates_passed"]
@@ -168,3 +174,88 @@ def test_builtins_expand_to_the_papers_tables():
     assert (x, y) == pytest.approx((1.5 - 2 ** 0.5, 2 ** 0.5), abs=1e-5) and f.overrides["sitl.start.yaw_deg"] == pytest.approx(-45.0)
     assert len(expand(load_experiment("approaches"), seeds=1)) == 6
     assert len(expand(load_experiment("approaches"), limit=4)) == 4
+    # the oracle never reads pixels: its cells fly without rendering, the networks' with
+    oracle = [f for f in endurance if f.overrides["sitl.gap8.detector"] == "oracle"]
+    assert len(oracle) == 5 and all(f.overrides["sitl.sensors.camera.render"] is False for f in oracle)
+    assert all("sitl.sensors.camera.render" not in f.overrides for f in endurance if f not in oracle)
+
+
+def test_layouts_builtin_is_both_non_straight_worlds_by_detector_over_5_seeds():
+    from gatenav.sitl.world import load_world
+
+    flights = expand(load_experiment("layouts"))
+    cells: dict[str, list] = {}
+    for f in flights:
+        cells.setdefault(f.cell, []).append(f)
+    assert list(cells) == [f"world={w}/detector={d}" for w in ("offset_gates", "gate_track") for d in ("cnn", "oracle")]
+    for cell, fs in cells.items():
+        assert [f.seed for f in fs] == [0, 1, 2, 3, 4]
+        assert all(f.overrides["mission.gates.duration_s"] == 150.0 for f in fs)
+        assert all(f.overrides.get("sitl.sensors.camera.render", True) is ("cnn" in cell) for f in fs)
+    assert len({(f.config_hash, f.seed) for f in flights}) == 20
+    assert len(load_world("gate_track").gates) == 4 and len(load_world("offset_gates").gates) == 2
+    metrics = {m.field for m in load_experiment("layouts").metrics}
+    assert metrics == {"gates_passed", "collisions", "mission_success", "forward_passages"}
+
+
+def test_compress_log_is_gzip_of_the_same_bytes_and_read_log_reads_either(tmp_path):
+    import gzip
+
+    text = "t,phase,true_x,true_y\n" + "".join(f"{i * 0.01:.2f},navigate,{i * 0.1},{-i * 0.05}\n" for i in range(500))
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        d.mkdir()
+        (d / "flightlog.csv").write_text(text)
+    plain = read_log(a)
+    assert len(plain) == 500 and plain[7] == {"t": "0.07", "phase": "navigate", "true_x": "0.7000000000000001",
+                                              "true_y": "-0.35000000000000003"}
+    assert compress_log(a) == a / "flightlog.csv.gz"
+    assert sorted(p.name for p in a.iterdir()) == ["flightlog.csv.gz"]
+    assert gzip.decompress((a / "flightlog.csv.gz").read_bytes()).decode() == text
+    assert read_log(a) == plain
+    compress_log(b)  # no name or time in the header: the same log, the same bytes
+    assert (b / "flightlog.csv.gz").read_bytes() == (a / "flightlog.csv.gz").read_bytes()
+    assert compress_log(tmp_path) is None  # no log: nothing to do
+
+
+def _fake_run(run: Path, seed: int, path_xy, motion: dict | None) -> dict:
+    """A run folder as a flight leaves it (summary.json, flightlog.csv.gz) without the SITL."""
+    run.mkdir(parents=True)
+    rows = "t,phase,true_x,true_y\n" + "".join(f"{i * 0.5},navigate,{x},{y}\n" for i, (x, y) in enumerate(path_xy))
+    (run / "flightlog.csv").write_text(rows)
+    compress_log(run)
+    report = {"gates": [{"name": "gate_a", "centre": [1.5, 0.0, 1.0], "normal": [1.0, 0.0, 0.0], "opening_m": [0.8, 0.8]},
+                        {"name": "gate_b", "centre": [-2.5, 0.0, 1.0], "normal": [-1.0, 0.0, 0.0], "opening_m": [0.6, 0.8]}],
+              "room": {"min": [-5.0, -2.5, 0.0], "max": [4.0, 2.5, 3.0]}}
+    if motion is not None:
+        report["gate_motion"] = motion
+    (run / "summary.json").write_text(json.dumps({"gates_passed": 1, "backend_report": report}))
+    return {"cell": "world=moving", "seed": seed, "status": "ok", "run_dir": str(run)}
+
+
+def test_overlay_draws_each_moving_gates_path_and_its_pose_at_the_end(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # gate_b slides +y and turns from 180 to 270 deg over 2 s (samples every 0.5 s of simulated time)
+    motion = {"gate_b": [[0.5 * i, -2.5, 0.25 * i, 180.0 + 22.5 * i] for i in range(5)]}
+    recs = [_fake_run(tmp_path / "s0", 0, [(0, 0), (1, 0), (1.8, 0.1)], motion),
+            _fake_run(tmp_path / "s1", 1, [(0, 0), (1, 0.2)], None)]
+    fig, ax = plt.subplots()
+    draw_cell(ax, recs, "world=moving")
+    lines = ax.get_lines()
+    paths = [ln for ln in lines if ln.get_linestyle() == ":"]
+    assert len(paths) == 1  # the flight without gate_motion adds none
+    np.testing.assert_allclose(paths[0].get_xydata(), [[-2.5, 0.25 * i] for i in range(5)])
+    flight0 = next(ln for ln in lines if ln.get_label() == "seed 0")
+    assert paths[0].get_color() == flight0.get_color()
+    np.testing.assert_allclose(flight0.get_xydata(), [[0, 0], [1, 0], [1.8, 0.1]])
+    # the end pose: at (-2.5, 1.0) facing 270 deg, so its 0.6 m bar runs along x; the t = 0 gates stay
+    segments = [np.round(ln.get_xydata(), 6).tolist() for ln in lines if ln.get_linestyle() == "-" and len(ln.get_xydata()) == 2]
+    assert [[-2.2, 1.0], [-2.8, 1.0]] in segments or [[-2.8, 1.0], [-2.2, 1.0]] in segments
+    assert [[1.5, 0.4], [1.5, -0.4]] in segments and [[-2.5, -0.3], [-2.5, 0.3]] in segments
+    plt.close(fig)
+    plot_cells(recs, tmp_path)
+    assert (tmp_path / "plots" / "world=moving.png").stat().st_size > 0

@@ -7,6 +7,7 @@ ever, and with two corners it gave no command while the recentring saw the gate 
 
 from __future__ import annotations
 
+import csv
 import math
 from types import SimpleNamespace
 
@@ -146,3 +147,26 @@ def test_offset_gates_oracle_does_not_lock_after_the_turn():
     gates = {p["gate"] for p in s["backend_report"]["judge"]["passages"]}
     assert s["gates_passed"] >= 3 and gates == {"gate_a", "gate_b"}, s["backend_report"]["judge"]
     assert s["outcome"] == "landed" and s["mission_success"] is True
+
+
+def test_gate_track_oracle_goes_on_from_gate_c_to_gate_d(tmp_path):
+    """Each turn used to slow down on its angle alone: the yaw-rate loop lags the command, so the turn
+    ended with the vehicle still at ~65 deg/s and it coasted ~12 deg past the heading aimed for. After
+    gate_c that put gate_b (6 cm nearer than gate_d, 37 deg to the left of the aimed heading) at the
+    crop's edge; the oracle reports the nearest gate with a corner in view, and the mission flew to
+    gate_b: a, b, c, b, c, b, ... and gate_d never. Any layout with a gate ~35 deg beside the next one,
+    on the turn's side, is hit the same way."""
+    log = tmp_path / "flightlog.csv"
+    cfg = load_config(None, {**ORACLE, "sitl.world": "gate_track", "mission.gates.duration_s": 50.0})
+    s = run_mission(cfg, out=None, log_csv=log)
+    assert s["collisions"] == 0 and not s["crashed"]
+    forward = [p["gate"] for p in s["backend_report"]["judge"]["passages"] if p["direction"] == "forward"]
+    assert forward[:4] == ["gate_a", "gate_b", "gate_c", "gate_d"], s["backend_report"]["judge"]["passages"]
+    # and each turn comes to rest where it ended, not ~12 deg past it
+    rows = list(csv.DictReader(open(log)))
+    ends = [i for i in range(1, len(rows)) if rows[i - 1]["phase"] == "turn" and rows[i]["phase"] != "turn"]
+    assert len(ends) >= 3
+    for i in ends:
+        yaw_end = math.degrees(float(rows[i]["true_yaw"]))
+        coast = [(math.degrees(float(r["true_yaw"])) - yaw_end + 180.0) % 360.0 - 180.0 for r in rows[i:i + 40]]
+        assert max(map(abs, coast)) < 6.0, (rows[i]["t"], coast)

@@ -6,7 +6,9 @@ description: Table III -- full-battery missions in two_gates, gates per mission,
 config: configs/sitl.yaml
 axes:
   world: [two_gates]
-  detector: [cnn, fcnn, oracle]   # oracle: true corners + 1 px noise (the camera still renders, as for the networks)
+  # oracle: true corners + 1 px noise, projected at each frame's capture pose: it never reads the pixels, so
+  # its camera does not render (the same frames, capture times and flight, bit for bit; ~2x less wall time)
+  detector: [cnn, fcnn, {name: oracle, set: {sitl.sensors.camera.render: false}}]
   seeds: [0, 1, 2, 3, 4]
 metrics:
   - {field: gates_passed, stat: mean, label: gates per mission}

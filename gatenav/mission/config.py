@@ -54,6 +54,11 @@ class GateMissionConfig(_Section):
     align_turn: bool = True
     align_max_deg: float = Field(30.0, ge=0)
     turn_rate_dps: float = Field(90.0, gt=0)
+    # the turn slows down for where the yaw would come to rest: this many seconds' worth of the
+    # estimate's yaw rate beyond its angle. The yaw-rate loop lags the command: in the SITL a turn
+    # slowed on the angle alone ended with the vehicle still at ~65 deg/s and coasted ~12 deg past it
+    # (0.18 s of it). 0: slow down on the angle alone
+    turn_coast_s: float = Field(0.18, ge=0)
     min_confidence: float = Field(0.5, ge=0, le=1)  # a detection below this is "no gate"
     detection_stale_s: float = Field(0.3, gt=0)  # no detection for this long: hover in place
     search_after_s: float = Field(1.5, gt=0)  # no gate for this long: turn in place to look for one

@@ -350,17 +350,22 @@ class GateMission(PhaseMachine):
 
         if ph == "turn":
             yaw = math.degrees(est.attitude[2])
-            self._turned += _wrap_deg(yaw - self._yaw_prev)
+            step = _wrap_deg(yaw - self._yaw_prev)
+            self._turned += step
             self._yaw_prev = yaw
-            remaining = abs(self._turn_target) - math.copysign(1.0, self._turn_target) * self._turned
+            sign = math.copysign(1.0, self._turn_target)
+            remaining = abs(self._turn_target) - sign * self._turned
             if remaining <= 0.5:
                 self.ibvs.reset()
                 self._seen_seq = None
                 self._cmd = None
                 self._enter("navigate", t)
                 return self._hover(t)
-            # slow down over the last 15 deg, so the turn ends on its angle
-            rate = min(g.turn_rate_dps, max(10.0, remaining * 6.0))
+            # slow down over the last 15 deg, so the turn ends on its angle: 15 deg before where the yaw
+            # would come to rest, for the vehicle goes on turning after the command drops (the yaw-rate
+            # loop's lag: from 90 deg/s it coasted ~12 deg past the angle); 10 deg/s at least, so it ends
+            coast = max(0.0, sign * step / dt) * g.turn_coast_s if dt > 0 else 0.0
+            rate = min(g.turn_rate_dps, max(10.0, (remaining - coast) * 6.0))
             return self._hover(t, yaw_rate=math.copysign(rate, self._turn_target))
 
         if ph == "land":

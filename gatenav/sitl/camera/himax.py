@@ -15,7 +15,7 @@ from gatenav.sitl.world import WorldSpec
 from .model import camera_intrinsics, camera_pose
 from .postprocess import blur_vector, postprocess, vignetting_gain
 from .registry import DEFAULT_RENDERER, make_renderer
-from .renderer import DEFAULT_LIGHTING, Lighting, Renderer
+from .renderer import Lighting, Renderer, world_lighting
 from .worker import WORKER_TIMEOUT_S, RenderWorker
 
 
@@ -23,6 +23,8 @@ class HimaxCamera:
     """The simulated AI-deck camera: pose, projection, rendering and post-processing.
 
     ``renderer`` names the renderer (``registry``) that ``make_renderer`` and ``make_worker`` use.
+    ``lighting``: None takes the world's light (``world_lighting``); a caller with its own scene light
+    (the dataset generator) passes it.
     """
 
     def __init__(
@@ -30,13 +32,13 @@ class HimaxCamera:
         cfg: CameraConfig,
         rng: np.random.Generator,
         world_spec: WorldSpec | None = None,
-        lighting: Lighting = DEFAULT_LIGHTING,
+        lighting: Lighting | None = None,
         renderer: str = DEFAULT_RENDERER,
     ) -> None:
         self.cfg = cfg
         self.rng = rng
         self.world_spec = world_spec
-        self.lighting = lighting
+        self.lighting = lighting if lighting is not None else world_lighting(world_spec)
         self.renderer_name = renderer
         self.intrinsics = camera_intrinsics(cfg)
         self._gain = vignetting_gain(cfg)

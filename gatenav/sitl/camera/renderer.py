@@ -46,6 +46,15 @@ class Lighting:
 DEFAULT_LIGHTING = Lighting()
 
 
+def world_lighting(world_spec) -> Lighting:
+    """The world's own light (``WorldSpec.light``), else the renderer's default."""
+    light = world_spec.light if world_spec is not None else None
+    if light is None:
+        return DEFAULT_LIGHTING
+    return Lighting(direction=tuple(light.direction), distance=light.distance, ambient=light.ambient,
+                    diffuse=light.diffuse, specular=light.specular)
+
+
 def rgb_to_grey(rgba: np.ndarray) -> np.ndarray:
     """ITU-R BT.601 luminance of an (H, W, 3|4) uint8 image, as uint8."""
     a = rgba.astype(np.uint32)

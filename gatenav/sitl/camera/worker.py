@@ -22,7 +22,7 @@ from gatenav.sitl.world import WorldSpec
 from .bands import band_intrinsics
 from .model import camera_intrinsics, camera_pose
 from .registry import DEFAULT_RENDERER, make_renderer
-from .renderer import DEFAULT_LIGHTING, Lighting
+from .renderer import Lighting, world_lighting
 
 WORKER_TIMEOUT_S = 30.0  # collect() gives up after this long (covers the worker's start-up)
 
@@ -100,7 +100,7 @@ class RenderWorker:
         cfg: CameraConfig,
         world_spec: WorldSpec,
         *,
-        lighting: Lighting = DEFAULT_LIGHTING,
+        lighting: Lighting | None = None,  # None: the world's light (renderer.world_lighting)
         timeout_s: float = WORKER_TIMEOUT_S,
         rows: tuple[int, int] | None = None,
         renderer: str = DEFAULT_RENDERER,
@@ -118,7 +118,8 @@ class RenderWorker:
         self._conn, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(
             target=_worker_main,
-            args=(child, cfg.model_dump(), world_spec.model_dump(), astuple(lighting), rows, renderer),
+            args=(child, cfg.model_dump(), world_spec.model_dump(),
+                  astuple(lighting if lighting is not None else world_lighting(world_spec)), rows, renderer),
             name="gatenav-render",
             daemon=True,
         )

@@ -5,8 +5,10 @@ interval of the statistic (seeded resampling of the cell's flights)."""
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -100,13 +102,116 @@ def write_tables(table: dict, metrics: list, out_dir: Path, description: str = "
     (out_dir / "table.md").write_text("\n".join(lines) + "\n")
 
 
+LOG = "flightlog.csv"
+LOG_GZ = LOG + ".gz"
+
+
+def compress_log(run_dir: str | Path) -> Path | None:
+    """Replace ``run_dir``/flightlog.csv by flightlog.csv.gz (gzip level 6, no name or time in the
+    header: the same log gives the same bytes); None when there is no log. A full-battery log is
+    ~13 MB of 17-digit decimals at 100 Hz and gzips ~2.8x; the .gz is written beside it and
+    renamed, so a kill leaves one whole file or the other."""
+    src = Path(run_dir) / LOG
+    if not src.exists():
+        return None
+    dst, tmp = src.with_name(LOG_GZ), src.with_name(LOG_GZ + ".part")
+    try:
+        with src.open("rb") as fin, tmp.open("wb") as raw, \
+                gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=6, mtime=0) as fout:
+            while chunk := fin.read(1 << 20):
+                fout.write(chunk)
+        os.replace(tmp, dst)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    src.unlink()
+    return dst
+
+
+def read_log(run_dir: str | Path) -> list[dict]:
+    """A run folder's flight log rows (``csv.DictReader``), from flightlog.csv or flightlog.csv.gz."""
+    run = Path(run_dir)
+    if (run / LOG).exists():
+        fh = (run / LOG).open(newline="")
+    else:
+        fh = gzip.open(run / LOG_GZ, "rt", newline="")
+    with fh:
+        return list(csv.DictReader(fh))
+
+
+def _draw_gate(ax, centre, normal, width: float, **style) -> None:
+    c, n = np.asarray(centre, dtype=float)[:2], np.asarray(normal, dtype=float)[:2]
+    r_ = np.array([n[1], -n[0]]) * width / 2  # the gate's bar: across its passage axis
+    ax.plot([c[0] - r_[0], c[0] + r_[0]], [c[1] - r_[1], c[1] + r_[1]], **style)
+
+
+def _draw_motion(ax, motion: dict, widths: dict, color) -> None:
+    """Each moving gate's centre path (thin, dotted) and its pose at the last sample; ``motion``:
+    ``{gate: [[t, x, y, yaw_deg], ...]}`` (the SITL's ``backend_report["gate_motion"]``)."""
+    for name, samples in (motion or {}).items():
+        try:
+            a = np.asarray(samples, dtype=float).reshape(-1, 4)
+        except (TypeError, ValueError):
+            continue
+        if not len(a):
+            continue
+        ax.plot(a[:, 1], a[:, 2], ls=":", lw=0.8, color=color, alpha=0.9)
+        yaw = math.radians(a[-1, 3])
+        # a gate missing from the t = 0 list: the shipped gates' 0.8 m opening
+        _draw_gate(ax, a[-1, 1:3], (math.cos(yaw), math.sin(yaw)), widths.get(name, 0.8), color=color, lw=2.5,
+                   alpha=0.6, solid_capstyle="butt")
+
+
 def slug(cell: str) -> str:
     return "".join(c if c.isalnum() or c in "-_.=+" else "_" for c in cell.replace("/", "__"))
 
 
+def draw_cell(ax, recs: list[dict], title: str = "") -> None:
+    """Draw one cell's overlay on ``ax``: every flight's true path (from flightlog.csv or .csv.gz,
+    in seed order), the gates of the first one's summary at t = 0 (``backend_report["gates"]``) and,
+    where a flight's summary has ``backend_report["gate_motion"]``, each moving gate's centre path
+    (dotted, in the flight's colour: a random walk differs from seed to seed) and its pose at the end."""
+    gates = room = None
+    motions = []
+    for r in sorted(recs, key=lambda r: r["seed"]):
+        run = Path(r["run_dir"])
+        try:
+            rows = read_log(run)
+            xs = [float(row["true_x"]) for row in rows]
+            ys = [float(row["true_y"]) for row in rows]
+        except (OSError, EOFError, KeyError, ValueError):
+            continue
+        (line,) = ax.plot(xs, ys, lw=0.9, alpha=0.8, label=f"seed {r['seed']}")
+        try:
+            rep = json.loads((run / "summary.json").read_text()).get("backend_report", {})
+        except (OSError, ValueError):
+            rep = {}
+        if gates is None:
+            gates, room = rep.get("gates"), rep.get("room")
+        if rep.get("gate_motion"):
+            motions.append((rep["gate_motion"], line.get_color()))
+    for g in gates or []:  # at t = 0
+        _draw_gate(ax, g["centre"], g["normal"], g["opening_m"][0], color="orange", lw=4)
+        ax.annotate(g["name"], (g["centre"][0], g["centre"][1]), textcoords="offset points", xytext=(4, 8),
+                    fontsize=8)
+    widths = {g["name"]: g["opening_m"][0] for g in gates or []}
+    for motion, color in motions:
+        _draw_motion(ax, motion, widths, color)
+    if room:
+        ax.set_xlim(room["min"][0], room["max"][0])
+        ax.set_ylim(room["min"][1], room["max"][1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=9)
+    if len(recs) <= 10:
+        ax.legend(fontsize=7, loc="upper right")
+
+
 def plot_cells(records: list[dict], out_dir: Path) -> str | None:
-    """One top-view overlay per cell (plots/<cell>.png) of every ok flight's true path, with the
-    gates of the first one's summary; returns a note when matplotlib is missing."""
+    """One top-view overlay per cell (plots/<cell>.png) of its ok flights (:func:`draw_cell`);
+    returns a note when matplotlib is missing."""
     try:
         import matplotlib
     except ImportError:
@@ -121,38 +226,7 @@ def plot_cells(records: list[dict], out_dir: Path) -> str | None:
     (out_dir / "plots").mkdir(exist_ok=True)
     for cell, recs in cells.items():
         fig, ax = plt.subplots(figsize=(7, 5))
-        gates = room = None
-        for r in sorted(recs, key=lambda r: r["seed"]):
-            run = Path(r["run_dir"])
-            try:
-                with (run / "flightlog.csv").open() as fh:
-                    rows = list(csv.DictReader(fh))
-                xs = [float(row["true_x"]) for row in rows]
-                ys = [float(row["true_y"]) for row in rows]
-            except (OSError, KeyError, ValueError):
-                continue
-            ax.plot(xs, ys, lw=0.9, alpha=0.8, label=f"seed {r['seed']}")
-            if gates is None:
-                try:
-                    rep = json.loads((run / "summary.json").read_text()).get("backend_report", {})
-                    gates, room = rep.get("gates"), rep.get("room")
-                except (OSError, ValueError):
-                    pass
-        for g in gates or []:
-            c, n = np.array(g["centre"]), np.array(g["normal"])
-            r_ = np.cross(n, [0.0, 0.0, 1.0]) * g["opening_m"][0] / 2
-            ax.plot([c[0] - r_[0], c[0] + r_[0]], [c[1] - r_[1], c[1] + r_[1]], color="orange", lw=4)
-            ax.annotate(g["name"], (c[0], c[1]), textcoords="offset points", xytext=(4, 8), fontsize=8)
-        if room:
-            ax.set_xlim(room["min"][0], room["max"][0])
-            ax.set_ylim(room["min"][1], room["max"][1])
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_title(cell, fontsize=9)
-        if len(recs) <= 10:
-            ax.legend(fontsize=7, loc="upper right")
+        draw_cell(ax, recs, cell)
         fig.tight_layout()
         fig.savefig(out_dir / "plots" / f"{slug(cell)}.png", dpi=100)
         plt.close(fig)

@@ -41,11 +41,11 @@ SLIDE = {"kind": "path", "hold_within_m": 0.0, "waypoints": [
 def test_a_path_passes_its_waypoints_stopping_at_each_within_its_limits():
     spec = world_from_dict(_world(SLIDE))
     tr = gate_tracks(spec)["g"]
-    assert tr.pose(0.0) == pytest.approx((1.5, 0.0, 0.0))
-    assert tr.pose(4.0) == pytest.approx((1.5, 0.0, 0.0))
-    assert tr.pose(7.0) == pytest.approx((1.5, 0.5, math.radians(10.0)))  # smoothstep: half way at mid-time
-    assert tr.pose(10.0) == pytest.approx((1.5, 1.0, math.radians(20.0)))
-    assert tr.pose(99.0) == pytest.approx((1.5, 1.0, math.radians(20.0)))  # no loop: the last pose holds
+    assert tr.pose(0.0) == pytest.approx((1.5, 0.0, 0.0, 1.0))
+    assert tr.pose(4.0) == pytest.approx((1.5, 0.0, 0.0, 1.0))
+    assert tr.pose(7.0) == pytest.approx((1.5, 0.5, math.radians(10.0), 1.0))  # smoothstep: half way at mid-time
+    assert tr.pose(10.0) == pytest.approx((1.5, 1.0, math.radians(20.0), 1.0))
+    assert tr.pose(99.0) == pytest.approx((1.5, 1.0, math.radians(20.0), 1.0))  # no loop: the last pose holds
     ts = np.arange(4.0, 10.0, 1e-3)
     ys = np.array([tr.pose(t)[1] for t in ts])
     v = np.diff(ys) / 1e-3
@@ -66,6 +66,18 @@ def test_a_looping_path_repeats_and_must_end_where_it_starts():
         world_from_dict(_world(bad))
 
 
+def test_a_gate_on_legs_is_lifted_never_sunk_and_a_path_may_change_its_height():
+    walk = {"kind": "random_walk", "up_m": 0.3, "hold_s": [1.0, 2.0], "start_s": 0.0, "seed": 2}
+    on_legs = gate_tracks(world_from_dict(_world(walk)))["g"]
+    z = np.array([on_legs.pose(t)[3] for t in np.arange(0.0, 200.0, 0.05)])
+    assert z.min() >= 1.0 - 1e-12 and z.max() > 1.2 and z.max() <= 1.3 + 1e-12
+    floating = {"room": ROOM, "gates": [{"name": "g", "position_m": [1.5, 0.0], "legs": False, "motion": walk}]}
+    z = np.array([gate_tracks(world_from_dict(floating))["g"].pose(t)[3] for t in np.arange(0.0, 200.0, 0.05)])
+    assert z.min() < 0.85 and z.max() > 1.15  # held up by hand: down as well as up
+    lift = {"kind": "path", "waypoints": [{"t_s": 4.0, "position_m": [1.5, 0.0], "height_m": 1.4}]}
+    assert gate_tracks(world_from_dict(_world(lift)))["g"].pose(4.0)[3] == pytest.approx(1.4)
+
+
 @pytest.mark.parametrize("motion, match", [
     ({"kind": "path", "waypoints": [{"t_s": 1.0, "position_m": [1.5, 2.0]}]},
      r"gates\.0\.motion\.waypoints\.0\.t_s: .*peak speed of 3\.00 m/s, over max_speed_mps 0\.5"),
@@ -75,6 +87,9 @@ def test_a_looping_path_repeats_and_must_end_where_it_starts():
      r"gates\.0\.motion\.waypoints\.0\.position_m: .*outside the room"),
     ({"kind": "random_walk", "across_m": 2.9},
      r"gates\.0\.motion: along_m 0\.3 / across_m 2\.9 let the gate's frame leave the room"),
+    ({"kind": "path", "waypoints": [{"t_s": 9.0, "position_m": [1.5, 0.0], "height_m": 0.8}]},
+     r"gates\.0\.motion\.waypoints\.0\.height_m: 0\.8 m puts the gate's feet below the floor"),
+    ({"kind": "random_walk", "up_m": 1.7}, r"gates\.0\.motion\.up_m: 1\.7 m lifts the gate's top above the ceiling"),
     ({"kind": "random_walk", "hold_s": [3.0, 1.0]}, r"gates\.0\.motion\.random_walk\.hold_s: expected 0 < low <= high"),
     ({"kind": "teleport"}, r"gates\.0\.motion"),
 ])
@@ -113,10 +128,10 @@ def test_the_gate_stands_still_while_the_drone_is_within_hold_within_m():
     m = WorldMotion(spec, gates)
     for k in range(1, 601):  # the drone close to the gate through the start of the slide: nothing moves
         m.update(k * 0.01, (1.2, 0.0, 1.0))
-    assert m.current["g"] == pytest.approx((1.5, 0.0, 0.0)) and m.held_s["g"] == pytest.approx(6.0)
+    assert m.current["g"] == pytest.approx((1.5, 0.0, 0.0, 1.0)) and m.held_s["g"] == pytest.approx(6.0)
     for k in range(601, 901):  # the drone gone: the track runs from where it stopped
         m.update(k * 0.01, (-2.0, 0.0, 1.0))
-    assert m.tau["g"] == pytest.approx(3.0) and m.current["g"] == pytest.approx((1.5, 0.0, 0.0))
+    assert m.tau["g"] == pytest.approx(3.0) and m.current["g"] == pytest.approx((1.5, 0.0, 0.0, 1.0))
     for k in range(901, 1401):
         m.update(k * 0.01, (-2.0, 0.0, 1.0))
     assert m.current["g"][1] == pytest.approx(20 / 27, abs=1e-6)  # track time 8 of 4..10: u = 2/3, 3u^2 - 2u^3
@@ -202,9 +217,10 @@ def test_place_gate_moves_every_body_of_the_gate_as_one_rigid_frame():
     try:
         bw = build_world(c, spec)
         g = bw.gate("gate_a")
-        x, y, yaw = 1.2, 0.4, math.radians(-15.0)
-        bw.place_gate("gate_a", x, y, yaw)
-        moved = place_gate(g, x, y, yaw)
+        x, y, yaw, z = 1.2, 0.4, math.radians(-15.0), 1.3
+        bw.place_gate("gate_a", x, y, yaw, z)
+        moved = place_gate(g, x, y, yaw, z)
+        assert moved.centre[2] == pytest.approx(1.3)
         # the opening's corners, ray-cast: each just inside the moved opening is free, just outside hits a bar
         for k, corner in enumerate(moved.inner_corners_world):
             inward = (moved.centre - corner) / np.linalg.norm(moved.centre - corner)
@@ -228,7 +244,7 @@ def test_the_renderer_and_the_render_worker_draw_the_gate_where_it_was_moved():
     intr = camera_intrinsics(cam)
     body = ((-0.5, 0.0, 1.0), tuple(p.getQuaternionFromEuler([0, 0, 0])))
     cam_pos, R = camera_pose(cam, *body)
-    pose = (1.6, 0.35, math.radians(12.0))
+    pose = (1.6, 0.35, math.radians(12.0), 1.2)  # turned, slid and lifted 0.2 m
     with TinyRenderer(spec) as r:
         g = r.world.gate("gate_a")
         before = r.render(intr, cam_pos, R)
@@ -240,7 +256,7 @@ def test_the_renderer_and_the_render_worker_draw_the_gate_where_it_was_moved():
         vs, us = np.nonzero(mask)
         # the gate's pixels span the moved frame's projected outer corners (to a pixel or two: legs below)
         assert abs(us.min() - uv[:, 0].min()) <= 2 and abs(us.max() - uv[:, 0].max()) <= 2
-        assert abs(vs.min() - uv[:, 1].min()) <= 2
+        assert abs(vs.min() - uv[:, 1].min()) <= 2  # the top bar: lifted with the gate
         assert np.abs(grey.astype(int) - before.astype(int)).mean() > 1.0
     with RenderWorker(cam, spec) as w:
         w.submit(0, *body, {"gate_a": pose})

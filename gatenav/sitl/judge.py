@@ -74,10 +74,10 @@ class GateJudge:
     def _follow_motion(self) -> None:
         current = self.motion.current
         for k in self._moving:
-            name, c, _, _, hw, hh = self.gates[k]
-            x, y, yaw = current[name]
+            name, _, _, _, hw, hh = self.gates[k]
+            x, y, yaw, z = current[name]
             cy, sy = math.cos(yaw), math.sin(yaw)
-            self.gates[k] = (name, np.array([x, y, c[2]]), np.array([cy, sy, 0.0]), np.array([sy, -cy, 0.0]), hw, hh)
+            self.gates[k] = (name, np.array([x, y, z]), np.array([cy, sy, 0.0]), np.array([sy, -cy, 0.0]), hw, hh)
 
     def report(self) -> dict:
         times = [q.t for q in self.passages]

@@ -66,7 +66,7 @@ class CameraPipeline:
         self.post_s = 0.0  # blur, vignetting, noise
 
     def on_tick(self, t: float, pos, quat, vel, omega_world, gate_poses=None) -> None:
-        """``gate_poses``: the moving gates now ({name: (x, y, yaw)}, ``WorldMotion.current``; None in a
+        """``gate_poses``: the moving gates now ({name: (x, y, yaw, z)}, ``WorldMotion.current``; None in a
         static world): a frame captured this tick draws them there, in this process and the workers."""
         q = self._in_flight
         while q and q[0][1] <= t + 1e-12:

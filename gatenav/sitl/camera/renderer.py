@@ -77,8 +77,8 @@ class Renderer(ABC):
         """Grey (H, W) uint8; with ``segmentation`` the pair (grey, (H, W) int32 body ids, -1: none)."""
 
     def set_gate_poses(self, poses) -> None:
-        """Move the world's moving gates: ``{name: (x, y, yaw [rad])}``, the gate's centre on the floor
-        plan and its passage direction (``gatenav.sitl.world.motion``); later renders draw them there.
+        """Move the world's moving gates: ``{name: (x, y, yaw [rad], z)}``, the gate's centre on the
+        floor plan, its passage direction and its opening's centre height (``gatenav.sitl.world.motion``); later renders draw them there.
         A renderer that cannot must say so, never draw a gate where it no longer is."""
         raise NotImplementedError(f"renderer {self.name!r} cannot draw moving gates")
 

@@ -125,8 +125,8 @@ class TinyRenderer(Renderer):
     def set_gate_poses(self, poses) -> None:
         if self.world is None:  # drawing a client it did not build: the bodies are its owner's to move
             raise RuntimeError("TinyRenderer on a borrowed client cannot move gates; move them in that client")
-        for name, (x, y, yaw) in poses.items():
-            self.world.place_gate(name, x, y, yaw)
+        for name, pose in poses.items():
+            self.world.place_gate(name, *pose)
 
     def close(self) -> None:
         if self._closed:

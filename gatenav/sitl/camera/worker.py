@@ -190,7 +190,7 @@ class RenderWorker:
 
     # -- frames
     def submit(self, seq: int, body_pos, body_quat, gate_poses=None) -> None:
-        """Draw frame ``seq`` from this body pose; ``gate_poses`` ({name: (x, y, yaw)}) moves the
+        """Draw frame ``seq`` from this body pose; ``gate_poses`` ({name: (x, y, yaw, z)}) moves the
         world's moving gates there first (they stay there for later frames)."""
         if self._closed:
             raise RuntimeError("render worker is closed")

@@ -35,8 +35,8 @@ class BuiltWorld:
     body_kinds: dict[int, str] = field(default_factory=dict)  # floor|wall|ceiling|gate|object
     body_names: dict[int, str] = field(default_factory=dict)
     gates: list[GateInfo] = field(default_factory=list)
-    # per gate: (body id, its centre in the gate's frame at t = 0 (along, left, up from the gate's
-    # floor point), its yaw minus the gate's): what place_gate carries along
+    # per gate: (body id, its centre in the gate's frame at t = 0: along the normal, to the left, and
+    # up from the opening's centre): what place_gate carries along
     gate_parts: dict[str, list[tuple[int, tuple[float, float, float]]]] = field(default_factory=dict)
 
     def gate(self, name: str) -> GateInfo:
@@ -45,13 +45,15 @@ class BuiltWorld:
                 return g
         raise KeyError(name)
 
-    def place_gate(self, name: str, x: float, y: float, yaw: float) -> None:
-        """Move gate ``name``'s bodies so that its centre is over (x, y) and it faces ``yaw`` [rad]
-        (a moving gate: ``gatenav.sitl.world.motion``; static bodies, teleported)."""
+    def place_gate(self, name: str, x: float, y: float, yaw: float, z: float | None = None) -> None:
+        """Move gate ``name``'s bodies so that its centre is over (x, y), the opening's centre at height
+        ``z`` (None: as built) and it faces ``yaw`` [rad] (a moving gate: ``gatenav.sitl.world.motion``;
+        static bodies, teleported)."""
         c, s = math.cos(yaw), math.sin(yaw)
         quat = p.getQuaternionFromEuler([0.0, 0.0, yaw])
-        for body, (u, v, z) in self.gate_parts[name]:
-            p.resetBasePositionAndOrientation(body, [x + c * u - s * v, y + s * u + c * v, z], quat,
+        zc = self.gate(name).centre[2] if z is None else z
+        for body, (u, v, w) in self.gate_parts[name]:
+            p.resetBasePositionAndOrientation(body, [x + c * u - s * v, y + s * u + c * v, zc + w], quat,
                                               physicsClientId=self.client)
 
 
@@ -176,7 +178,7 @@ def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
         cy, sy = math.cos(yaw), math.sin(yaw)
         x0, y0 = float(c[0]), float(c[1])
         gate_parts[g.name] = [
-            (body, (cy * (pc[0] - x0) + sy * (pc[1] - y0), -sy * (pc[0] - x0) + cy * (pc[1] - y0), float(pc[2])))
+            (body, (cy * (pc[0] - x0) + sy * (pc[1] - y0), -sy * (pc[0] - x0) + cy * (pc[1] - y0), float(pc[2] - c[2])))
             for body, (_, pc, _) in zip(ids, parts)
         ]
         gates.append(

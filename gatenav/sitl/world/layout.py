@@ -139,15 +139,22 @@ def gate_pose(g: GateInfo) -> tuple[float, float, float]:
     return float(g.centre[0]), float(g.centre[1]), math.atan2(float(g.normal[1]), float(g.normal[0]))
 
 
-def place_gate(g: GateInfo, x: float, y: float, yaw: float) -> GateInfo:
-    """The gate ``g`` moved to centre (x, y) (its height kept) and passage direction ``yaw`` [rad]:
-    every point turned about the gate's vertical axis and carried along (body ids kept)."""
+def lowest_point(g: GateSpec) -> float:
+    """Height of a gate's lowest point: its feet (0) with legs, else its frame's bottom edge."""
+    bottom = g.centre_height_m - g.opening_m[1] / 2 - g.bar_m
+    return 0.0 if g.legs and bottom > 1e-6 else bottom
+
+
+def place_gate(g: GateInfo, x: float, y: float, yaw: float, z: float | None = None) -> GateInfo:
+    """The gate ``g`` moved to centre (x, y), opening's centre height ``z`` (None: kept) and passage
+    direction ``yaw`` [rad]: every point turned about the gate's vertical axis and carried along
+    (body ids kept)."""
     x0, y0, yaw0 = gate_pose(g)
     d = yaw - yaw0
     cd, sd = math.cos(d), math.sin(d)
     rot = np.array([[cd, -sd, 0.0], [sd, cd, 0.0], [0.0, 0.0, 1.0]])
     pivot = np.array([x0, y0, 0.0])
-    to = np.array([x, y, 0.0])
+    to = np.array([x, y, 0.0 if z is None else z - float(g.centre[2])])
 
     def move(pts: np.ndarray) -> np.ndarray:
         return frozen_array((pts - pivot) @ rot.T + to)

@@ -82,7 +82,7 @@ def _check_world(spec: WorldSpec) -> str | None:
         if top > lz + 1e-9:
             return f"gates.{i}.centre_height_m: the frame's top ({top:.3f} m) would be above the ceiling ({lz} m)"
         if g.motion is not None:
-            problem = _check_motion(g, f"gates.{i}.motion", (ox - lx / 2, ox + lx / 2), (oy - ly / 2, oy + ly / 2))
+            problem = _check_motion(g, f"gates.{i}.motion", (ox - lx / 2, ox + lx / 2), (oy - ly / 2, oy + ly / 2), lz)
             if problem:
                 return problem
     for i, o in enumerate(spec.objects):
@@ -99,28 +99,36 @@ def _check_world(spec: WorldSpec) -> str | None:
     return None
 
 
-def _check_motion(g, where: str, xr: tuple[float, float], yr: tuple[float, float]) -> str | None:
+def _check_motion(g, where: str, xr: tuple[float, float], yr: tuple[float, float], zmax: float) -> str | None:
     """A moving gate stays in the room, within its speed and yaw-rate limits; a loop closes."""
     import math
+
+    from .layout import lowest_point
 
     from .motion import segment_limits
     from .schema import PathMotion
 
     m = g.motion
     half = g.opening_m[0] / 2 + g.bar_m  # the frame's half width: it must stay inside too
+    above = g.opening_m[1] / 2 + g.bar_m  # the frame's top over the opening's centre
+    below = g.centre_height_m - lowest_point(g)  # the lowest point (feet or frame) under it
 
     def outside(x: float, y: float) -> bool:
         return not (xr[0] + half <= x <= xr[1] - half and yr[0] + half <= y <= yr[1] - half)
 
     if isinstance(m, PathMotion):
-        prev_t, prev = 0.0, (g.position_m[0], g.position_m[1], math.radians(g.yaw_deg))
+        prev_t, prev = 0.0, (g.position_m[0], g.position_m[1], math.radians(g.yaw_deg), g.centre_height_m)
         for k, w in enumerate(m.waypoints):
             wk = f"{where}.waypoints.{k}"
             if w.t_s <= prev_t:
                 return f"{wk}.t_s: {w.t_s:g} s is not after the previous waypoint ({prev_t:g} s)"
             if outside(*w.position_m):
                 return f"{wk}.position_m: {list(w.position_m)} puts the gate's frame outside the room"
-            pose = (w.position_m[0], w.position_m[1], math.radians(w.yaw_deg))
+            z = g.centre_height_m if w.height_m is None else w.height_m
+            if z - below < -1e-9 or z + above > zmax + 1e-9:
+                return (f"{wk}.height_m: {z:g} m puts the gate's {'feet' if g.legs else 'frame'} below the floor "
+                        f"or its top above the ceiling ({zmax:g} m)")
+            pose = (w.position_m[0], w.position_m[1], math.radians(w.yaw_deg), z)
             speed, rate = segment_limits(prev, pose, w.t_s - prev_t)
             if speed > m.max_speed_mps + 1e-9:
                 return (f"{wk}.t_s: reaching it by {w.t_s:g} s takes a peak speed of {speed:.2f} m/s, over "
@@ -131,11 +139,14 @@ def _check_motion(g, where: str, xr: tuple[float, float], yr: tuple[float, float
             prev_t, prev = w.t_s, pose
         last = m.waypoints[-1]
         if m.loop and (math.hypot(last.position_m[0] - g.position_m[0], last.position_m[1] - g.position_m[1]) > 1e-6
-                       or abs(last.yaw_deg - g.yaw_deg) > 1e-6):
+                       or abs(last.yaw_deg - g.yaw_deg) > 1e-6
+                       or (last.height_m is not None and abs(last.height_m - g.centre_height_m) > 1e-6)):
             return (f"{where}.loop: a looping path must end where the gate starts "
                     f"({list(g.position_m)}, yaw {g.yaw_deg:g}); the last waypoint is {list(last.position_m)}, "
                     f"yaw {last.yaw_deg:g}")
         return None
+    if g.centre_height_m + m.up_m + above > zmax + 1e-9:
+        return f"{where}.up_m: {m.up_m:g} m lifts the gate's top above the ceiling ({zmax:g} m)"
     yaw = math.radians(g.yaw_deg)
     nx, ny = math.cos(yaw), math.sin(yaw)
     for a in (-m.along_m, m.along_m):

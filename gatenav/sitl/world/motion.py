@@ -1,11 +1,11 @@
 """Moving gates: where a gate with ``motion`` stands at each moment (no PyBullet).
 
 The paper moved its gates by hand during a 5-minute flight (13 passes, no crash). A moving gate
-here is carried as a person carries one: in the floor plane (x, y, yaw; its height stays), from
-pose to pose, stopping at each, within speed and yaw-rate limits, and held still while the drone
+here is carried as a person carries one (the paper's gates were moved "including vertically"): its
+centre in x, y and height, and its yaw (it stays upright), from pose to pose, stopping at each, within speed and yaw-rate limits, and held still while the drone
 is close to it (``hold_within_m``: nobody yanks a gate away from a drone flying through it).
 
-* A gate's motion is a **track**: keyframes (track time, x, y, yaw) joined by smoothstep segments
+* A gate's motion is a **track**: keyframes (track time, x, y, yaw, z) joined by smoothstep segments
   (s = 3u^2 - 2u^3: zero speed at both ends, peak 1.5x the segment's mean). A ``path`` gives the
   keyframes (its waypoints, from the start pose at t = 0); a ``random_walk`` draws them, once, from
   its seed (or the flight's): hold ``hold_s``, move to a uniform pose within the bounds, hold...
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import GateInfo, place_gate
+from .layout import GateInfo, lowest_point, place_gate
 from .schema import GateSpec, PathMotion, RandomWalkMotion, WorldSpec
 
 SMOOTHSTEP_PEAK = 1.5  # max of d/du (3u^2 - 2u^3): a segment's peak speed over its mean
@@ -39,12 +39,12 @@ MIN_MOVE_S = 0.5  # the shortest move of a random walk (a person does not jerk a
 HISTORY_S = 2.0  # how far back poses_at can look (a frame's latency is 20 ms; the GAP8's ~100 ms)
 TRACE_EVERY_S = 0.5  # the report's sampled path of each moving gate
 
-Pose2 = tuple[float, float, float]  # x, y, yaw [rad]
+Pose = tuple[float, float, float, float]  # x, y, yaw [rad], z (the opening's centre height)
 
 
 @dataclass(frozen=True)
 class GateTrack:
-    """One gate's keyframes: ``times`` (K,) increasing from 0, ``poses`` (K, 3) x, y, yaw [rad];
+    """One gate's keyframes: ``times`` (K,) increasing from 0, ``poses`` (K, 4) x, y, yaw [rad], z;
     ``period``: a loop's length (the pose repeats), None: the last pose holds."""
 
     name: str
@@ -53,7 +53,7 @@ class GateTrack:
     period: float | None
     hold_within_m: float
 
-    def pose(self, tau: float) -> Pose2:
+    def pose(self, tau: float) -> Pose:
         times, poses = self.times, self.poses
         if self.period is not None:
             tau = tau % self.period
@@ -65,19 +65,21 @@ class GateTrack:
         u = (tau - times[k]) / (times[k + 1] - times[k])
         s = u * u * (3.0 - 2.0 * u)
         a, b = poses[k], poses[k + 1]
-        return (float(a[0] + s * (b[0] - a[0])), float(a[1] + s * (b[1] - a[1])), float(a[2] + s * (b[2] - a[2])))
+        return (float(a[0] + s * (b[0] - a[0])), float(a[1] + s * (b[1] - a[1])), float(a[2] + s * (b[2] - a[2])),
+                float(a[3] + s * (b[3] - a[3])))
 
 
-def segment_limits(p0: Pose2, p1: Pose2, duration: float) -> tuple[float, float]:
+def segment_limits(p0: Pose, p1: Pose, duration: float) -> tuple[float, float]:
     """Peak speed [m/s] and peak yaw rate [deg/s] of one smoothstep segment."""
-    d = math.hypot(p1[0] - p0[0], p1[1] - p0[1])
+    d = math.sqrt((p1[0] - p0[0]) ** 2 + (p1[1] - p0[1]) ** 2 + (p1[3] - p0[3]) ** 2)
     return SMOOTHSTEP_PEAK * d / duration, SMOOTHSTEP_PEAK * abs(math.degrees(p1[2] - p0[2])) / duration
 
 
 def path_track(g: GateSpec, m: PathMotion) -> GateTrack:
     times = [0.0] + [w.t_s for w in m.waypoints]
-    poses = [(g.position_m[0], g.position_m[1], math.radians(g.yaw_deg))]
-    poses += [(w.position_m[0], w.position_m[1], math.radians(w.yaw_deg)) for w in m.waypoints]
+    poses = [(g.position_m[0], g.position_m[1], math.radians(g.yaw_deg), g.centre_height_m)]
+    poses += [(w.position_m[0], w.position_m[1], math.radians(w.yaw_deg),
+               g.centre_height_m if w.height_m is None else w.height_m) for w in m.waypoints]
     return GateTrack(g.name, np.array(times), np.array(poses), times[-1] if m.loop else None, m.hold_within_m)
 
 
@@ -86,7 +88,9 @@ def random_walk_track(g: GateSpec, m: RandomWalkMotion, rng: np.random.Generator
     x0, y0, yaw0 = g.position_m[0], g.position_m[1], math.radians(g.yaw_deg)
     nx, ny = math.cos(yaw0), math.sin(yaw0)
     rx, ry = ny, -nx  # right = normal x z
-    start = (x0, y0, yaw0)
+    z0 = g.centre_height_m
+    z_low = max(-m.up_m, -lowest_point(g))  # a gate on legs stands on them: it goes up, never down
+    start = (x0, y0, yaw0, z0)
     times, poses = [0.0], [start]
     t = 0.0
     if m.start_s > 0:
@@ -100,9 +104,10 @@ def random_walk_track(g: GateSpec, m: RandomWalkMotion, rng: np.random.Generator
         a = float(rng.uniform(-m.along_m, m.along_m))
         c = float(rng.uniform(-m.across_m, m.across_m))
         dyaw = math.radians(float(rng.uniform(-m.yaw_deg, m.yaw_deg)))
-        target = (x0 + a * nx + c * rx, y0 + a * ny + c * ry, yaw0 + dyaw)
+        dz = float(rng.uniform(z_low, m.up_m)) if m.up_m > 0 else 0.0  # no draw: a planar walk's stream as before
+        target = (x0 + a * nx + c * rx, y0 + a * ny + c * ry, yaw0 + dyaw, z0 + dz)
         last = poses[-1]
-        dist = math.hypot(target[0] - last[0], target[1] - last[1])
+        dist = math.sqrt((target[0] - last[0]) ** 2 + (target[1] - last[1]) ** 2 + (target[3] - last[3]) ** 2)
         dur = max(SMOOTHSTEP_PEAK * dist / m.max_speed_mps,
                   SMOOTHSTEP_PEAK * math.degrees(abs(target[2] - last[2])) / m.max_yaw_rate_dps, MIN_MOVE_S)
         t += dur
@@ -128,6 +133,11 @@ def gate_tracks(spec: WorldSpec, flight_seed: int = 0) -> dict[str, GateTrack]:
     return out
 
 
+def _sample(t: float, pose: Pose) -> list[float]:
+    x, y, yaw, z = pose
+    return [round(t, 3), round(x, 4), round(y, 4), round(math.degrees(yaw), 3), round(z, 4)]
+
+
 class WorldMotion:
     """The moving gates of one flight: advanced by ``update``, asked by the judge, oracle and camera.
 
@@ -139,14 +149,14 @@ class WorldMotion:
         self.nominal = {g.name: g for g in gates}
         self.t = 0.0
         self.tau = {name: 0.0 for name in self.tracks}
-        self.current: dict[str, Pose2] = {name: tr.pose(0.0) for name, tr in self.tracks.items()}
+        self.current: dict[str, Pose] = {name: tr.pose(0.0) for name, tr in self.tracks.items()}
         self.held_s = {name: 0.0 for name in self.tracks}  # track time not run: the drone was close
         maxlen = 4096
         self._hist_t: deque[float] = deque(maxlen=maxlen)
-        self._hist: deque[dict[str, Pose2]] = deque(maxlen=maxlen)
+        self._hist: deque[dict[str, Pose]] = deque(maxlen=maxlen)
         self._hist_t.append(0.0)
         self._hist.append(dict(self.current))
-        self._infos: dict[tuple[str, Pose2], GateInfo] = {}
+        self._infos: dict[tuple[str, Pose], GateInfo] = {}
         self.trace: dict[str, list[list[float]]] = {name: [] for name in self.tracks}
         self._next_trace = 0.0
         self._trace()
@@ -158,16 +168,15 @@ class WorldMotion:
     def names(self) -> tuple[str, ...]:
         return tuple(self.tracks)
 
-    def update(self, t: float, drone_pos) -> dict[str, Pose2]:
+    def update(self, t: float, drone_pos) -> dict[str, Pose]:
         """Advance to simulated time ``t`` with the drone at ``drone_pos`` (true, (3,)); returns the
-        gates whose pose changed (name -> (x, y, yaw))."""
+        gates whose pose changed (name -> (x, y, yaw, z))."""
         dt = t - self.t
         self.t = t
         px, py, pz = float(drone_pos[0]), float(drone_pos[1]), float(drone_pos[2])
         changed = {}
         for name, tr in self.tracks.items():
-            x, y, _ = self.current[name]
-            cz = float(self.nominal[name].centre[2])
+            x, y, _, cz = self.current[name]
             if tr.hold_within_m > 0 and math.sqrt((px - x) ** 2 + (py - y) ** 2 + (pz - cz) ** 2) < tr.hold_within_m:
                 self.held_s[name] += dt
                 continue
@@ -187,11 +196,11 @@ class WorldMotion:
         return changed
 
     def _trace(self) -> None:
-        for name, (x, y, yaw) in self.current.items():
-            self.trace[name].append([round(self.t, 3), round(x, 4), round(y, 4), round(math.degrees(yaw), 3)])
+        for name, pose in self.current.items():
+            self.trace[name].append(_sample(self.t, pose))
         self._next_trace += TRACE_EVERY_S
 
-    def poses_at(self, t: float) -> dict[str, Pose2]:
+    def poses_at(self, t: float) -> dict[str, Pose]:
         """The moving gates' poses at simulated time ``t`` (the last change at or before it; the
         oldest kept, ``HISTORY_S`` back, for anything older)."""
         k = len(self._hist_t) - 1
@@ -218,11 +227,9 @@ class WorldMotion:
         return out
 
     def report(self) -> dict:
-        """The sampled path of every moving gate ([t, x, y, yaw_deg] every TRACE_EVERY_S) and the
-        track time it was held still by the drone's presence."""
-        return {name: self.trace[name] + [[round(self.t, 3), round(self.current[name][0], 4),
-                                          round(self.current[name][1], 4), round(math.degrees(self.current[name][2]), 3)]]
-                for name in self.tracks}
+        """The sampled path of every moving gate ([t, x, y, yaw_deg, z] every TRACE_EVERY_S, and at
+        the end)."""
+        return {name: self.trace[name] + [_sample(self.t, self.current[name])] for name in self.tracks}
 
     def held_report(self) -> dict:
         return {name: round(v, 3) for name, v in self.held_s.items()}

@@ -40,9 +40,9 @@ for the randomized gate datasets (``gatenav/perception/offline/datasets``); the
 first four families and their cache names are unchanged by them (a
 ``contrast`` of 1 leaves every texture byte-identical).
 
-    MOTION = {kind: path, waypoints: [{t_s, position_m: [x, y], yaw_deg}, ...], loop: false,
+    MOTION = {kind: path, waypoints: [{t_s, position_m: [x, y], yaw_deg, height_m}, ...], loop: false,
               max_speed_mps: 0.5, max_yaw_rate_dps: 30, hold_within_m: 1.0}
-           | {kind: random_walk, along_m: 0.3, across_m: 0.5, yaw_deg: 20, max_speed_mps: 0.3,
+           | {kind: random_walk, along_m: 0.3, across_m: 0.5, yaw_deg: 20, up_m: 0, max_speed_mps: 0.3,
               max_yaw_rate_dps: 20, hold_s: [1, 4], start_s: 5, seed: null, hold_within_m: 1.0}
 
 A moving gate's ``position_m`` / ``yaw_deg`` are its pose at t = 0; ``gatenav.sitl.world.motion``
@@ -120,6 +120,7 @@ class Waypoint(_M):
     t_s: float = Field(gt=0)  # track time of arrival (the start pose is at t = 0)
     position_m: tuple[float, float]
     yaw_deg: float = 0.0  # absolute; interpolated as written (350 -> 10 turns back 340 deg)
+    height_m: float | None = None  # the opening's centre height; None: the gate's centre_height_m
 
 
 class PathMotion(_M):
@@ -140,6 +141,7 @@ class RandomWalkMotion(_M):
     along_m: float = Field(0.3, ge=0)  # +- along the gate's normal at t = 0
     across_m: float = Field(0.5, ge=0)  # +- across it
     yaw_deg: float = Field(20.0, ge=0, le=180)  # +- about the start yaw
+    up_m: float = Field(0.0, ge=0)  # +- in height (a gate on legs cannot go lower than its start)
     max_speed_mps: float = Field(0.3, gt=0)
     max_yaw_rate_dps: float = Field(20.0, gt=0)
     hold_s: tuple[float, float] = (1.0, 4.0)  # pause at each pose, uniform in this range

@@ -1,15 +1,18 @@
 # The lab room of two_gates with both gates carried about during the flight, as the paper's
-# moving-gate test (a person moved the gates by hand during a 5-minute flight: 13 passes, no crash).
+# moving-gate test (the gates "continuously moved (including vertically), even when the drone is
+# approaching them", by hand, during a 5-minute flight: 13 passes, 108 m, no crash).
 #
 #   x = -5 wall        gate_b (x=-2.5)    start (0,0)    gate_a (x=+1.5)      x = +4 wall
 #                      path: slides to           random walk: +-0.3 m along x,
-#                      y -0.4 and +0.4 and       +-0.5 m across, +-20 deg, a new pose
-#                      back, turning +-15 deg    every 3-10 s, from t = 8 s
+#                      y -0.4 and +0.4 and       +-0.5 m across, +-20 deg, lifted up to
+#                      back, turning +-15 deg,   0.25 m, a new pose every 2-6 s, from t = 8 s
+#                      lifted 0.2 m and lowered
 #
 # Both gates move like a carried gate (gatenav/sitl/world/motion.py): from pose to pose, stopping
-# at each, at most 0.3 m/s and 20 deg/s, and held still while the drone is within 1.0 m of the
-# gate's centre (nobody pulls a gate away from a drone flying through it; the mission's blind
-# traverse starts ~1 m in front of the gate). gate_a's walk is drawn from each flight's seed
+# at each, at most 0.3 m/s and 20 deg/s, also while the drone approaches, and held still only while
+# the drone is within 1.0 m of the gate's centre (nobody pulls a gate away from a drone flying
+# through it; the mission's blind traverse starts ~1.1 m in front of the gate). A gate on legs is
+# lifted, never sunk into the floor. gate_a's walk is drawn from each flight's seed
 # (seed: null), so seeds differ in where gate_a goes; gate_b's path is the same in every flight.
 # The bounds keep both frames 0.4 m or more from the distractors and the walls.
 description: two_gates with gate_a on a random walk and gate_b on a looping path (the paper's moving gates)
@@ -34,9 +37,10 @@ gates:
       along_m: 0.3
       across_m: 0.5
       yaw_deg: 20
+      up_m: 0.25                 # lifted off its feet by up to 0.25 m
       max_speed_mps: 0.3         # a person walking a gate across a room, slowly
       max_yaw_rate_dps: 20
-      hold_s: [3.0, 10.0]
+      hold_s: [2.0, 6.0]
       start_s: 8.0               # still through the take-off and the first approach's start
       seed: null                 # each flight's seed draws its own walk
       hold_within_m: 1.0
@@ -57,8 +61,10 @@ gates:
       waypoints:
         - {t_s: 10, position_m: [-2.5, 0.0], yaw_deg: 180}      # still for 10 s
         - {t_s: 14, position_m: [-2.5, -0.4], yaw_deg: 195}
-        - {t_s: 30, position_m: [-2.5, -0.4], yaw_deg: 195}     # held there
-        - {t_s: 37, position_m: [-2.3, 0.4], yaw_deg: 165}
+        - {t_s: 20, position_m: [-2.5, -0.4], yaw_deg: 195}     # held there
+        - {t_s: 24, position_m: [-2.5, -0.4], yaw_deg: 195, height_m: 1.2}   # lifted
+        - {t_s: 30, position_m: [-2.5, -0.4], yaw_deg: 195, height_m: 1.2}
+        - {t_s: 37, position_m: [-2.3, 0.4], yaw_deg: 165}      # and set down on the other side
         - {t_s: 52, position_m: [-2.3, 0.4], yaw_deg: 165}
         - {t_s: 60, position_m: [-2.5, 0.0], yaw_deg: 180}
 objects:

@@ -147,11 +147,15 @@ def _draw_gate(ax, centre, normal, width: float, **style) -> None:
 
 def _draw_motion(ax, motion: dict, widths: dict, color) -> None:
     """Each moving gate's centre path (thin, dotted) and its pose at the last sample; ``motion``:
-    ``{gate: [[t, x, y, yaw_deg], ...]}`` (the SITL's ``backend_report["gate_motion"]``)."""
+    ``{gate: [[t, x, y, yaw_deg, z], ...]}`` (the SITL's ``backend_report["gate_motion"]``; z, the
+    height, is not drawn in this top view)."""
     for name, samples in (motion or {}).items():
         try:
-            a = np.asarray(samples, dtype=float).reshape(-1, 4)
+            a = np.asarray(samples, dtype=float)
+            a = a.reshape(len(a), -1) if a.size else a.reshape(0, 4)
         except (TypeError, ValueError):
+            continue
+        if a.shape[1] < 4:
             continue
         if not len(a):
             continue

@@ -2,7 +2,9 @@
 
     python benchmarks/bench_render.py [--world two_gates] [--frames 100] [--busy-ms 6] [--renderer tiny]
 
-Prints the median ms per frame of the renderer (``gatenav.sitl.camera.make_renderer``, TinyRenderer
+First every registered renderer ("tiny", "gl", ...) side by side in this sitting: median ms per
+frame at 160x160 and 324x244 (and 160x160 with the segmentation mask), and each one's speed-up over
+"tiny" (run it under ``taskset -c 0`` for one core). Then the median ms per frame of the renderer (``gatenav.sitl.camera.make_renderer``, TinyRenderer
 by default) at 160x160 (crop) and
 324x244 (full sensor), with and without shadows, the cost of the
 post-processing, and the throughput of the RenderWorker pipeline: one main
@@ -54,6 +56,25 @@ def median_ms(fn, items) -> float:
     return statistics.median(times)
 
 
+def compare_renderers(spec, ps) -> None:
+    """Every renderer on the same poses, one after the other in this process: comparable numbers."""
+    print("\nrenderers side by side (this sitting), median ms/frame; x: tiny's time / this one's")
+    rows = {}
+    for name in available_renderers():
+        with make_renderer(name, spec) as renderer:  # a renderer that cannot start falls back, and says so
+            drawn_by = type(renderer).__name__ + (f" on {renderer.device}" if hasattr(renderer, "device") else "")
+            row = []
+            for output, seg in (("crop", False), ("full", False), ("crop", True)):
+                cam = HimaxCamera(CameraConfig(output=output), np.random.default_rng(0), spec)
+                cam.render_raw(renderer, *ps[0], segmentation=seg)  # warm-up
+                row.append(median_ms(lambda pq: cam.render_raw(renderer, *pq, segmentation=seg), ps))
+        rows[name] = row
+        base = rows.get("tiny", row)
+        cells = "  ".join(f"{label} {ms:6.2f} ms (x{b / ms:4.1f})"
+                          for label, ms, b in zip(("160x160", "324x244", "160x160+seg"), row, base))
+        print(f"  {name:5s} {cells}  [{drawn_by}]")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default="two_gates")
@@ -65,6 +86,7 @@ def main() -> None:
     spec = load_world(args.world)
     ps = poses(args.frames)
     print(f"world {spec.name}, {args.frames} frames, renderer {args.renderer}, pid {os.getpid()}")
+    compare_renderers(spec, ps)
 
     print("\nin-process render, median ms/frame")
     for shadows in (False, True):

@@ -6,6 +6,8 @@ One job per module:
                    ``gatenav.hal.camera_model`` (the conventions are in its docstring and ``model``'s).
 * ``renderer``     the renderer interface (``Renderer``), ``Lighting``, the clip planes.
 * ``tiny``         ``TinyRenderer`` (PyBullet's software rasteriser) and its matrices, ``render_raw``.
+* ``gl``           ``GLRenderer``: OpenGL through moderngl on a headless EGL context (llvmpipe on a
+                   CPU, the GPU where there is one), drawing what TinyRenderer draws ~9x faster.
 * ``registry``     renderers by name: ``make_renderer(name, world_spec, ...)``, the extension point
                    (how to add one: its docstring).
 * ``postprocess``  motion blur, vignetting, read noise.

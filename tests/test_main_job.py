@@ -113,13 +113,16 @@ def test_gatenav_fly_into_a_wall_exits_1(tmp_path):
     assert s["crashed"] is True and s["outcome"].startswith("aborted: crash")
 
 
-def test_the_same_seed_flies_the_same_flight_in_another_process(tmp_path):
-    """Same config and seed, two processes (the render worker and the CNN included): byte-identical
-    flight logs; another seed flies differently (the seed reaches the sensors)."""
+@pytest.mark.parametrize("aideck_worker", [False, True], ids=["in_process", "aideck_worker"])
+def test_the_same_seed_flies_the_same_flight_in_another_process(tmp_path, aideck_worker):
+    """Same config and seed, two processes (the render worker and the CNN included, or the AI-deck
+    worker drawing the frames and running the CNN): byte-identical flight logs; another seed flies
+    differently (the seed reaches the sensors)."""
     logs = []
     for k, seed in enumerate((3, 3, 4)):
         d = tmp_path / str(k)
-        proc, _ = _fly(d, "--quiet", "--duration", "6", "--seed", str(seed))
+        proc, _ = _fly(d, "--quiet", "--duration", "6", "--seed", str(seed),
+                       "--set", f"sitl.sensors.camera.aideck_worker={str(aideck_worker).lower()}")
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
         logs.append((d / "run" / "flightlog.csv").read_bytes())
     assert len(logs[0]) > 1000

@@ -24,7 +24,11 @@ flight side ages them from capture (``gatenav.hal.aideck.gate_link``).
 A status heartbeat goes out at ``status_rate_hz``, stamped with the GAP8's
 time as it is queued for the UART. The detector runs in this
 process at step 2; its output is only *released* at step 3, so the latency
-the flight side sees is the configured one whatever the host's speed.
+the flight side sees is the configured one whatever the host's speed. A
+detector that says ``deferred`` (the AI-deck worker's network,
+``gatenav.sitl.camera.aideck.WorkerNetwork``, computed in another process
+ahead of need) is asked for the frame's output at step 3 instead, when the
+message is due: the same bytes, with the most time for it to be ready.
 Whoever else wants the bytes on the wire (the MAVLink endpoint tunnels them)
 subscribes with :meth:`SimulatedGap8.on_bytes`; the UART stays the GAP8's.
 """
@@ -71,7 +75,7 @@ class SimulatedGap8:
         self.byte_time_s = BITS_PER_BYTE_8N1 / float(baud)
         self._last_frame_seq = -1
         self._busy_until = -math.inf
-        self._results: deque = deque()  # (release time, message)
+        self._results: deque = deque()  # (release time, frame, its estimate or None: asked at release)
         self._wire: deque = deque()  # (time the last byte is out, bytes)
         self._wire_free_at = 0.0
         self._det_seq = 0
@@ -102,7 +106,8 @@ class SimulatedGap8:
             else:
                 self.frames_dropped += 1
         while self._results and self._results[0][0] <= t + 1e-12:
-            self._send(self._results.popleft()[1], t)
+            _, frame, est = self._results.popleft()
+            self._send(self._detection(frame, est if est is not None else self._detect(frame)), t)
         if self.cfg.status_rate_hz > 0 and t + 1e-12 >= self._next_status:
             self._next_status = t + 1.0 / self.cfg.status_rate_hz
             self._send(self._status(t), t)
@@ -137,13 +142,26 @@ class SimulatedGap8:
         self._listeners.append(callback)
 
     def _infer(self, t: float, frame: Frame) -> None:
-        w0 = time.perf_counter()
-        est = self.detector.detect(frame)
-        self._host_infer_s += time.perf_counter() - w0
+        est = None if getattr(self.detector, "deferred", False) else self._detect(frame)
         lat = self.cfg.inference_latency_s
         self._busy_until = t + lat
         self.inferences += 1
         self._inference_times.append(t)
+        self._results.append((t + lat, frame, est))
+
+    def _detect(self, frame: Frame):
+        w0 = time.perf_counter()
+        est = self.detector.detect(frame)
+        self._host_infer_s += time.perf_counter() - w0
+        return est
+
+    def _detection(self, frame: Frame, est) -> GateDetection:
+        """The message of ``frame``'s inference, as it is released (counted and scored then: the
+        report's detections are the ones sent, whenever the network ran)."""
+        if est.n_visible:
+            self.gates_seen += 1
+        if self.truth is not None:
+            self._score(frame, est)
         corners = tuple((float(u), float(v)) for u, v in est.corners_px)
         msg = GateDetection(
             seq=self._det_seq & 0xFFFFFFFF,
@@ -155,11 +173,7 @@ class SimulatedGap8:
             image_size=tuple(self.detector.image_size),  # type: ignore[arg-type]
         )
         self._det_seq += 1
-        if est.n_visible:
-            self.gates_seen += 1
-        if self.truth is not None:
-            self._score(frame, est)
-        self._results.append((t + lat, msg))
+        return msg
 
     def _score(self, frame: Frame, est) -> None:
         tr = self.truth(frame)

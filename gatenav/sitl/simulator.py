@@ -177,13 +177,18 @@ class Simulation:
         self.parameters = ParameterTable()
 
         self.camera = None
+        gap8_on = sc.gap8.enabled and gap8_uart is not None
         if ss.camera.enabled:
             from .camera import CameraPipeline
 
-            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer)
+            g8 = sc.gap8  # with the AI-deck worker, a network runs there on every frame (the oracle stays here)
+            network = ((g8.detector, g8.weights, g8.precision, g8.runtime)
+                       if ss.camera.aideck_worker and gap8_on and g8.detector != ORACLE_DETECTOR else None)
+            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer,
+                                         network=network)
         self.gap8 = None
         self.truth_oracle = None  # set with the GAP8: the noise-free oracle that scores it
-        if self.camera is not None and sc.gap8.enabled and gap8_uart is not None:
+        if self.camera is not None and gap8_on:
             self.gap8 = self._build_gap8(sc, gap8_uart, rngs["gap8"])
 
         from .battery import BatteryModel
@@ -283,10 +288,14 @@ class Simulation:
             return SimulatedGap8(g8, OracleDetector(g8.oracle, sc.sensors.camera, self.world.gates, rng,
                                                     self.world_motion),
                                  uart, sc.uart.baud)
-        # a trained network on the rendered frame (ConfigError if its weights are missing)
-        from gatenav.perception.registry import build_detector
+        # a trained network on the rendered frame (ConfigError if its weights are missing), run by the
+        # AI-deck worker on each frame as it is drawn, or here by the GAP8 on the frames it takes
+        if self.camera.runs_network:
+            detector = self.camera.network_detector()
+        else:
+            from gatenav.perception.registry import build_detector
 
-        detector = build_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
+            detector = build_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
         return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self.true_corners)
 
     def true_corners(self, frame: Frame):

@@ -14,6 +14,8 @@ One job per module:
 * ``bands``        an image as horizontal bands drawn by several processes.
 * ``himax``        ``HimaxCamera``: config + rng + world -> poses, projections, frames.
 * ``worker``       ``RenderWorker``: raw frames drawn in a second process.
+* ``aideck``       ``AideckWorker``: the simulated AI-deck in a second process (whole frame, noise, the
+                   GAP8's network), ``WorkerNetwork``: its network as the GAP8's detector.
 * ``pipeline``     ``CameraPipeline``: frames on the simulated clock (capture, latency, delivery).
 
 Every public name is importable from ``gatenav.sitl.camera``.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 from gatenav.hal.camera_model import CameraModel, CameraMount, in_image, project_points, sensor_window
 
+from .aideck import AideckWorker, WorkerNetwork
 from .bands import band_intrinsics, split_rows
 from .himax import HimaxCamera
 from .model import body_from_camera_rotation, camera_intrinsics, camera_model, camera_mount, camera_pose, crop_offset
@@ -34,10 +37,11 @@ from .tiny import TinyRenderer, projection_matrix, render_raw, view_matrix
 from .worker import WORKER_TIMEOUT_S, RenderWorker
 
 __all__ = [
-    "BLUR_DEPTH_M", "CameraModel", "CameraMount", "CameraPipeline", "DEFAULT_LIGHTING", "DEFAULT_RENDERER", "FAR_M",
+    "AideckWorker", "BLUR_DEPTH_M", "CameraModel", "CameraMount", "CameraPipeline", "DEFAULT_LIGHTING", "DEFAULT_RENDERER", "FAR_M",
     "HimaxCamera", "Lighting", "NEAR_M", "RenderWorker", "Renderer", "TinyRenderer", "WORKER_TIMEOUT_S",
     "available_renderers", "band_intrinsics", "blur_vector", "body_from_camera_rotation", "camera_intrinsics",
     "camera_model", "camera_mount", "camera_pose", "crop_offset", "directional_box_blur", "in_image",
     "make_renderer", "postprocess", "project_points", "projection_matrix", "register_renderer", "render_raw",
     "renderer_class", "rgb_to_grey", "sensor_window", "split_rows", "view_matrix", "vignetting_gain",
+    "WorkerNetwork",
 ]

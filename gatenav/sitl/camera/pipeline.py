@@ -18,6 +18,11 @@ Why bands and not whole frames round-robin: a frame is due ``latency_s``
 (20 ms) of simulated time after its capture, which at 25x real time is under
 a millisecond of wall time, so a frame cannot be drawn ahead of need and a
 second worker rendering the *next* frame would sit idle.
+
+With ``aideck_worker`` one process (``aideck.AideckWorker``, the simulated AI-deck) draws each whole
+frame, post-processes it with this pipeline's rng stream and runs the GAP8's network on it: this
+process submits at capture and collects the frame at capture + ``latency_s``, and the estimate when
+the simulated GAP8 asks ``estimate(seq)`` for it, so the loop draws nothing itself.
 """
 
 from __future__ import annotations
@@ -37,12 +42,16 @@ from .bands import band_intrinsics, split_rows
 from .himax import HimaxCamera
 from .registry import DEFAULT_RENDERER
 
+_IN_AIDECK = "aideck"  # an in-flight frame's image: with the AI-deck worker, to be collected from it
+
 
 class CameraPipeline:
     """The camera's frames for the simulator's loop: ``on_tick`` captures, ``latest`` is what has arrived."""
 
     def __init__(self, cfg: CameraConfig, rng: np.random.Generator, world_spec: WorldSpec,
-                 renderer: str = DEFAULT_RENDERER) -> None:
+                 renderer: str = DEFAULT_RENDERER, network: tuple | None = None) -> None:
+        """``network``: ``build_detector``'s ``(name, weights, precision, runtime)`` for the AI-deck worker
+        to run on every frame (``cfg.aideck_worker`` only; None: frames only)."""
         self.cfg = cfg
         self.camera = HimaxCamera(cfg, rng, world_spec, renderer=renderer)
         self.intrinsics = self.camera.intrinsics
@@ -54,15 +63,24 @@ class CameraPipeline:
         self._in_flight: deque = deque()
         # band 0 is drawn here, bands 1.. by the workers (render_workers: 0 draws the whole frame here)
         self._render = cfg.render
-        bands = split_rows(self.intrinsics.height, cfg.render_workers + 1) if cfg.render else [(0, self.intrinsics.height)]
+        # the simulated AI-deck in one process: whole frames, noise and the network there (render_workers unused)
+        self._aideck = None
+        self.worker_s = np.zeros(3)  # the AI-deck worker's host time: render, post-process, network
+        self.estimates = 0  # network outputs taken from the AI-deck worker
+        if cfg.render and cfg.aideck_worker:
+            from .aideck import AideckWorker
+
+            self._aideck = AideckWorker(self.camera, network)
+        bands = (split_rows(self.intrinsics.height, cfg.render_workers + 1) if cfg.render and self._aideck is None
+                 else [(0, self.intrinsics.height)])
         self._bands = bands
         self._local_intr = band_intrinsics(self.intrinsics, bands[0]) if len(bands) > 1 else self.intrinsics
         self._workers = [self.camera.make_worker(rows=rows) for rows in bands[1:]]
-        self._renderer = self.camera.make_renderer() if cfg.render else None
+        self._renderer = self.camera.make_renderer() if cfg.render and self._aideck is None else None
         self._blank = np.zeros((self.intrinsics.height, self.intrinsics.width), dtype=np.uint8)
         self.frames = 0
         self.render_s = 0.0  # time this process spent drawing its band
-        self.wait_s = 0.0  # time the loop spent waiting for the workers' bands
+        self.wait_s = 0.0  # time the loop spent waiting for the workers' bands (the AI-deck's frames and estimates)
         self.post_s = 0.0  # blur, vignetting, noise
 
     def on_tick(self, t: float, pos, quat, vel, omega_world, gate_poses=None) -> None:
@@ -79,6 +97,10 @@ class CameraPipeline:
             w_body = to_body(p.getMatrixFromQuaternion(quat), omega_world)
             if not self._render:
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
+                return
+            if self._aideck is not None:
+                self._aideck.submit(seq, t, pos, quat, vel, w_body, gate_poses)
+                q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, _IN_AIDECK))
                 return
             for w in self._workers:  # first, so they draw while this process does
                 w.submit(seq, pos, quat, gate_poses)
@@ -97,6 +119,15 @@ class CameraPipeline:
             self.latest_pose = (pos, quat)
             self.frames += 1
             return
+        if raw is _IN_AIDECK:
+            w0 = time.perf_counter()
+            img, host_s = self._aideck.collect(seq)
+            self.wait_s += time.perf_counter() - w0
+            self.worker_s[:2] += host_s
+            self._latest = Frame(img, t_capture, self.intrinsics, seq, Pose(pos, quat))
+            self.latest_pose = (pos, quat)
+            self.frames += 1
+            return
         if self._workers:
             w0 = time.perf_counter()
             raw = np.vstack([raw] + [w.collect(seq) for w in self._workers])
@@ -111,19 +142,56 @@ class CameraPipeline:
     def latest(self) -> Frame | None:
         return self._latest
 
+    @property
+    def runs_network(self) -> bool:
+        """Whether the AI-deck worker runs a network on the frames (``network_detector``)."""
+        return self._aideck is not None and self._aideck.network_args is not None
+
+    def network_detector(self):
+        """The worker's network as a ``GateDetector`` for the simulated GAP8 (``aideck.WorkerNetwork``):
+        waits for the worker to start; a ConfigError if it could not build the network."""
+        from .aideck import WorkerNetwork
+
+        try:
+            self._aideck.wait_ready()
+        except BaseException:
+            self.close()  # nothing left running behind the error
+            raise
+        return WorkerNetwork(self._aideck.network, self.estimate)
+
+    def estimate(self, seq: int):
+        """The AI-deck worker's network output for frame ``seq`` (waits for it if the worker is late)."""
+        w0 = time.perf_counter()
+        est, host_s = self._aideck.collect_estimate(seq)
+        self.wait_s += time.perf_counter() - w0
+        self.worker_s[2] += host_s
+        self.estimates += 1
+        return est
+
     def report(self) -> dict:
         return {
             "frames": self.frames,
             "resolution": [self.intrinsics.width, self.intrinsics.height],
             "rendered": self._render,
             "render_workers": len(self._workers),
+            "aideck_worker": self._aideck is not None,
             "bands": [list(b) for b in self._bands],
             "render_ms_per_frame": round(1e3 * self.render_s / self.frames, 2) if self.frames else None,
-            "wait_ms_per_frame": round(1e3 * self.wait_s / self.frames, 2) if self.frames and self._workers else None,
+            "wait_ms_per_frame": (round(1e3 * self.wait_s / self.frames, 2)
+                                  if self.frames and (self._workers or self._aideck) else None),
             "postprocess_ms_per_frame": round(1e3 * self.post_s / self.frames, 2) if self.frames and self._render else None,
+            **({} if self._aideck is None or not self.frames else {  # host time in the worker, per frame
+                "worker_ms_per_frame": {"render": round(1e3 * float(self.worker_s[0]) / self.frames, 2),
+                                        "postprocess": round(1e3 * float(self.worker_s[1]) / self.frames, 2),
+                                        "network": (round(1e3 * float(self.worker_s[2]) / self.estimates, 2)
+                                                    if self.estimates else None)},
+            }),
         }
 
     def close(self) -> None:
+        if self._aideck is not None:
+            self._aideck.close()
+            self._aideck = None
         for w in self._workers:
             w.close()
         self._workers = []

@@ -95,6 +95,8 @@ class RenderWorker:
     ``if __name__ == "__main__":`` guard.
     """
 
+    what = "render worker"  # how its errors name it
+
     def __init__(
         self,
         cfg: CameraConfig,
@@ -113,16 +115,16 @@ class RenderWorker:
             rows = (int(rows[0]), int(rows[1]))
         self.rows = rows
         self.timeout_s = float(timeout_s)
+        self._start(_worker_main, (cfg.model_dump(), world_spec.model_dump(),
+                                   astuple(lighting if lighting is not None else world_lighting(world_spec)), rows,
+                                   renderer), "gatenav-render")
+
+    def _start(self, target, args: tuple, name: str) -> None:
+        """Spawn ``target(conn, *args)`` (a subclass gives its own process body: ``aideck.AideckWorker``)."""
         self._closed = True  # until started, so __del__ of a half-built worker is harmless
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(
-            target=_worker_main,
-            args=(child, cfg.model_dump(), world_spec.model_dump(),
-                  astuple(lighting if lighting is not None else world_lighting(world_spec)), rows, renderer),
-            name="gatenav-render",
-            daemon=True,
-        )
+        self._proc = ctx.Process(target=target, args=(child, *args), name=name, daemon=True)
         self._proc.start()
         child.close()  # the parent keeps only its end: EOF when the worker dies
         self._closed = False
@@ -192,29 +194,32 @@ class RenderWorker:
     def submit(self, seq: int, body_pos, body_quat, gate_poses=None) -> None:
         """Draw frame ``seq`` from this body pose; ``gate_poses`` ({name: (x, y, yaw, z)}) moves the
         world's moving gates there first (they stay there for later frames)."""
+        self._request(int(seq), (tuple(map(float, body_pos)), tuple(map(float, body_quat)),
+                                 dict(gate_poses) if gate_poses else None))
+
+    def _request(self, seq: int, args: tuple) -> None:
+        """Send ``(seq, *args)`` to the process: its frame ``seq`` is then pending."""
         if self._closed:
-            raise RuntimeError("render worker is closed")
-        seq = int(seq)
+            raise RuntimeError(f"{self.what} is closed")
         if seq in self._pending or seq in self._done:
-            raise ValueError(f"render worker: frame {seq} is already pending")
+            raise ValueError(f"{self.what}: frame {seq} is already pending")
         self._pending.add(seq)
         try:
-            self._conn.send((seq, tuple(map(float, body_pos)), tuple(map(float, body_quat)),
-                             dict(gate_poses) if gate_poses else None))
+            self._conn.send((seq, *args))
         except (OSError, ValueError) as err:
             self._pending.discard(seq)
             self._proc.join(timeout=1.0)
             raise RuntimeError(
-                f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) ({err})"
+                f"{self.what} (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) ({err})"
             ) from None
 
     def collect(self, seq: int, timeout: float | None = None) -> np.ndarray:
         seq = int(seq)
         if seq not in self._done:
             if self._closed:
-                raise RuntimeError("render worker is closed")
+                raise RuntimeError(f"{self.what} is closed")
             if seq not in self._pending:
-                raise KeyError(f"render worker: frame {seq} was never submitted")
+                raise KeyError(f"{self.what}: frame {seq} was never submitted")
             self._pump(lambda: seq in self._done, timeout, f"frame {seq}")
         out = self._done.pop(seq)
         if isinstance(out, BaseException):
@@ -227,13 +232,13 @@ class RenderWorker:
         if kind == "ready":
             self._ready = True
         elif kind == "fatal":
-            raise RuntimeError(f"render worker failed to start:\n{payload}")
+            raise RuntimeError(f"{self.what} failed to start:\n{payload}")
         elif kind == "frame":
             self._pending.discard(seq)
             self._done[seq] = payload
         elif kind == "error":
             self._pending.discard(seq)
-            self._done[seq] = RuntimeError(f"render worker failed on frame {seq}:\n{payload}")
+            self._done[seq] = RuntimeError(f"{self.what} failed on frame {seq}:\n{payload}")
 
     def _drain(self) -> None:
         try:
@@ -253,16 +258,16 @@ class RenderWorker:
             except (EOFError, OSError, ValueError):
                 self._proc.join(timeout=1.0)
                 raise RuntimeError(
-                    f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
+                    f"{self.what} (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
                     f"while waiting for {what}"
                 ) from None
             if msg is None:
                 if not self._proc.is_alive():
                     raise RuntimeError(
-                        f"render worker (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
+                        f"{self.what} (pid {self._proc.pid}) died (exit code {self._proc.exitcode}) "
                         f"while waiting for {what}"
                     )
                 if remaining <= 0:
-                    raise RuntimeError(f"render worker: no {what} within {limit:.1f} s")
+                    raise RuntimeError(f"{self.what}: no {what} within {limit:.1f} s")
                 continue
             self._handle(msg)

@@ -71,6 +71,10 @@ class CameraConfig(_Section):
     # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
     # gatenav/sitl/camera/pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
     render_workers: int = Field(1, ge=0, le=8)
+    # true: one process, the simulated AI-deck, draws each whole frame, adds its noise and runs the GAP8's
+    # network on it while this one flies on (gatenav/sitl/camera/aideck.py; render_workers unused): the
+    # same flight, byte for byte, as render_workers 0 without it. For the fast "gl" renderer
+    aideck_worker: bool = False
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster
     render: bool = True

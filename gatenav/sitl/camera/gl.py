@@ -45,8 +45,8 @@ import os
 import numpy as np
 
 from gatenav.hal.types import CameraIntrinsics
-from gatenav.sitl.world import WorldSpec, gate_geometry
-from gatenav.sitl.world.builder import WALL_THICKNESS_M
+from gatenav.sitl.world import WorldSpec
+from gatenav.sitl.world.walk import walk_world
 from gatenav.sitl.world.meshes import box_mesh, cylinder_mesh
 from gatenav.sitl.world.textures import TEXTURE_PX, texture_file, texture_tile_m
 
@@ -393,60 +393,10 @@ class _Scene:
         return self._add(kind, name, mesh, (1.0, 1.0, 1.0), self._layer(surface, key), centre, yaw)
 
     def _walk(self) -> None:
-        # keep in step with gatenav.sitl.world.builder.build_world (tests/test_renderer_gl.py compares)
-        spec = self.spec
-        room = spec.room
-        lx, ly, lz = room.size_m
-        ox, oy = room.origin_m
-        t = WALL_THICKNESS_M
-        self.box("floor", "floor", room.floor, "floor", [ox, oy, -t / 2], [lx / 2 + t, ly / 2 + t, t / 2],
-                 only_face=(2, 1.0))
-        walls = [
-            ("wall_px", [ox + lx / 2 + t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, -1.0)),
-            ("wall_nx", [ox - lx / 2 - t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, 1.0)),
-            ("wall_py", [ox, oy + ly / 2 + t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, -1.0)),
-            ("wall_ny", [ox, oy - ly / 2 - t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, 1.0)),
-        ]
-        for name, centre, half, face in walls:
-            self.box("wall", name, room.walls, "walls", centre, half, only_face=face)
-        self.box("ceiling", "ceiling", room.ceiling, "ceiling", [ox, oy, lz + t / 2],
-                 [lx / 2 + t, ly / 2 + t, t / 2], only_face=(2, -1.0))
-        for gi, g in enumerate(spec.gates):
-            info = gate_geometry(g)
-            yaw = math.radians(g.yaw_deg)
-            right, c = info.right, info.centre
-            up = np.array([0.0, 0.0, 1.0])
-            w, h = g.opening_m
-            bar = g.bar_m
-            key = f"gates.{gi}"
-            parts = [
-                ("top", c + (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
-                ("bottom", c - (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
-                ("left", c - (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
-                ("right", c + (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
-            ]
-            frame_bottom = c[2] - h / 2 - bar
-            if g.legs and frame_bottom > 1e-6:
-                for side, sgn in (("leg_left", -1.0), ("leg_right", 1.0)):
-                    foot = c + sgn * (w / 2 + bar / 2) * right
-                    parts.append((side, np.array([foot[0], foot[1], frame_bottom / 2]),
-                                  [bar / 2, bar / 2, frame_bottom / 2]))
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            x0, y0 = float(c[0]), float(c[1])
-            self.gate_z[g.name] = float(c[2])
-            self.gate_parts[g.name] = [
-                (self.box("gate", f"{g.name}.{part}", g.surface, key, pc, half, yaw),
-                 (cy * (pc[0] - x0) + sy * (pc[1] - y0), -sy * (pc[0] - x0) + cy * (pc[1] - y0), float(pc[2] - c[2])))
-                for part, pc, half in parts
-            ]
-        for oi, o in enumerate(spec.objects):
-            key = f"objects.{oi}"
-            yaw = math.radians(o.yaw_deg)
-            if o.shape == "box":
-                self.box("object", o.name, o.surface, key, o.position_m, np.asarray(o.size_m) / 2, yaw)
-            else:
-                r, hgt = o.size_m
-                self.cylinder("object", o.name, o.surface, key, o.position_m, r, hgt, yaw)
+        # the builder's own walk (gatenav.sitl.world.walk): the same bodies, ids and gate parts
+        for info, parts in walk_world(self.spec, self):
+            self.gate_z[info.name] = float(info.centre[2])
+            self.gate_parts[info.name] = parts
 
     def place_gate(self, name: str, x: float, y: float, yaw: float, z: float | None = None) -> list[_Part]:
         """``BuiltWorld.place_gate``'s layout: the parts' poses for the gate at (x, y, yaw, z)."""

@@ -6,7 +6,10 @@ The world's *description* needs no PyBullet:
 * ``loading``   shipped names (``gatenav/sitl/worlds/<name>.yaml``) or paths, YAML, error messages,
                 cross-field checks: ``load_world``, ``world_from_dict``.
 * ``layout``    geometry from the spec: ``GateInfo`` and ``gate_geometry`` (corners, axes, the
-                side a viewer sees), ``start_blocked_by``.
+                side a viewer sees), ``start_blocked_by``, ``place_gate``.
+* ``motion``    moving gates: tracks and ``WorldMotion`` (where each gate is at each moment).
+* ``walk``      the one walk over the world's bodies in build order (``walk_world``), which the
+                PyBullet builder and the gl renderer both draw.
 
 Its *builders* turn it into something to draw:
 

@@ -7,6 +7,7 @@ those ids in their segmentation masks (``gatenav.sitl.camera.renderer``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from .layout import GateInfo, frozen_array, gate_geometry
+from .layout import GateInfo, frozen_array
 from .meshes import box_mesh, cylinder_mesh
 from .schema import Surface, WorldError, WorldSpec
 from .textures import texture_file, texture_tile_m
+from .walk import WALL_THICKNESS_M, walk_world  # noqa: F401 (WALL_THICKNESS_M: the builder's name, kept)
 
-WALL_THICKNESS_M = 0.1  # floor, wall and ceiling slabs (our choice; only their inner faces are drawn)
 
 
 @dataclass
@@ -128,80 +129,19 @@ class _Builder:
 def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
     """Create the world's static bodies in PyBullet client ``client``.
 
-    Bodies are created in a fixed order (floor, walls +x -x +y -y, ceiling,
+    Bodies are created in ``walk.walk_world``'s fixed order (floor, walls +x -x +y -y, ceiling,
     gates, objects), so two clients built from the same spec have the same
-    body ids and render the same images.
+    body ids and render the same images (and the gl renderer, walking the same, the same ids).
     """
     b = _Builder(client, spec)
+    gates: list[GateInfo] = []
+    gate_parts: dict[str, list] = {}
+    for info, parts in walk_world(spec, b):
+        gates.append(dataclasses.replace(info, body_ids=tuple(body for body, _ in parts)))
+        gate_parts[info.name] = parts
     room = spec.room
     lx, ly, lz = room.size_m
     ox, oy = room.origin_m
-    t = WALL_THICKNESS_M
-    # floor: top face at z = 0, under the walls too
-    b.box("floor", "floor", room.floor, "floor", [ox, oy, -t / 2], [lx / 2 + t, ly / 2 + t, t / 2], only_face=(2, 1.0))
-    # walls: inner faces on the room's boundary, full height
-    # (the last item: the inner face, the only one drawn)
-    walls = [
-        ("wall_px", [ox + lx / 2 + t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, -1.0)),
-        ("wall_nx", [ox - lx / 2 - t / 2, oy, lz / 2], [t / 2, ly / 2 + t, lz / 2], (0, 1.0)),
-        ("wall_py", [ox, oy + ly / 2 + t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, -1.0)),
-        ("wall_ny", [ox, oy - ly / 2 - t / 2, lz / 2], [lx / 2, t / 2, lz / 2], (1, 1.0)),
-    ]
-    for name, centre, half, face in walls:
-        b.box("wall", name, room.walls, "walls", centre, half, only_face=face)
-    b.box("ceiling", "ceiling", room.ceiling, "ceiling", [ox, oy, lz + t / 2], [lx / 2 + t, ly / 2 + t, t / 2],
-          only_face=(2, -1.0))
-
-    gates: list[GateInfo] = []
-    gate_parts: dict[str, list] = {}
-    for gi, g in enumerate(spec.gates):
-        info = gate_geometry(g)
-        yaw = math.radians(g.yaw_deg)
-        right, c = info.right, info.centre
-        up = np.array([0.0, 0.0, 1.0])
-        w, h = g.opening_m
-        bar = g.bar_m
-        key = f"gates.{gi}"
-        # box local axes: x = normal (depth), y = left (= -right), z = up
-        parts = [
-            ("top", c + (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
-            ("bottom", c - (h / 2 + bar / 2) * up, [bar / 2, w / 2 + bar, bar / 2]),
-            ("left", c - (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
-            ("right", c + (w / 2 + bar / 2) * right, [bar / 2, bar / 2, h / 2]),
-        ]
-        frame_bottom = c[2] - h / 2 - bar
-        if g.legs and frame_bottom > 1e-6:
-            for side, sgn in (("leg_left", -1.0), ("leg_right", 1.0)):
-                foot = c + sgn * (w / 2 + bar / 2) * right
-                parts.append((side, np.array([foot[0], foot[1], frame_bottom / 2]), [bar / 2, bar / 2, frame_bottom / 2]))
-        ids = tuple(b.box("gate", f"{g.name}.{part}", g.surface, key, centre, half, yaw) for part, centre, half in parts)
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        x0, y0 = float(c[0]), float(c[1])
-        gate_parts[g.name] = [
-            (body, (cy * (pc[0] - x0) + sy * (pc[1] - y0), -sy * (pc[0] - x0) + cy * (pc[1] - y0), float(pc[2] - c[2])))
-            for body, (_, pc, _) in zip(ids, parts)
-        ]
-        gates.append(
-            GateInfo(
-                name=info.name,
-                centre=info.centre,
-                normal=info.normal,
-                opening=info.opening,
-                bar_m=info.bar_m,
-                inner_corners_world=info.inner_corners_world,
-                outer_corners_world=info.outer_corners_world,
-                body_ids=ids,
-            )
-        )
-
-    for oi, o in enumerate(spec.objects):
-        key = f"objects.{oi}"
-        yaw = math.radians(o.yaw_deg)
-        if o.shape == "box":
-            b.box("object", o.name, o.surface, key, o.position_m, np.asarray(o.size_m) / 2, yaw)
-        else:
-            r, hgt = o.size_m
-            b.cylinder("object", o.name, o.surface, key, o.position_m, r, hgt, yaw)
 
     return BuiltWorld(
         client=client,

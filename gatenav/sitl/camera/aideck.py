@@ -163,11 +163,7 @@ class AideckWorker(RenderWorker):
                 raise RuntimeError(f"{self.what} is closed")
             if self.network_args is None:
                 raise RuntimeError(f"{self.what} runs no network")
-            self._pump(lambda: seq in self._estimates, timeout, f"the network's output for frame {seq}")
-        out = self._estimates.pop(seq)
-        if isinstance(out, BaseException):
-            raise out
-        return out
+        return self._take(self._estimates, seq, timeout, f"the network's output for frame {seq}")
 
     def _handle(self, msg) -> None:
         kind, seq, payload = msg

@@ -220,13 +220,19 @@ class RenderWorker:
                 raise RuntimeError(f"{self.what} is closed")
             if seq not in self._pending:
                 raise KeyError(f"{self.what}: frame {seq} was never submitted")
-            self._pump(lambda: seq in self._done, timeout, f"frame {seq}")
-        out = self._done.pop(seq)
+        return self._take(self._done, seq, timeout, f"frame {seq}")
+
+    # -- internals
+    def _take(self, store: dict, seq: int, timeout: float | None, what: str):
+        """``store[seq]`` once the worker has sent it (pumping the pipe until then), removed; an error
+        the worker sent for it is raised here."""
+        if seq not in store:
+            self._pump(lambda: seq in store, timeout, what)
+        out = store.pop(seq)
         if isinstance(out, BaseException):
             raise out
         return out
 
-    # -- internals
     def _handle(self, msg) -> None:
         kind, seq, payload = msg
         if kind == "ready":

@@ -42,16 +42,19 @@ class GateJudge:
         ]
         self.motion = motion if motion else None
         self._moving = [k for k, g in enumerate(self.gates) if self.motion and g[0] in self.motion.tracks]
+        self._planes = [self._plane(g) for g in self.gates]
         self._prev: list[float] | None = None
-        self._prev_pos: np.ndarray | None = None
+        self._prev_pos: tuple[float, float, float] | None = None
         self.passages: list[GatePassage] = []
         self.misses = 0  # plane crossings outside an opening (beside or over a gate)
 
     def update(self, t: float, pos) -> GatePassage | None:
-        p = np.asarray(pos, dtype=float)
         if self._moving:
             self._follow_motion()
-        side = [float(np.dot(p - c, n)) for _, c, n, _, _, _ in self.gates]
+        # the side of each plane, in plain floats on every tick: the same products summed in the same
+        # order as np.dot(p - c, n) (the same bits), without two small arrays per gate
+        x0, y0, z0 = pos[0], pos[1], pos[2]
+        side = [(x0 - cx) * nx + (y0 - cy) * ny + (z0 - cz) * nz for cx, cy, cz, nx, ny, nz in self._planes]
         out = None
         if self._prev is not None:
             for k, (name, c, n, r, hw, hh) in enumerate(self.gates):
@@ -59,7 +62,8 @@ class GateJudge:
                 if (s0 < 0.0) == (s1 < 0.0) or s0 == s1:
                     continue
                 a = s0 / (s0 - s1)
-                x = self._prev_pos + a * (p - self._prev_pos)
+                q = np.array(self._prev_pos)
+                x = q + a * (np.asarray(pos, dtype=float) - q)
                 right = float(np.dot(x - c, r))
                 up = float(x[2] - c[2])
                 if abs(right) <= hw and abs(up) <= hh:
@@ -68,7 +72,7 @@ class GateJudge:
                 elif abs(right) <= hw + 1.0 and abs(up) <= hh + 1.0:
                     self.misses += 1
         self._prev = side
-        self._prev_pos = p
+        self._prev_pos = (x0, y0, z0)
         return out
 
     def _follow_motion(self) -> None:
@@ -77,7 +81,14 @@ class GateJudge:
             name, _, _, _, hw, hh = self.gates[k]
             x, y, yaw, z = current[name]
             cy, sy = math.cos(yaw), math.sin(yaw)
-            self.gates[k] = (name, np.array([x, y, z]), np.array([cy, sy, 0.0]), np.array([sy, -cy, 0.0]), hw, hh)
+            self.gates[k] = g = (name, np.array([x, y, z]), np.array([cy, sy, 0.0]), np.array([sy, -cy, 0.0]), hw, hh)
+            self._planes[k] = self._plane(g)
+
+    @staticmethod
+    def _plane(gate) -> tuple[float, float, float, float, float, float]:
+        """A gate's centre and normal as six floats."""
+        _, c, n, _, _, _ = gate
+        return (float(c[0]), float(c[1]), float(c[2]), float(n[0]), float(n[1]), float(n[2]))
 
     def report(self) -> dict:
         times = [q.t for q in self.passages]

@@ -72,6 +72,11 @@ class Vehicle:
         self.dt = dt
         self.rpm = [0.0, 0.0, 0.0, 0.0]
         self._alpha = 1.0 - math.exp(-dt / cfg.motor_time_constant_s)  # exact first-order step
+        # the config's numbers as plain attributes, read on every tick (the config is frozen)
+        self._pwm_scale, self._pwm_const = cfg.pwm2rpm_scale, cfg.pwm2rpm_const
+        self._kf, self._km = cfg.kf, cfg.km
+        self._ge = (cfg.ground_effect_h_clip_m, cfg.ground_effect_coeff, cfg.prop_radius_m)
+        self._drag = (cfg.drag_coeff_xy, cfg.drag_coeff_z)
         half = [s / 2.0 for s in cfg.collision_box_m]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=client)
@@ -108,13 +113,16 @@ class Vehicle:
     def step_motors(self, pwm: tuple[int, int, int, int]) -> None:
         a = self._alpha
         rpm = self.rpm
-        for i in range(4):
-            rpm[i] += a * (self.pwm_to_rpm(pwm[i]) - rpm[i])
+        scale, const = self._pwm_scale, self._pwm_const
+        for i in range(4):  # pwm_to_rpm inlined
+            w = pwm[i]
+            rpm[i] += a * ((scale * w + const if w > 0 else 0.0) - rpm[i])
 
     # ------------------------------------------------------------------ effects
     def thrusts(self, R: tuple, z: float) -> list[float]:
-        kf = self.cfg.kf
-        f = [kf * r * r for r in self.rpm]
+        kf = self._kf
+        r0, r1, r2, r3 = self.rpm
+        f = [kf * r0 * r0, kf * r1 * r1, kf * r2 * r2, kf * r3 * r3]
         if self.cfg.ground_effect:
             self._ground_effect(f, R, z)
         return f
@@ -123,18 +131,24 @@ class Vehicle:
         """Extra thrust near the floor (BaseAviary._groundEffect, Shi et al. 2019)."""
         if R[8] < 0.5:  # more than 60 deg tilted: the model does not apply
             return
-        c = self.cfg
+        clip, coeff, radius = self._ge
         arm = self.params.arm_xy
-        for i, (mx, my) in enumerate(self._MOTOR_XY):
-            h = z + R[6] * mx * arm + R[7] * my * arm  # prop height: z + row 3 of R times the offset
-            h = max(h, c.ground_effect_h_clip_m)
-            f[i] *= 1.0 + c.ground_effect_coeff * (c.prop_radius_m / (4.0 * h)) ** 2
+        # prop height: z + row 3 of R times the motor's offset (+-arm, +-arm); R[6] * (+-1.0) * arm is
+        # +-(R[6] * arm) exactly, so the unit signs of _MOTOR_XY (M1..M4, in this order) are folded in
+        # without changing a bit
+        a6 = R[6] * arm
+        a7 = R[7] * arm
+        for i, h in enumerate((z + a6 + -a7, z + -a6 + -a7, z + -a6 + a7, z + a6 + a7)):
+            if h < clip:  # max(h, clip)
+                h = clip
+            f[i] *= 1.0 + coeff * (radius / (4.0 * h)) ** 2
 
     def _drag_body(self, v_body: tuple[float, float, float]) -> tuple[float, float, float]:
         """Rotor drag, proportional to total prop speed and body velocity (BaseAviary._drag)."""
-        w = _RPM_TO_RAD_S * (self.rpm[0] + self.rpm[1] + self.rpm[2] + self.rpm[3])
-        c = self.cfg
-        return (-c.drag_coeff_xy * w * v_body[0], -c.drag_coeff_xy * w * v_body[1], -c.drag_coeff_z * w * v_body[2])
+        rpm = self.rpm
+        w = _RPM_TO_RAD_S * (rpm[0] + rpm[1] + rpm[2] + rpm[3])
+        cxy, cz = self._drag
+        return (-cxy * w * v_body[0], -cxy * w * v_body[1], -cz * w * v_body[2])
 
     def wrench_body(self, R: tuple, z: float, v_body: tuple[float, float, float]):
         """Total force and torque in the body frame."""
@@ -142,7 +156,7 @@ class Vehicle:
         arm = self.params.arm_xy
         tx = arm * (-f[0] - f[1] + f[2] + f[3])
         ty = arm * (-f[0] + f[1] + f[2] - f[3])
-        km = self.cfg.km
+        km = self._km
         rpm = self.rpm
         tz = km * (-rpm[0] * rpm[0] + rpm[1] * rpm[1] - rpm[2] * rpm[2] + rpm[3] * rpm[3])
         fz = f[0] + f[1] + f[2] + f[3]

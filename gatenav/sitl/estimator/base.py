@@ -43,6 +43,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
 
+from . import ekf_step
+
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
 
@@ -153,11 +155,8 @@ class OnboardEstimator:
         self._z2 = np.zeros((2, 1))
         self._R1 = np.zeros((1, 1))
         self._R2 = np.eye(2) * self._flow_r
-        self._H = None
-        self._hx = None
-        self._get_H = lambda _x: self._H
-        self._get_hx = lambda _x: self._hx
         self._min_cov = np.array([MIN_COVARIANCE] * 6 + [MIN_ATTITUDE_COVARIANCE] * (n - 6))
+        self._min_cov_list = self._min_cov.tolist()
 
         self.reset((0.0, 0.0, cfg.initial_height_m), 0.0)
         if self._n_cal <= 0:
@@ -433,14 +432,18 @@ class OnboardEstimator:
             x[2, 0] = 0.0
             self._stop_at_floor(x)
         P = ekf.P
-        if not (np.isfinite(P).all() and np.isfinite(x).all()):
+        # a finite sum means every entry is finite (a NaN or inf carries through a sum); only a
+        # non-finite one (or an overflow) needs the entry-by-entry check
+        chk = float(P.sum()) + float(x.sum())
+        if chk - chk != 0.0 and not (np.isfinite(P).all() and np.isfinite(x).all()):
             self._healthy = False
             return
         if self._symmetrize_always:
             P = 0.5 * (P + P.T)
             ekf.P = P
         d = P.diagonal()
-        if d.max() > MAX_COVARIANCE or (d < self._min_cov).any():
+        dl = d.tolist()  # finite here, so Python's max and < decide as numpy's do
+        if max(dl) > MAX_COVARIANCE or any(v < m for v, m in zip(dl, self._min_cov_list)):
             P = 0.5 * (P + P.T)
             d = P.diagonal().copy()
             s = np.ones(self.n_states)
@@ -504,9 +507,7 @@ class OnboardEstimator:
             self._gate_outcome(True)
             return
         self._gate_outcome(False)
-        self._H = H
-        self._hx = np.array([[h]])
-        ekf.update(self._z1, self._get_H, self._get_hx, R=self._R1)
+        ekf_step.update(ekf, self._z1, H, np.array([[h]]), self._R1)
         self._finalize()
         self._condition()
         self.updates["range"] += 1
@@ -561,12 +562,11 @@ class OnboardEstimator:
         c = dt * self._flow_k
         g = c * r22 / z  # d(h)/d(v_body)
         H, vbx, vby = self._flow_jacobian(x, R, z, floored, c, g)
-        self._H = H
-        self._hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
+        hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
         zm = self._z2
         zm[0, 0] = dpx * FLOW_RESOLUTION
         zm[1, 0] = dpy * FLOW_RESOLUTION
-        ekf.update(zm, self._get_H, self._get_hx, R=self._R2)
+        ekf_step.update(ekf, zm, H, hx, self._R2)
         self._finalize()
         self._t_flow = s.timestamp
         self._condition()

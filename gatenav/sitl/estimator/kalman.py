@@ -35,6 +35,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, skew, to_world
 from gatenav.hal.types import Vec3
 
+from . import ekf_step
 from .base import OnboardEstimator
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
@@ -231,7 +232,7 @@ class KalmanEstimator(OnboardEstimator):
         F[6:9, 6:9] = _small_rotation(wx * dt, wy * dt, wz * dt)
         ekf.x = xn
         ekf.F = F
-        ekf.predict()
+        ekf_step.predict_covariance(ekf)
 
         if self._flying is False:
             ax, ay, az = self._acc_last
@@ -253,11 +254,9 @@ class KalmanEstimator(OnboardEstimator):
     def _no_flow_update(self) -> None:
         """No flow for a while: the weak prior body x/y velocity = 0 +- FLOW_LOSS_STD_MPS."""
         ekf = self._ekf
-        self._H = self._H_zupt[0:2]
-        self._hx = ekf.x[3:5].copy()
         # NB: self._z2 is the flow update's buffer, so it holds the last flow measurement rather than 0
         # (as before the package split; changing it changes the flights)
-        ekf.update(self._z2, self._get_H, self._get_hx, R=self._R_noflow)
+        ekf_step.update(ekf, self._z2, self._H_zupt[0:2], ekf.x[3:5].copy(), self._R_noflow)
         self._finalize()
         self._condition()
         self.updates["no_flow"] += 1
@@ -265,9 +264,7 @@ class KalmanEstimator(OnboardEstimator):
     def _zupt(self) -> None:
         """At rest on the ground: body velocity = 0 (with the full accelerometer this levels the tilt)."""
         ekf = self._ekf
-        self._H = self._H_zupt
-        self._hx = ekf.x[3:6].copy()
-        ekf.update(self._z3, self._get_H, self._get_hx, R=self._R3)
+        ekf_step.update(ekf, self._z3, self._H_zupt, ekf.x[3:6].copy(), self._R3)
         self._finalize()
         self._condition()
         self.updates["zupt"] += 1

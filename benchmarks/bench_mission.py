@@ -113,15 +113,21 @@ def rtf(args) -> None:
         s = _run({"mission.gates.duration_s": args.seconds, **base, **ov})
         print(f"  {label:<30} real-time factor {s['real_time_factor']:6.2f}x  ({s['sim_time_s']:.0f} s sim, "
               f"setup {s['setup_time_s']:.2f} s)")
-        # where a simulated second goes, in this process (a render worker's share runs alongside)
-        br = s["backend_report"]
-        cam, gap8 = br.get("camera", {}), br.get("gap8", {})
-        per_s = 1e3 / s["real_time_factor"]
-        fps = cam.get("frames", 0) / s["sim_time_s"]
-        render = sum(cam.get(k) or 0.0 for k in ("render_ms_per_frame", "wait_ms_per_frame", "postprocess_ms_per_frame")) * fps
-        infer = (gap8.get("host_inference_ms_per_frame") or 0.0) * gap8.get("inferences", 0) / s["sim_time_s"]
+        per_s, render, infer = ms_per_sim_second(s)
         print(f"  {'':<30} per simulated second: {per_s:5.0f} ms = camera {render:4.0f} (render, wait, post) + detector {infer:3.0f}"
               f" + the rest {per_s - render - infer:4.0f} (physics, firmware, estimator, sensors, mission, UART)")
+
+
+def ms_per_sim_second(s: dict) -> tuple[float, float, float]:
+    """Wall ms per simulated second of a mission summary, and its camera (render, wait, post) and
+    detector shares, in this process (a render worker's share runs alongside); the rest is the loop."""
+    br = s["backend_report"]
+    cam, gap8 = br.get("camera", {}), br.get("gap8", {})
+    per_s = 1e3 / s["real_time_factor"]
+    fps = cam.get("frames", 0) / s["sim_time_s"]
+    render = sum(cam.get(k) or 0.0 for k in ("render_ms_per_frame", "wait_ms_per_frame", "postprocess_ms_per_frame")) * fps
+    infer = (gap8.get("host_inference_ms_per_frame") or 0.0) * gap8.get("inferences", 0) / s["sim_time_s"]
+    return per_s, render, infer
 
 
 def main() -> None:

@@ -56,18 +56,25 @@ def median_ms(fn, items) -> float:
     return statistics.median(times)
 
 
+def frame_ms(name: str, spec, ps, cases=(("crop", False),)) -> tuple[list[float], str]:
+    """Median ms per frame of renderer ``name`` over poses ``ps``, one per (output, segmentation) case,
+    and what drew (a renderer that cannot start falls back, and says so)."""
+    with make_renderer(name, spec) as renderer:
+        drawn_by = type(renderer).__name__ + (f" on {renderer.device}" if hasattr(renderer, "device") else "")
+        row = []
+        for output, seg in cases:
+            cam = HimaxCamera(CameraConfig(output=output), np.random.default_rng(0), spec)
+            cam.render_raw(renderer, *ps[0], segmentation=seg)  # warm-up
+            row.append(median_ms(lambda pq: cam.render_raw(renderer, *pq, segmentation=seg), ps))
+    return row, drawn_by
+
+
 def compare_renderers(spec, ps) -> None:
     """Every renderer on the same poses, one after the other in this process: comparable numbers."""
     print("\nrenderers side by side (this sitting), median ms/frame; x: tiny's time / this one's")
     rows = {}
     for name in available_renderers():
-        with make_renderer(name, spec) as renderer:  # a renderer that cannot start falls back, and says so
-            drawn_by = type(renderer).__name__ + (f" on {renderer.device}" if hasattr(renderer, "device") else "")
-            row = []
-            for output, seg in (("crop", False), ("full", False), ("crop", True)):
-                cam = HimaxCamera(CameraConfig(output=output), np.random.default_rng(0), spec)
-                cam.render_raw(renderer, *ps[0], segmentation=seg)  # warm-up
-                row.append(median_ms(lambda pq: cam.render_raw(renderer, *pq, segmentation=seg), ps))
+        row, drawn_by = frame_ms(name, spec, ps, (("crop", False), ("full", False), ("crop", True)))
         rows[name] = row
         base = rows.get("tiny", row)
         cells = "  ".join(f"{label} {ms:6.2f} ms (x{b / ms:4.1f})"

@@ -367,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from gatenav.perception.offline.datasets.cli import register as register_dataset
 
-    register_dataset(sub)
+    register_dataset(sub, config_renderer=lambda: load_config(None).sitl.sensors.camera.renderer)
     __import__("gatenav.perception.offline.cli", fromlist=["register"]).register(sub)  # train, eval, quantize, export
 
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")

@@ -245,6 +245,70 @@ def test_set_gate_poses_moves_the_gate_as_in_tiny(pair):
             gl.set_gate_poses({"nope": (0, 0, 0, 1)})
 
 
+def test_dataset_generate_draws_with_the_renderer_it_is_given(tmp_path, capsys, monkeypatch):
+    """``gatenav dataset generate`` draws with the flight config's ``sitl.sensors.camera.renderer``, or
+    ``--renderer``: the manifest names it, a worker's generator (built from the manifest's config)
+    draws with it, and the labels are tiny's (the default's) on the same poses."""
+    import gatenav.cli
+    import gatenav.config
+    from gatenav.perception.offline.datasets import cli, format as fmt
+    from gatenav.perception.offline.datasets.generate import ShardGenerator
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+
+    flight = tmp_path / "flight.yaml"  # a flight config that picks gl, as the default one
+    flight.write_text("sitl: {sensors: {camera: {renderer: gl}}}\n")
+    monkeypatch.setattr(gatenav.config, "DEFAULT_CONFIG", flight)
+    argv = ["dataset", "generate", "--domain", "lab", "--n", "6", "--seed", "5", "-q", "--out"]
+    runs = {"tiny": (cli.main, []), "gl, from the config": (gatenav.cli.main, []),
+            "gl, --renderer": (cli.main, ["--renderer", "gl"])}
+    shards = {}
+    for key, (main, extra) in runs.items():
+        name = key.split(",")[0]
+        out = tmp_path / name.replace(" ", "_") / str(len(shards))
+        assert main([*argv, str(out), *extra]) == 0
+        assert f"renderer {name})" in capsys.readouterr().out
+        manifest = fmt.read_manifest(out)
+        assert manifest["generator"]["config"]["camera"]["renderer"] == name, key
+        shards[key] = fmt.read_shard(out / manifest["shards"][0]["file"])
+    cfg = DatasetConfig.model_validate(manifest["generator"]["config"])  # what a spawned worker is given
+    gen = ShardGenerator(cfg)
+    try:
+        gen._build(gen._fixed)
+        assert isinstance(gen._renderer, GLRenderer)
+    finally:
+        gen.close()
+    a = shards["tiny"]
+    means = lambda x: x["image"].reshape(len(x["image"]), -1).mean(axis=1)  # noqa: E731
+    for key in ("gl, from the config", "gl, --renderer"):
+        b = shards[key]
+        for field in ("corners", "visible", "corner_state", "cam_pos", "cam_R", "target"):
+            np.testing.assert_array_equal(a[field], b[field], err_msg=f"{key}: {field}")
+        assert np.abs(a["gate_pixels"].astype(int) - b["gate_pixels"]).max() <= 0.02 * a["gate_pixels"].max()
+        assert np.abs(means(a) - means(b)).max() <= BRIGHTNESS_TOL_DN
+    assert cli.main(["dataset", "generate", "--domain", "lab", "--n", "1", "--out", str(tmp_path / "x"),
+                     "--renderer", "vulkan", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "--renderer: unknown renderer 'vulkan'" in err and err.count("\n") == 1
+
+
+def test_a_dataset_asked_for_gl_without_it_says_so_once_and_names_tiny(tmp_path, monkeypatch, caplog):
+    from gatenav.perception.offline.datasets import format as fmt
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+
+    monkeypatch.setattr(registry, "_said", set())
+    monkeypatch.setitem(sys.modules, "moderngl", None)
+    cfg = DatasetConfig(domain="lab", n=2, shard_size=1, seed=2, camera=CameraConfig(renderer="gl"))
+    with caplog.at_level(logging.WARNING, logger="gatenav.sitl.camera"):
+        manifest = generate_dataset(cfg, tmp_path)
+    assert manifest["n_images"] == 2
+    # the manifest says what drew the images: resuming the same request finds the same dataset
+    assert manifest["generator"]["config"]["camera"]["renderer"] == "tiny"
+    (rec,) = _warnings(caplog)
+    assert "'gl' unavailable" in rec.getMessage() and "\n" not in rec.getMessage()
+    assert generate_dataset(cfg, tmp_path)["complete"] and fmt.verify(tmp_path) == []
+
+
 def test_gl_draws_in_the_pipeline_and_its_render_worker():
     """renderer "gl" through CameraPipeline: this process draws one band, a spawned worker the other."""
     from gatenav.sitl.camera import CameraPipeline, camera_pose

@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Callable
 
 from gatenav.hal.config_base import ConfigError
 
@@ -41,11 +42,21 @@ def _seed(text: str) -> int:
 def cmd_generate(args) -> int:
     from pydantic import ValidationError
 
+    from gatenav.sitl.camera.registry import renderer_class
+    from gatenav.sitl.sensors.config import CameraConfig
+
     from .generate import generate_dataset
     from .spec import DatasetConfig
 
+    # the flight config's renderer when gatenav's parser gives one (this package may not import the
+    # config: gatenav.config's folder imports this one), else the camera's default
+    renderer = args.renderer or (args.config_renderer or (lambda: CameraConfig().renderer))()
+    try:
+        renderer_class(renderer)  # an unknown name is one line; a known one that cannot start falls back
+    except ConfigError as err:
+        raise DatasetError(f"dataset error: --{err}") from None
     fields = {"domain": args.domain, "n": args.n, "seed": args.seed, "shard_size": args.shard_size,
-              "compress": not args.no_compress}
+              "compress": not args.no_compress, "camera": CameraConfig(renderer=renderer)}
     if args.mix:
         fields["visibility_mix"] = parse_mix(args.mix)
     if args.shadows:
@@ -71,8 +82,9 @@ def cmd_generate(args) -> int:
         raise DatasetError(f"dataset error: --out {out} exists and is not a directory")
     manifest = generate_dataset(cfg, out, workers=args.workers, progress=not args.quiet)
     h = manifest["visibility_histogram"]
+    drawn = manifest["generator"]["config"]["camera"]["renderer"]
     print(f"{manifest['n_images']} images in {len(manifest['shards'])} shards written to {out} "
-          f"(domain {cfg.domain}, seed {cfg.seed}); visible corners 4/3/2/1/0: "
+          f"(domain {cfg.domain}, seed {cfg.seed}, renderer {drawn}); visible corners 4/3/2/1/0: "
           f"{'/'.join(map(str, h['achieved_counts']))} (requested {'/'.join(map(str, h['requested_counts']))})")
     return 0
 
@@ -99,8 +111,11 @@ def cmd_inspect(args) -> int:
     return 1 if stats.get("problems") else 0
 
 
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``dataset generate`` and ``dataset inspect`` to an argparse subparsers object."""
+def register(subparsers, config_renderer: Callable[[], str] | None = None) -> argparse.ArgumentParser:
+    """Add ``dataset generate`` and ``dataset inspect`` to an argparse subparsers object.
+
+    ``config_renderer``: called when ``--renderer`` is not given, for the flight config's renderer
+    (``sitl.sensors.camera.renderer``); without it the camera's default."""
     ds = subparsers.add_parser("dataset", help="generate or inspect gate datasets",
                                description="Render gate datasets in the SITL worlds, or inspect one. See docs/datasets.md.")
     sub = ds.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
@@ -122,9 +137,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     gen.add_argument("--distance", metavar="LO,HI", help="random spawns' distance to the gate, m (default 0.5,4)")
     gen.add_argument("--bearing", type=float, metavar="DEG", help="random spawns within +-DEG of the gate's axis (60)")
     gen.add_argument("--back-view", type=float, metavar="P", help="share of random spawns behind the gate (0.25)")
+    gen.add_argument("--renderer", metavar="NAME",
+                     help="who draws the images (default: sitl.sensors.camera.renderer of configs/sitl.yaml, "
+                     "tiny); a name in gatenav/sitl/camera/registry.py: tiny, gl (falls back to tiny without EGL)")
     gen.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
     gen.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    gen.set_defaults(func=cmd_generate)
+    gen.set_defaults(func=cmd_generate, config_renderer=config_renderer)
     ins = sub.add_parser("inspect", help="print a dataset's statistics and write a contact sheet",
                          description="Print the statistics of the dataset in DIR, check its shards' sha256, and write "
                          "a contact sheet PNG with the labels drawn (TL red, BL green, BR blue, TR yellow; filled = visible).")

@@ -6,9 +6,9 @@ the bytes do not depend on the number of workers or on which worker drew it.
 Workers are "spawn" processes (``multiprocessing.get_context("spawn")``, never
 fork: a forked PyBullet client is not safe), each with its own PyBullet DIRECT
 client holding the current scene (for the labels' rays and the gates' body ids)
-and a renderer of that scene (``gatenav.sitl.camera.make_renderer``; "tiny", the
-default, draws that very client), writing their shards themselves (atomically,
-``format.write_shard``);
+and a renderer of that scene (``gatenav.sitl.camera.make_renderer``, the one named by
+``cfg.camera.renderer``, as in flight; "tiny", the default, draws that very client),
+writing their shards themselves (atomically, ``format.write_shard``);
 the parent collects (sha256, counts) and rewrites the manifest after each.
 ``workers=1`` generates in the calling process.
 
@@ -53,7 +53,7 @@ from gatenav.sitl.camera import (
     postprocess,
     vignetting_gain,
 )
-from gatenav.sitl.world import build_world
+from gatenav.sitl.world import build_world, load_world
 
 from . import format as fmt
 from .domains import HELD_OUT, Scene, fixed_scene, synthetic_scene
@@ -108,12 +108,12 @@ def labelled_gate(world, target, intr, cam_pos, R):
 class ShardGenerator:
     """Renders shards of one dataset: one PyBullet client (one per process) and a renderer per scene.
 
-    ``renderer`` names the renderer (``gatenav.sitl.camera.registry``).
+    ``renderer`` names the renderer (``gatenav.sitl.camera.registry``); default ``cfg.camera.renderer``.
     """
 
-    def __init__(self, cfg: DatasetConfig, *, renderer: str = DEFAULT_RENDERER) -> None:
+    def __init__(self, cfg: DatasetConfig, *, renderer: str | None = None) -> None:
         self.cfg = cfg
-        self.renderer_name = renderer
+        self.renderer_name = cfg.camera.renderer if renderer is None else renderer
         self.client = p.connect(p.DIRECT)
         self.intr = camera_intrinsics(cfg.camera)
         self.gain = vignetting_gain(cfg.camera)
@@ -270,6 +270,21 @@ def _worker_shard(args) -> dict:
 # --------------------------------------------------------------------------- the run
 
 
+def resolve_renderer(cfg: DatasetConfig) -> DatasetConfig:
+    """``cfg`` with ``camera.renderer`` set to what will draw here: a renderer that cannot start
+    (gl without EGL) is replaced by its fallback, said in one line by this process, so that the
+    manifest names what drew the images and spawned workers do not each say it again."""
+    name = cfg.camera.renderer
+    if name == DEFAULT_RENDERER:
+        return cfg
+    # the smallest shipped world: only whether the renderer starts here matters
+    with make_renderer(name, load_world("empty_room")) as renderer:
+        drawn = renderer.name
+    if drawn == name:
+        return cfg
+    return cfg.model_copy(update={"camera": cfg.camera.model_copy(update={"renderer": drawn})})
+
+
 def _base_manifest(cfg: DatasetConfig) -> dict:
     intr = camera_intrinsics(cfg.camera)
     x0, y0 = crop_offset(cfg.camera)
@@ -376,6 +391,7 @@ def generate_dataset(cfg: DatasetConfig, out_dir: str | os.PathLike, workers: in
     """
     if workers < 1:
         raise DatasetError(f"dataset error: --workers must be >= 1, got {workers}")
+    cfg = resolve_renderer(cfg)
     directory = Path(out_dir)
     directory.mkdir(parents=True, exist_ok=True)
     for tmp in directory.glob("*.tmp"):  # a previous run stopped while writing: never part of the dataset

@@ -331,3 +331,33 @@ def test_gate_yaw_from_its_edges_matches_the_pose(pose):
     bad = uv.copy()
     bad[0] = np.nan
     assert ib.gate_yaw_rad(bad, np.ones(4, bool)) is None
+
+
+@pytest.mark.parametrize("pose", [(-1.1, 0.0, 0.0, 0.0), (-1.3, 0.35, 0.1, 0.4), (-2.0, -0.6, -0.1, -0.3),
+                                  (-3.5, 1.0, 0.0, 0.25)])
+def test_a_whole_view_has_the_gates_width(pose):
+    """Projected corners of the real gate, head-on or oblique, near or far: width error ~0, the full law."""
+    cam = FlightCameraConfig()
+    ib = Ibvs(IbvsConfig(), cam)
+    uv = _features(cam, pose)
+    assert abs(ib.width_error(uv, np.ones(4, bool))) < 1e-9
+    cmd = ib.command(uv, np.ones(4, bool))
+    assert not cmd.inconsistent and ib.inconsistent == 0
+
+
+def test_a_gate_partly_out_of_the_crop_is_not_read_as_a_turned_gate():
+    """The shipped CNN's corners (int8 Frontnet, rendered moving_gates view) of gate_b 1.1-1.3 m away
+    with its right edge 5-38 px beyond the crop: it put that edge ~55 px inside, flagged visible. The
+    paper's law read the narrow gate as a turned one and slid at the 1 m/s limit (in flight: beside the
+    gate, then into its post); with the width check: no vy, no standoff."""
+    cam = FlightCameraConfig()
+    cnn = [[46.9, 21.0], [47.6, 136.0], [110.7, 130.7], [113.4, 26.3]]  # TL, BL, BR, TR
+    truth = [[49.1, 18.9], [49.1, 138.6], [171.1, 140.2], [171.1, 17.3]]
+    ib = Ibvs(IbvsConfig(), cam)
+    assert ib.width_error(cnn, np.ones(4, bool)) < -0.3  # ~0.49 m of the 0.8 m
+    assert abs(ib.width_error(truth, np.ones(4, bool))) < 0.05  # the true corners have the gate's width
+    paper = Ibvs(IbvsConfig(max_width_error=math.inf), cam).command(cnn, np.ones(4, bool))
+    assert abs(paper.vy) > 0.5  # what it did in flight
+    cmd = ib.command(cnn, np.ones(4, bool))
+    assert cmd.inconsistent and cmd.vy == 0.0 and ib.inconsistent == 1
+    assert abs(cmd.yaw_rate_dps) < abs(paper.yaw_rate_dps)

@@ -12,6 +12,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from gatenav.config import load_config
 from gatenav.control.config import FlightCameraConfig, IbvsConfig
@@ -170,3 +171,73 @@ def test_gate_track_oracle_goes_on_from_gate_c_to_gate_d(tmp_path):
         yaw_end = math.degrees(float(rows[i]["true_yaw"]))
         coast = [(math.degrees(float(r["true_yaw"])) - yaw_end + 180.0) % 360.0 - 180.0 for r in rows[i:i + 40]]
         assert max(map(abs, coast)) < 6.0, (rows[i]["t"], coast)
+
+
+def _projected_detection(cam: FlightCameraConfig, gate_xy, drone_xy, yaw_deg: float):
+    """The true corners of a 0.8 m gate at gate_xy (facing +x, centre 1 m high) seen from a level drone
+    1 m high at drone_xy with yaw_deg, as a detection with every corner visible."""
+    yaw = math.radians(yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    world = np.array([[gate_xy[0], gate_xy[1] + dy, 1.0 + dz] for dy, dz in
+                      ((0.4, 0.4), (0.4, -0.4), (-0.4, -0.4), (-0.4, 0.4))])  # TL, BL, BR, TR
+    rel = world - np.array([drone_xy[0], drone_xy[1], 1.0])
+    body = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]])
+    uv = cam.camera_model().project_body(body)
+    return SimpleNamespace(corners_px=[tuple(p) for p in uv], visible=[True] * 4)
+
+
+def test_the_gate_fix_is_where_the_gate_stands():
+    m = _mission()
+    d = _projected_detection(FlightCameraConfig(), (1.5, 0.2), (-0.3, 0.1), 8.0)
+    m._fix_gate(d, _est(-0.3, 0.1, 8.0))
+    assert math.dist(m.gate_fix_xy, (1.5, 0.2)) < 0.03, m.gate_fix_xy
+
+
+def test_too_close_to_see_the_gate_whole_the_drone_backs_away_facing_it():
+    # moving gates: a gate carried towards the drone at its standoff left it 0.7 m away and 40 deg off,
+    # one or two corners in view; it turned in place there (hold, search, navigate) for 200 s
+    m = _mission()
+    m.gate_fix_xy = (-2.4, 0.0)
+    x, y, yaw = -1.72, 0.27, -138.0
+    assert m._too_close(_est(x, y, yaw))
+    m._enter("back_off", 0.0)
+    t = 0.0
+    while m.phase.name == "back_off" and t < 10.0:
+        sp = m._back_off(t, _est(x, y, yaw), None)
+        if m.phase.name != "back_off":
+            break
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        wx, wy = c * sp.vx - s * sp.vy, s * sp.vx + c * sp.vy  # the body velocity in the world frame
+        away = np.array([x + 2.4, y]) / math.hypot(x + 2.4, y)
+        assert np.dot([wx, wy], away) > 0.99 * m.g.backoff_speed_mps  # straight away from the gate
+        x, y, yaw, t = x + wx * 0.01, y + wy * 0.01, yaw + sp.yaw_rate_dps * 0.01, t + 0.01
+    assert m.phase.name == "hold" and t < m.g.backoff_max_s  # no detection: hold (then search) from there
+    assert math.hypot(x + 2.4, y) == pytest.approx(m.g.backoff_to_m, abs=0.01)
+    bearing = math.degrees(math.atan2(-y, -2.4 - x)) - yaw
+    assert abs((bearing + 180) % 360 - 180) < 3.0  # facing the gate: its corners in the crop again
+
+
+def test_back_off_ends_when_the_gate_is_seen_whole_and_only_then():
+    m = _mission()
+    m.gate_fix_xy = (1.5, 0.2)
+    m._enter("back_off", 0.0)
+    est = _est(0.5, 0.1, 5.0)
+    # the CNN's corners of a gate partly beyond the crop (test_ibvs): four, but not the gate's width
+    cut = SimpleNamespace(seq=1, corners_px=[(46.9, 21.0), (47.6, 136.0), (110.7, 130.7), (113.4, 26.3)],
+                          visible=[True] * 4)
+    sp = m._back_off(0.1, est, cut)
+    assert m.phase.name == "back_off" and sp.vx < 0  # still backing away
+    whole = _projected_detection(FlightCameraConfig(), (1.5, 0.2), (0.5, 0.1), 5.0)
+    whole.seq = 2
+    m._back_off(0.2, est, whole)
+    assert m.phase.name == "navigate"
+    assert math.dist(m.gate_fix_xy, (1.5, 0.2)) < 0.03  # and the whole view fixed the gate again
+
+
+def test_turning_to_the_gates_fix_takes_the_short_way():
+    m = _mission()
+    m.gate_fix_xy = (-2.5, 0.0)
+    bearing, rate = m._face_fix_rate(_est(-1.4, 0.2, -159.0))
+    assert bearing == pytest.approx(-10.7, abs=0.1) and rate < 0  # 10.7 deg to the right: clockwise
+    bearing, rate = m._face_fix_rate(_est(-1.4, 0.2, 170.0))
+    assert bearing == pytest.approx(20.3, abs=0.1) and rate > 0  # across +-180 deg: 20 deg left, not 340 right

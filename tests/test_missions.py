@@ -107,7 +107,7 @@ def test_the_shipped_kinds_are_missions_with_the_default_hooks_where_they_need_n
     # the scripted flight keeps the vision columns (NaN), so both logs have today's header
     assert ScriptedFlight.log_columns == GateMission.log_columns == VISION_LOG_COLUMNS
     scripted = ScriptedFlight(load_config(None, {"mission.kind": "scripted"}).mission)
-    assert all(math.isnan(v) for v in scripted.log_values()) and len(scripted.log_values()) == 7
+    assert all(math.isnan(v) for v in scripted.log_values()) and len(scripted.log_values()) == 9
     assert scripted.summary_fields({}, {}) == {} and scripted.latest_detection() is None
     assert not ScriptedFlight.flies_gates and GateMission.flies_gates
 

@@ -73,6 +73,16 @@ class IbvsConfig(_Section):
     # paper's 4-DOF law; between, a linear blend. docs/ibvs.md, "Lateral motion and range"
     lateral_full_within_m: float = Field(2.5, gt=0)
     lateral_none_beyond_m: float = Field(4.0, gt=0)
+    # The gate's known width, checked: its two vertical edges back-projected at the depths their
+    # lengths give must stand gate_opening_m[0] apart, within this fraction. A network cannot place a
+    # corner outside its input: with part of the gate beyond the crop's edge the shipped CNN put the
+    # missing edge inside the image, flagged visible (40 px off in the median), and the law read the
+    # narrow gate as a turned one and slid the drone beside it at full speed (moving gates). On 150
+    # rendered lab views the CNN's whole views measured 0.69-0.83 m (1st-99th percentile, bias -3 %),
+    # its views of a gate partly out of the crop 0.34-0.76 m (median 0.55). Such a view gives no
+    # sideways command and no standoff (IbvsCommand.inconsistent; the mission backs off when near).
+    # docs/ibvs.md, "The gate's width". .inf: no check
+    max_width_error: float = Field(0.15, gt=0, allow_inf_nan=True)
 
     @field_validator("gate_opening_m")
     @classmethod

@@ -101,6 +101,8 @@ class IbvsCommand:
     n_corners: int
     saturated: bool
     partial: bool = False  # fewer than min_corners: the reduced law (``Ibvs._partial``), never a standoff
+    # the four corners break the gate's known width (``Ibvs.width_error``): no vy, never a standoff
+    inconsistent: bool = False
 
 
 class Ibvs:
@@ -122,6 +124,7 @@ class Ibvs:
         self._jumps = np.zeros(4, dtype=int)  # detections in a row each corner was rejected as a jump
         self.outliers = 0
         self.rejected_nan = 0
+        self.inconsistent = 0  # detections whose corners broke the gate's known width
 
     def reset(self) -> None:
         """Forget the feature history (a new gate is the target)."""
@@ -180,6 +183,29 @@ class Ibvs:
         its two vertical edges: each edge's depth from its length, its midpoint back-projected and
         mapped to the body; the gate's right-hand direction is the right edge minus the left. None
         without both edges seen."""
+        pts = self._edge_midpoints_body(corners_px, visible)
+        if pts is None:
+            return None
+        right = pts[1] - pts[0]
+        return math.atan2(right[0], -right[1])  # passage direction = up x right = (-right_y, right_x)
+
+    def width_error(self, corners_px, visible) -> float | None:
+        """The gate's width as its edges show it (back-projected at the depths their lengths give),
+        relative to ``gate_opening_m[0]``, minus 1; None without all four corners."""
+        pts = self._edge_midpoints_body(corners_px, visible)
+        if pts is None:
+            return None
+        return float(np.linalg.norm(pts[1] - pts[0])) / self.cfg.gate_opening_m[0] - 1.0
+
+    def gate_centre_body(self, corners_px, visible) -> np.ndarray | None:
+        """The gate opening's centre in the body frame (m): the middle of its two vertical edges, each
+        at the depth its length gives. None without both edges seen."""
+        pts = self._edge_midpoints_body(corners_px, visible)
+        return None if pts is None else (pts[0] + pts[1]) / 2.0
+
+    def _edge_midpoints_body(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray] | None:
+        """(left, right) vertical edges' midpoints in the body frame, each back-projected at the depth
+        its length gives; None unless all four corners and both edges are seen."""
         c = np.asarray(corners_px, dtype=float).reshape(4, 2)
         mask = np.asarray(visible, dtype=bool).reshape(4) & np.isfinite(c).all(axis=1)
         if not mask.all():
@@ -192,8 +218,7 @@ class Ibvs:
         for (_side, (a, b)), z in zip(self._EDGES, (depths[0], depths[3])):
             u, v = (c[a] + c[b]) / 2.0
             pts.append(self.model.ray_body(u, v, z))
-        right = pts[1] - pts[0]
-        return math.atan2(right[0], -right[1])  # passage direction = up x right = (-right_y, right_x)
+        return pts[0], pts[1]
 
     def lateral_weight(self, p: np.ndarray, mask: np.ndarray, edges: dict[str, float] | None = None) -> float:
         """1: the full 4-DOF law; 0: no lateral velocity (gate far, see ``IbvsConfig``). With no vertical
@@ -315,6 +340,15 @@ class Ibvs:
         J = self.jacobian(uv, depth)
         if n < self.cfg.min_corners:
             return self._partial(J, e, n, float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1))))
+        werr = self.width_error(p, mask) if n == 4 else None
+        if werr is not None and abs(werr) > self.cfg.max_width_error:
+            # part of the gate is not where the corners say: its perspective cannot tell sliding from
+            # yawing, so approach and yaw only (as far away), and never call it a standoff
+            self.inconsistent += 1
+            u, sat = self._approach_and_yaw(J, self.cfg.gain * e)
+            err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
+            return IbvsCommand(float(u[0]), 0.0, float(u[2]), math.degrees(float(u[3])), err, n, sat,
+                               inconsistent=True)
         u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
         w = self.lateral_weight(p, mask, edges)
         if w < 1.0:

@@ -34,8 +34,10 @@ if TYPE_CHECKING:
 
 # What a vision mission saw and decided each tick. Every shipped mission's log carries them (NaN
 # where it saw nothing, as the scripted flight), so any log reads in the same tools.
+# gate_fix_x/y: where the gate mission last saw its gate whole (estimate frame; NaN: not now), which its
+# back-off and its turn towards a partly seen gate steer by
 VISION_LOG_COLUMNS = ("det_age_s", "det_visible", "ibvs_error_px", "ibvs_vx", "ibvs_vy", "ibvs_vz",
-                      "ibvs_yaw_rate_dps")
+                      "ibvs_yaw_rate_dps", "gate_fix_x", "gate_fix_y")
 
 
 @dataclass

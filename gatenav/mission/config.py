@@ -77,6 +77,20 @@ class GateMissionConfig(_Section):
     success_min_passages: int = Field(2, ge=0)
     # too few corners for the IBVS (one in view): yaw toward it at this many deg/s per px off centre
     recentre_gain_dps_per_px: float = Field(0.5, gt=0)
+    # Too close to see the gate whole (its 0.8 m opening fills the 160 px crop from 0.83 m, and an
+    # off-centre gate leaves it from farther): yawing or hovering cannot bring its corners back, so with
+    # the gate seen in part, not at all, or its corners breaking its width (control.ibvs.max_width_error)
+    # within backoff_within_m of where the drone last saw it whole, it backs away from there (the way
+    # it came), facing it, to backoff_to_m. Moving gates: a gate carried towards a drone at its standoff
+    # left it 0.7 m away with one or two corners in view, and it turned there, in and out of hold and
+    # search, for 200 s. A standoff sees the gate whole, so it never backs off there
+    backoff_within_m: float = Field(1.3, ge=0)  # 0: never back off
+    backoff_to_m: float = Field(1.6, gt=0)
+    backoff_speed_mps: float = Field(0.3, gt=0)
+    backoff_max_s: float = Field(5.0, gt=0)  # then hold and search as before, wherever it is
+    # with the gate's corners breaking its width farther away, the drone first turns (in place) to
+    # within this of where it last saw the gate whole, then follows the law's approach and yaw
+    face_fix_within_deg: float = Field(3.0, gt=0)
     link_lost_s: float = Field(2.0, gt=0)  # no bytes at all from the GAP8 for this long: land
     # a planned landing (mission time, battery) waits for the next standoff in front of a gate, so the
     # drone does not land on a gate it is passing through (it did, on gate_b's bottom bar); at most this
@@ -90,6 +104,9 @@ class GateMissionConfig(_Section):
         # equal bounds are a band of zero width: the IBVS then holds the height it flies at
         if self.max_height_m < self.min_height_m:
             raise FieldError("min_height_m", f"{self.min_height_m} m is above max_height_m ({self.max_height_m} m)")
+        if self.backoff_within_m > 0 and self.backoff_to_m <= self.backoff_within_m:
+            raise FieldError("backoff_to_m", f"{self.backoff_to_m} m must be beyond backoff_within_m "
+                             f"({self.backoff_within_m} m), or the drone would back off again at once")
         return self
 
 

@@ -16,6 +16,10 @@ preflight         the estimate is valid                       takeoff
 takeoff           at takeoff_height_m and settled             navigate
 navigate          IBVS error < ibvs_done_px                   traverse
 navigate          no fresh detection for detection_stale_s    hold
+navigate, hold,   within backoff_within_m of where the gate   back_off
+search            was last seen whole, and it is not now
+back_off          seen whole again, backoff_to_m from where   navigate
+                  it was, or backoff_max_s                    or hold
 hold              a fresh detection of a gate                 navigate
 hold              no gate for search_after_s                  search
 search            a fresh detection of a gate                 navigate
@@ -30,8 +34,13 @@ navigate: the IBVS body velocities and yaw rate, its vertical speed
 integrated into the absolute height setpoint. hold: zero velocity at the
 current height. search: turn in place, sweeping both ways (first towards
 the side a gate is expected on: ``_search_side``), for at most
-search_timeout_s. With fewer corners than the full law needs the IBVS gives
-its reduced command (``Ibvs._partial``), never taken for a standoff. traverse
+search_timeout_s. back_off: fly away from where the gate was last seen whole (the
+way the drone came), facing it: too close, no yaw brings its corners back. Seen
+"whole": four corners that keep the gate's known width (``Ibvs.width_error``);
+four that break it (part of the gate beyond the crop, placed inside by the
+network) give no sideways command, and farther away the drone first turns to
+where it last saw the gate whole (``face_fix_within_deg``). With fewer corners
+than the full law needs the IBVS gives its reduced command (``Ibvs._partial``), never taken for a standoff. traverse
 and turn are the paper's open-loop "move forward 1.0 m, then turn 180 deg",
 measured on the estimate (ours: traverse_distance_m from our standoff, and with
 align_turn the turn adds the passed gate's yaw as its edges showed it at the
@@ -72,6 +81,11 @@ TRANSITIONS = (
     ("takeoff", "at height", "navigate"),
     ("navigate", "ibvs error < ibvs_done_px", "traverse"),
     ("navigate", "detection stale", "hold"),
+    ("navigate", "too close to the gate, seen in part", "back_off"),
+    ("hold", "too close to the gate", "back_off"),
+    ("search", "too close to the gate", "back_off"),
+    ("back_off", "seen whole, far enough or backoff_max_s, a fresh gate", "navigate"),
+    ("back_off", "far enough or backoff_max_s, no gate", "hold"),
     ("hold", "fresh gate", "navigate"),
     ("hold", "no gate for search_after_s", "search"),
     ("search", "fresh gate", "navigate"),
@@ -129,13 +143,17 @@ class GateMission(PhaseMachine):
         self.gates_seen_xy: list[tuple[float, float]] = []
         self._search_legs: list[float] = []  # the search's sweep targets left (deg from its start, signed)
         self._search_turned = 0.0
+        # the centre (x, y, estimate frame) of the gate the drone is servoing on, where a detection last
+        # showed it whole; forgotten once the drone flies through it
+        self.gate_fix_xy: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ what the runner asks
     def log_values(self) -> tuple[float, ...]:
         tick = self.tick
         c = tick.ibvs
         cmd = (c.error_px, c.vx, c.vy, c.vz, c.yaw_rate_dps) if c is not None else (math.nan,) * 5
-        return (tick.detection_age_s, float(tick.n_visible), *cmd)
+        fix = self.gate_fix_xy if self.gate_fix_xy is not None else (math.nan, math.nan)
+        return (tick.detection_age_s, float(tick.n_visible), *cmd, *fix)
 
     def summary_fields(self, summary: dict, report: dict) -> dict:
         gap8 = report.get("gap8") or {}
@@ -231,6 +249,62 @@ class GateMission(PhaseMachine):
             return self.g.search_yaw_rate_dps
         return math.copysign(self.g.search_yaw_rate_dps, self._search_legs[0] - self._search_turned)
 
+    def _fix_gate(self, d, est: StateEstimate) -> None:
+        """Where the gate of this whole detection stands (the middle of its vertical edges, at the
+        depths their lengths give), in the estimate's frame."""
+        c = self.ibvs.gate_centre_body(d.corners_px, d.visible)
+        if c is None:
+            return
+        x, y, yaw = est.position[0], est.position[1], est.attitude[2]
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        self.gate_fix_xy = (x + cy * c[0] - sy * c[1], y + sy * c[0] + cy * c[1])
+
+    def _too_close(self, est: StateEstimate) -> bool:
+        f = self.gate_fix_xy
+        return f is not None and math.dist(f, (est.position[0], est.position[1])) < self.g.backoff_within_m
+
+    def _face_fix_rate(self, est: StateEstimate) -> tuple[float, float]:
+        """(bearing of the gate's fix off the heading, deg; the yaw rate that turns to it, deg/s)."""
+        fx, fy = self.gate_fix_xy
+        bearing = _wrap_deg(math.degrees(math.atan2(fy - est.position[1], fx - est.position[0]) - est.attitude[2]))
+        rate = max(-self.g.search_yaw_rate_dps, min(self.g.search_yaw_rate_dps, 2.0 * bearing))
+        return bearing, rate
+
+    def _update_cmd(self, d, est: StateEstimate) -> None:
+        """One IBVS update per detection, held between them; a whole view with the gate's width
+        fixes where the gate stands."""
+        if d.seq == self._seen_seq:
+            return
+        self._seen_seq = d.seq
+        self._cmd = self.ibvs.command(d.corners_px, d.visible)
+        if self._whole(self._cmd):
+            self._fix_gate(d, est)
+
+    @staticmethod
+    def _whole(cmd: IbvsCommand | None) -> bool:
+        return cmd is not None and cmd.n_corners == 4 and not (cmd.partial or cmd.inconsistent)
+
+    def _back_off(self, t: float, est: StateEstimate, d) -> Setpoint:
+        """Away from the gate's fix at backoff_speed_mps (body frame), turning to face it; done when
+        the gate is seen whole again (four corners with its width), at backoff_to_m from the fix, or
+        after backoff_max_s."""
+        g = self.g
+        if d is not None:
+            self._update_cmd(d, est)
+        fx, fy = self.gate_fix_xy
+        x, y, yaw = est.position[0], est.position[1], est.attitude[2]
+        dist = math.hypot(x - fx, y - fy)
+        seen_whole = d is not None and self._whole(self._cmd)
+        if seen_whole or dist >= g.backoff_to_m or t - self.phase.start > g.backoff_max_s:
+            if not seen_whole:
+                self.ibvs.reset()
+            self._enter("navigate" if d is not None else "hold", t)
+            return self._hover(t)
+        ax, ay = (x - fx) / max(dist, 1e-6), (y - fy) / max(dist, 1e-6)  # away from the gate, world frame
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        vx, vy = g.backoff_speed_mps * (cy * ax + sy * ay), g.backoff_speed_mps * (-sy * ax + cy * ay)
+        return self._hover(t, vx, vy, self._face_fix_rate(est)[1])
+
     def _hover(self, t: float, vx=0.0, vy=0.0, yaw_rate=0.0) -> HoverSetpoint:
         return HoverSetpoint(vx, vy, yaw_rate, self._z_sp, t)
 
@@ -289,15 +363,26 @@ class GateMission(PhaseMachine):
             self._enter("navigate", t)
             ph = "navigate"
 
+        if ph in ("hold", "search") and self._too_close(est):
+            self._enter("back_off", t)
+            ph = "back_off"
+
         if ph == "navigate":
             if d is None:
                 self._enter("hold", t)
                 return self._hover(t)
-            if d.seq != self._seen_seq:  # one IBVS update per detection, held between them
-                self._seen_seq = d.seq
-                self._cmd = self.ibvs.command(d.corners_px, d.visible)
+            self._update_cmd(d, est)
             cmd = self._cmd
             self.tick.ibvs = cmd
+            if (cmd is None or cmd.partial or cmd.inconsistent) and self._too_close(est):
+                self._enter("back_off", t)
+                return self._back_off(t, est, d)
+            if cmd is not None and cmd.inconsistent and self.gate_fix_xy is not None:
+                # part of the gate out of view: the corners cannot say where; turn to where it stood
+                # when last seen whole, and go on with the law once facing it
+                bearing, rate = self._face_fix_rate(est)
+                if abs(bearing) > g.face_fix_within_deg:
+                    return self._hover(t, yaw_rate=rate)
             if cmd is None:
                 # too few corners for the law: turn toward the ones in view until more come in
                 us = [u for (u, _v), vis in zip(d.corners_px, d.visible) if vis]
@@ -305,7 +390,7 @@ class GateMission(PhaseMachine):
                 rate = -g.recentre_gain_dps_per_px * (sum(us) / len(us) - cx) if us else 0.0
                 rate = max(-g.search_yaw_rate_dps, min(g.search_yaw_rate_dps, rate))
                 return self._hover(t, yaw_rate=rate)
-            standoff = cmd.error_px < g.ibvs_done_px and not cmd.partial
+            standoff = cmd.error_px < g.ibvs_done_px and not (cmd.partial or cmd.inconsistent)
             if standoff and self._land_pending is not None:
                 self._land(t, self._land_pending[0])  # at the standoff: clear of every gate
                 return self._hover(t)
@@ -313,6 +398,7 @@ class GateMission(PhaseMachine):
                 self._remember_gate(est)
                 self._turn_target = self._turn_for(d)
                 self._start_xy = (est.position[0], est.position[1])
+                self.gate_fix_xy = None  # flown through next: no longer the gate to keep in view
                 self.traversals += 1
                 self._enter("traverse", t)
                 return self._hover(t, vx=g.traverse_speed_mps)
@@ -337,6 +423,9 @@ class GateMission(PhaseMachine):
                 self._land(t, "no gate found")
                 return self._hover(t)
             return self._hover(t, yaw_rate=self._search_rate(est))
+
+        if ph == "back_off":
+            return self._back_off(t, est, d)
 
         if ph == "traverse":
             dx = est.position[0] - self._start_xy[0]

@@ -37,7 +37,7 @@ VEHICLE_COLUMNS = (
     "sp_kind", "sp_vx", "sp_vy", "sp_z", "sp_yaw_rate_dps",
 )
 # phases whose commanded height is meant to be held (the height figure is taken over these)
-LEVEL_PHASES = ("hover", "hold", "navigate", "traverse", "turn", "search")
+LEVEL_PHASES = ("hover", "hold", "navigate", "traverse", "turn", "search", "back_off")
 
 # hover figures skip this long after entering a hover segment (the transient of the manoeuvre before)
 HOVER_SETTLE_S = 1.0

@@ -332,6 +332,7 @@ class Ibvs:
             return None
         uv = p[mask]
         e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
+        err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
         edges = self._edge_lengths(p, mask)
         depth = None
         if self.cfg.depth_mode == "gate_size":
@@ -339,14 +340,13 @@ class Ibvs:
             depth = zc[mask] if zc is not None else None
         J = self.jacobian(uv, depth)
         if n < self.cfg.min_corners:
-            return self._partial(J, e, n, float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1))))
+            return self._partial(J, e, n, err)
         werr = self.width_error(p, mask) if n == 4 else None
         if werr is not None and abs(werr) > self.cfg.max_width_error:
             # part of the gate is not where the corners say: its perspective cannot tell sliding from
             # yawing, so approach and yaw only (as far away), and never call it a standoff
             self.inconsistent += 1
             u, sat = self._approach_and_yaw(J, self.cfg.gain * e)
-            err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
             return IbvsCommand(float(u[0]), 0.0, float(u[2]), math.degrees(float(u[3])), err, n, sat,
                                inconsistent=True)
         u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
@@ -357,6 +357,4 @@ class Ibvs:
             u4 = w * u4 + (1.0 - w) * u3
             sat = sat or sat3
         vx, vy, vz, r = (float(x) for x in u4)
-        yaw_dps = math.degrees(r)
-        err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
-        return IbvsCommand(vx, vy, vz, yaw_dps, err, n, sat)
+        return IbvsCommand(vx, vy, vz, math.degrees(r), err, n, sat)

@@ -40,9 +40,9 @@ way the drone came), facing it: too close, no yaw brings its corners back. Seen
 four that break it (part of the gate beyond the crop, placed inside by the
 network) give no sideways command, and farther away the drone first turns to
 where it last saw the gate whole (``face_fix_within_deg``). With fewer corners
-than the full law needs the IBVS gives its reduced command (``Ibvs._partial``), never taken for a standoff. traverse
-and turn are the paper's open-loop "move forward 1.0 m, then turn 180 deg",
-measured on the estimate (ours: traverse_distance_m from our standoff, and with
+than the full law needs the IBVS gives its reduced command (``Ibvs._partial``),
+never taken for a standoff. traverse and turn are the paper's open-loop "move
+forward 1.0 m, then turn 180 deg", measured on the estimate (ours: traverse_distance_m from our standoff, and with
 align_turn the turn adds the passed gate's yaw as its edges showed it at the
 standoff). An invalid estimate (the SITL's estimator judges it on its own
 evidence: flow, ToF, covariance) lands at once, the land reason saying why.

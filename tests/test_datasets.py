@@ -225,6 +225,39 @@ def test_a_view_is_labelled_with_the_nearest_gate_in_view():
         p.disconnect(physicsClientId=c)
 
 
+def test_projection_fast_path_gives_the_same_doubles():
+    # project_points and in_image take a fast path when every point is in front of the camera (the
+    # labeller's and the oracle's common case); datasets regenerate bit-for-bit from their seeds and
+    # flights are byte-identical, so it must give the very same doubles as the per-column formula
+    from gatenav.config import CameraConfig
+    from gatenav.hal.camera_model import in_image, project_points
+    from gatenav.hal.geometry import quat_to_matrix
+    from gatenav.sitl.camera import camera_intrinsics
+
+    intr = camera_intrinsics(CameraConfig())
+    rng = np.random.default_rng(3)
+    all_front = 0
+    for _ in range(3000):
+        q = rng.normal(size=4)
+        R = quat_to_matrix(q / np.linalg.norm(q))
+        cam = rng.uniform(-3, 3, 3)
+        pts = cam + R @ [0.0, 0.0, 2.0] + rng.uniform(-2.5, 2.5, (int(rng.integers(1, 9)), 3))
+        uv, front = project_points(intr, cam, R, pts)
+        pc = (pts - cam) @ R
+        ref = np.full((len(pts), 2), np.nan)
+        f = pc[:, 2] > 0.0
+        ref[f, 0] = intr.fx * pc[f, 0] / pc[f, 2] + intr.cx
+        ref[f, 1] = intr.fy * pc[f, 1] / pc[f, 2] + intr.cy
+        assert (front == f).all() and np.array_equal(uv, ref, equal_nan=True)
+        with np.errstate(invalid="ignore"):
+            inside = (ref[:, 0] >= -0.5) & (ref[:, 0] < intr.width - 0.5) & (ref[:, 1] >= -0.5) & (ref[:, 1] < intr.height - 0.5)
+        assert (in_image(intr, uv) == inside).all()
+        all_front += bool(front.all())
+    assert 300 < all_front < 2700  # both branches were taken
+    edge = np.array([[-0.5, 3.0], [-0.5000000000000001, 3.0], [159.49999999999997, 3.0], [159.5, 3.0], [3.0, 159.5]])
+    assert in_image(intr, edge).tolist() == [True, False, True, False, False]
+
+
 def test_class_plan_follows_the_mix():
     plan = class_plan(PAPER_LAB_MIX, 0, 10000)
     counts = [int((plan == k).sum()) for k in (4, 3, 2, 1, 0)]

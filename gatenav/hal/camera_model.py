@@ -90,6 +90,11 @@ def project_points(intrinsics: CameraIntrinsics, cam_pos, R_world_from_cam, poin
     pc = (pts - np.asarray(cam_pos, dtype=float)) @ np.asarray(R_world_from_cam, dtype=float)  # rows: R^T (p - t)
     z = pc[:, 2]
     in_front = z > 0.0
+    if in_front.all():  # the common case, both columns at once: the same f * x / z + c, element by element
+        uv = pc[:, :2] * (intrinsics.fx, intrinsics.fy)
+        uv /= z[:, None]
+        uv += (intrinsics.cx, intrinsics.cy)
+        return uv, in_front
     uv = np.full((len(pts), 2), np.nan)
     zf = z[in_front]
     uv[in_front, 0] = intrinsics.fx * pc[in_front, 0] / zf + intrinsics.cx
@@ -100,10 +105,11 @@ def project_points(intrinsics: CameraIntrinsics, cam_pos, R_world_from_cam, poin
 def in_image(intrinsics: CameraIntrinsics, uv: np.ndarray) -> np.ndarray:
     """(N,) bool: the projected point falls on a pixel of the image."""
     uv = np.asarray(uv, dtype=float)
+    lo, hi = -0.5, (intrinsics.width - 0.5, intrinsics.height - 0.5)
+    if not np.isnan(uv).any():  # no NaN (no point behind the camera): no warning to silence
+        return ((uv >= lo) & (uv < hi)).all(axis=1)
     with np.errstate(invalid="ignore"):
-        return (
-            (uv[:, 0] >= -0.5) & (uv[:, 0] < intrinsics.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < intrinsics.height - 0.5)
-        )
+        return ((uv >= lo) & (uv < hi)).all(axis=1)
 
 
 def camera_twist_from_body(R_body_from_cam: np.ndarray, t_cam_body: np.ndarray) -> np.ndarray:

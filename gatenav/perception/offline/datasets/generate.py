@@ -43,11 +43,12 @@ from typing import Callable
 import numpy as np
 import pybullet as p
 
-from gatenav.hal.camera_model import CORNER_ORDER, in_image, project_points
+from gatenav.hal.camera_model import CORNER_ORDER
+from gatenav.hal.camera_model import camera_pose as hal_camera_pose
 from gatenav.sitl.camera import (
     DEFAULT_RENDERER,
     camera_intrinsics,
-    camera_pose,
+    camera_mount,
     crop_offset,
     make_renderer,
     postprocess,
@@ -57,7 +58,7 @@ from gatenav.sitl.world import build_world, load_world
 
 from . import format as fmt
 from .domains import HELD_OUT, Scene, fixed_scene, synthetic_scene
-from .labels import confirm_with_mask, geometric_label
+from .labels import confirm_with_mask, corners_in_image, geometric_label, max_visible, project_corners
 from .poses import PoseSampler
 from .spec import DatasetConfig, DatasetError, class_plan
 
@@ -94,15 +95,26 @@ def labelled_gate(world, target, intr, cam_pos, R):
     least one in the image (``gatenav.sitl.oracle``'s rule), else the pose's target. Labelling the drawn
     target instead made two-gate views ambiguous: with a corner of the near gate and the far gate in view,
     some samples said one and some the other, and the CNN learnt to report a gate that is not there."""
-    best, best_d = None, np.inf
+    return _labelled_gate(world, target, intr, cam_pos, R)[0]
+
+
+def _labelled_gate(world, target, intr, cam_pos, R):
+    """(``labelled_gate``, its ``labels.project_corners`` for this view): the label starts from the same
+    projection, so it is computed once."""
+    best, best_d, best_proj, target_proj = None, np.inf, None, None
     for g in world.gates:
-        d = float(np.linalg.norm(g.centre - cam_pos))
+        v = g.centre - cam_pos
+        d = math.sqrt(v.dot(v))  # np.linalg.norm of a vector, without its checks
         if d >= best_d:
             continue
-        uv, front = project_points(intr, cam_pos, R, g.corners_seen_from(cam_pos))
-        if front.all() and in_image(intr, uv).any():
-            best, best_d = g, d
-    return target if best is None else best
+        proj = project_corners(g, intr, cam_pos, R)
+        if g is target:
+            target_proj = proj
+        if proj[2].all() and corners_in_image(intr, proj).any():
+            best, best_d, best_proj = g, d, proj
+    if best is not None:
+        return best, best_proj
+    return target, project_corners(target, intr, cam_pos, R) if target_proj is None else target_proj
 
 
 class ShardGenerator:
@@ -117,6 +129,7 @@ class ShardGenerator:
         self.client = p.connect(p.DIRECT)
         self.intr = camera_intrinsics(cfg.camera)
         self.gain = vignetting_gain(cfg.camera)
+        self._mount = camera_mount(cfg.camera)  # camera_pose(cfg, ...) rebuilds it on every call
         self.source = DEFAULT_POSE_SOURCE[cfg.domain] if cfg.pose_source == "domain" else cfg.pose_source
         self._fixed = fixed_scene(cfg.domain)
         self._built = None  # (scene, BuiltWorld) now in the client
@@ -177,12 +190,15 @@ class ShardGenerator:
                 self.stats["draws"] += 1
                 if pose is None:
                     continue
-                cam_pos, R = camera_pose(self.cfg.camera, pose.position, pose.quat)
-                gate = labelled_gate(world, target, self.intr, cam_pos, R)
-                label = geometric_label(self.client, gate, self.intr, cam_pos, R)
-                if found is None or label.n_visible == want:
+                cam_pos, R = hal_camera_pose(self._mount, pose.position, pose.quat)
+                gate, proj = _labelled_gate(world, target, self.intr, cam_pos, R)
+                if found is not None and max_visible(self.intr, proj) < want:
+                    continue  # rays only hide corners: this view cannot be the one kept, so skip casting them
+                label = geometric_label(self.client, gate, self.intr, cam_pos, R, projected=proj)
+                hit = label.n_visible == want
+                if found is None or hit:
                     found = (cam_pos, R, label, gate)
-                if label.n_visible == want:
+                if hit:
                     break
             if found is None:
                 raise DatasetError(f"dataset error: no free camera pose found around gate {target.name!r}")

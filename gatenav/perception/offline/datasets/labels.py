@@ -30,6 +30,7 @@ pixels of the target gate in the mask.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,52 +77,83 @@ class ViewLabel:
         return self.gate_pixels >= GATE_PRESENT_MIN_PX
 
 
+def _row_norms(x: np.ndarray, keepdims: bool = False) -> np.ndarray:
+    """``np.linalg.norm(x, axis=1)``, the same operations (numpy's own 2-norm: sqrt of the summed squares)
+    without its argument checks; a label draw calls it several times."""
+    return np.sqrt(np.add.reduce(x * x, axis=1, keepdims=keepdims))
+
+
 def _rays(client: int, cam_pos: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Object id of the first hit on each segment cam_pos -> target (stopped RAY_SHORT_M short); -1: clear."""
     d = targets - cam_pos
-    length = np.linalg.norm(d, axis=1, keepdims=True)
+    length = _row_norms(d, keepdims=True)
     ends = cam_pos + d * np.maximum(0.0, 1.0 - RAY_SHORT_M / np.maximum(length, 1e-9))
     hits = p.rayTestBatch([cam_pos.tolist()] * len(ends), ends.tolist(), physicsClientId=client)
     return np.array([h[0] for h in hits], dtype=int)
 
 
-def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos, R_world_from_cam) -> ViewLabel:
-    """Corners and states 0..3 (no rendering needed)."""
+def project_corners(gate: GateInfo, intr: CameraIntrinsics, cam_pos, R_world_from_cam):
+    """(corners (4, 3) as the viewer sees them, uv (4, 2), in front (4,)): the projection a label starts from."""
+    cam_pos = np.asarray(cam_pos, dtype=float)
+    corners = gate.corners_seen_from(cam_pos)
+    uv, front = project_points(intr, cam_pos, np.asarray(R_world_from_cam, dtype=float), corners)
+    return corners, uv, front
+
+
+def corners_in_image(intr: CameraIntrinsics, projected) -> np.ndarray:
+    """(4,) bool: in front of the camera and in the image, from ``project_corners``' result."""
+    _, uv, front = projected
+    return front & in_image(intr, uv)
+
+
+def max_visible(intr: CameraIntrinsics, projected) -> int:
+    """Corners in front and in the image: the most ``geometric_label`` can call visible (rays only hide)."""
+    return int(corners_in_image(intr, projected).sum())
+
+
+def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos, R_world_from_cam,
+                    projected=None) -> ViewLabel:
+    """Corners and states 0..3 (no rendering needed). ``projected``: ``project_corners``' result for this
+    view, when the caller has it already."""
     cam_pos = np.asarray(cam_pos, dtype=float)
     R = np.asarray(R_world_from_cam, dtype=float)
-    corners = gate.corners_seen_from(cam_pos)
-    uv, front = project_points(intr, cam_pos, R, corners)
+    corners, uv, front = project_corners(gate, intr, cam_pos, R) if projected is None else projected
     state = np.full(4, STATE_VISIBLE, dtype=np.uint8)
     state[~front] = STATE_BEHIND
     inside = in_image(intr, uv)
     state[front & ~inside] = STATE_OUTSIDE
     todo = np.flatnonzero(state == STATE_VISIBLE)
+    from_front = gate.seen_from_front(cam_pos)
     if len(todo):
-        inward = gate.centre - corners[todo]
-        inward /= np.linalg.norm(inward, axis=1, keepdims=True)
-        mid = corners[todo] + RAY_INSET_M * np.sqrt(2.0) * inward
-        towards_cam = -gate.normal if gate.seen_from_front(cam_pos) else gate.normal
+        seen = corners[todo]
+        inward = gate.centre - seen
+        inward /= _row_norms(inward, keepdims=True)
+        mid = seen + RAY_INSET_M * np.sqrt(2.0) * inward
+        towards_cam = -gate.normal if from_front else gate.normal
         face = mid + 0.5 * gate.bar_m * towards_cam
         hit = _rays(client, cam_pos, np.vstack([face, mid]))
         hit_face, hit_mid = hit[: len(todo)], hit[len(todo):]
-        face_uv, _ = project_points(intr, cam_pos, R, corners[todo] + 0.5 * gate.bar_m * towards_cam)
-        apart = np.linalg.norm(face_uv - uv[todo], axis=1)
+        face_uv, _ = project_points(intr, cam_pos, R, seen + 0.5 * gate.bar_m * towards_cam)
+        apart = _row_norms(face_uv - uv[todo])
         hidden = (hit_face >= 0) | ((hit_mid >= 0) & (apart > SELF_OCCLUSION_PX))
         state[todo[hidden]] = STATE_HIDDEN
-    rel = R.T @ (gate.centre - cam_pos)
+    d = gate.centre - cam_pos
     return ViewLabel(
         corners=uv,
         state=state,
-        distance=float(np.linalg.norm(gate.centre - cam_pos)),
-        gate_in_cam=rel,
+        distance=math.sqrt(d.dot(d)),  # np.linalg.norm of a vector: sqrt of its dot with itself
+        gate_in_cam=R.T @ d,
         gate_normal_in_cam=R.T @ gate.normal,
-        from_front=gate.seen_from_front(cam_pos),
+        from_front=from_front,
     )
 
 
 def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo) -> ViewLabel:
     """Add the segmentation mask's verdict (state 4) and the gate's pixel count."""
-    on_gate = np.isin(seg, np.asarray(gate.body_ids))
+    # a gate is a handful of bodies: one comparison each beats np.isin's sort on a 160 x 160 mask
+    on_gate = np.zeros(seg.shape, dtype=bool)
+    for body in gate.body_ids:
+        on_gate |= seg == body
     label.gate_pixels = int(on_gate.sum())
     h, w = seg.shape
     for k in np.flatnonzero(label.state == STATE_VISIBLE):

@@ -93,15 +93,24 @@ class PoseSampler:
         self.obstacles = _obstacles(world, target)
         self.slabs = _gate_slabs(world, target)
         self.grid = grid_nodes(cfg, world, target, self.obstacles)
+        # each node's sweep neighbours, listed on its first draw and kept: rebuilding the list on every draw
+        # was a fifth of a draw's cost, listing all nodes up front costs more than a short run's draws
+        self._neighbours: dict[int, list[np.ndarray]] = {}
+        self._right = target.right  # a property computing a cross product on every access
+        self._lo = world.room_min + WALL_MARGIN_M  # the room less its margins, for ``free``
+        self._hi = world.room_max - WALL_MARGIN_M
+        # grid nodes by (height, yaw offset): a node's sweep neighbours share both
+        self._groups: dict[tuple[float, float], list[tuple]] = {}
+        for node in self.grid:
+            self._groups.setdefault((node[1], node[2]), []).append(node)
 
     # -- checks
     def free(self, pos: np.ndarray) -> bool:
-        lo = self.world.room_min + WALL_MARGIN_M
-        hi = self.world.room_max - WALL_MARGIN_M
-        if np.any(pos < lo) or np.any(pos > hi):
+        if (pos < self._lo).any() or (pos > self._hi).any():
             return False
+        px, py, pz = pos.tolist()
         for x, y, r, top in self.obstacles:
-            if pos[2] < top + OBSTACLE_MARGIN_M and math.hypot(pos[0] - x, pos[1] - y) < r + OBSTACLE_MARGIN_M:
+            if pz < top + OBSTACLE_MARGIN_M and math.hypot(px - x, py - y) < r + OBSTACLE_MARGIN_M:
                 return False
         for c, n, r, half_depth, half_width in self.slabs:
             d = pos - c
@@ -125,7 +134,7 @@ class PoseSampler:
         bearing = math.radians(rng.uniform(-cfg.bearing_deg, cfg.bearing_deg))
         side = 1.0 if rng.random() < cfg.back_view_p else -1.0  # +1: behind the gate (along its normal)
         axis = side * g.normal
-        horiz = math.cos(bearing) * axis + math.sin(bearing) * g.right
+        horiz = math.cos(bearing) * axis + math.sin(bearing) * self._right
         pos = g.centre + dist * horiz
         pos[2] = rng.uniform(*cfg.height_m)
         if not self.free(pos):
@@ -148,7 +157,12 @@ class PoseSampler:
             return None
         i = int(rng.integers(len(self.grid)))
         a, h, off = self.grid[i]
-        nbrs = [b for b, hb, ob in self.grid if hb == h and ob == off and 0 < np.linalg.norm(b - a) <= 1.01 * self.cfg.grid_spacing_m]
+        nbrs = self._neighbours.get(i)
+        if nbrs is None:
+            reach = 1.01 * self.cfg.grid_spacing_m
+            # math.sqrt(v.dot(v)) is what np.linalg.norm computes for a vector, without its checks
+            nbrs = self._neighbours[i] = [b for b, _, _ in self._groups[(h, off)]
+                                          if 0 < math.sqrt((b - a).dot(b - a)) <= reach]
         b = nbrs[int(rng.integers(len(nbrs)))] if nbrs else a
         pos = a + rng.uniform(0.0, 1.0) * (b - a)
         pos = np.array([pos[0], pos[1], h + rng.uniform(-0.03, 0.03)])

@@ -108,15 +108,13 @@ class Vehicle:
     def pwm_to_rpm(self, pwm: float) -> float:
         if pwm <= 0:
             return 0.0
-        return self.cfg.pwm2rpm_scale * pwm + self.cfg.pwm2rpm_const
+        return self._pwm_scale * pwm + self._pwm_const
 
     def step_motors(self, pwm: tuple[int, int, int, int]) -> None:
         a = self._alpha
         rpm = self.rpm
-        scale, const = self._pwm_scale, self._pwm_const
-        for i in range(4):  # pwm_to_rpm inlined
-            w = pwm[i]
-            rpm[i] += a * ((scale * w + const if w > 0 else 0.0) - rpm[i])
+        for i in range(4):
+            rpm[i] += a * (self.pwm_to_rpm(pwm[i]) - rpm[i])
 
     # ------------------------------------------------------------------ effects
     def thrusts(self, R: tuple, z: float) -> list[float]:
@@ -133,14 +131,12 @@ class Vehicle:
             return
         clip, coeff, radius = self._ge
         arm = self.params.arm_xy
-        # prop height: z + row 3 of R times the motor's offset (+-arm, +-arm); R[6] * (+-1.0) * arm is
-        # +-(R[6] * arm) exactly, so the unit signs of _MOTOR_XY (M1..M4, in this order) are folded in
-        # without changing a bit
+        # prop height: z + row 3 of R times the motor's offset (+-arm, +-arm); _MOTOR_XY's entries are
+        # +-1, so mx * (R[6] * arm) is R[6] * mx * arm to the bit, with the products taken once
         a6 = R[6] * arm
         a7 = R[7] * arm
-        for i, h in enumerate((z + a6 + -a7, z + -a6 + -a7, z + -a6 + a7, z + a6 + a7)):
-            if h < clip:  # max(h, clip)
-                h = clip
+        for i, (mx, my) in enumerate(self._MOTOR_XY):
+            h = max(z + mx * a6 + my * a7, clip)
             f[i] *= 1.0 + coeff * (radius / (4.0 * h)) ** 2
 
     def _drag_body(self, v_body: tuple[float, float, float]) -> tuple[float, float, float]:

@@ -43,12 +43,11 @@ def mix_legacy(thrust: float, roll: float, pitch: float, yaw: float) -> tuple[in
     m2 = thrust - r + p + yaw
     m3 = thrust + r + p - yaw
     m4 = thrust + r - p + yaw
-    hi = _UINT16_MAX  # _clamp(m, 0, hi), written out: this runs 500 times a simulated second
     return (
-        int(0.0 if m1 < 0.0 else (hi if m1 > hi else m1)),
-        int(0.0 if m2 < 0.0 else (hi if m2 > hi else m2)),
-        int(0.0 if m3 < 0.0 else (hi if m3 > hi else m3)),
-        int(0.0 if m4 < 0.0 else (hi if m4 > hi else m4)),
+        int(_clamp(m1, 0.0, _UINT16_MAX)),
+        int(_clamp(m2, 0.0, _UINT16_MAX)),
+        int(_clamp(m3, 0.0, _UINT16_MAX)),
+        int(_clamp(m4, 0.0, _UINT16_MAX)),
     )
 
 
@@ -160,13 +159,10 @@ class PidCascade:
         p = math.degrees(rates_rad[0])
         q = math.degrees(rates_rad[1])
         r = math.degrees(rates_rad[2])
-        lim, nlim = _INT16_MAX, -_INT16_MAX  # _clamp(x, -lim, lim), written out (500 Hz)
-        out_r = self.pid_roll_rate.update(roll_rate_des, p)
-        out_r = nlim if out_r < nlim else (lim if out_r > lim else out_r)
-        out_p = self.pid_pitch_rate.update(pitch_rate_des, q)
-        out_p = nlim if out_p < nlim else (lim if out_p > lim else out_p)
-        out_y = self.pid_yaw_rate.update(yaw_rate_des, r)
-        out_y = nlim if out_y < nlim else (lim if out_y > lim else out_y)
+        lim = _INT16_MAX
+        out_r = _clamp(self.pid_roll_rate.update(roll_rate_des, p), -lim, lim)
+        out_p = _clamp(self.pid_pitch_rate.update(pitch_rate_des, q), -lim, lim)
+        out_y = _clamp(self.pid_yaw_rate.update(yaw_rate_des, r), -lim, lim)
         self.output = (out_r, out_p, out_y)
         return mix_legacy(self.thrust, out_r, out_p, out_y)
 

@@ -14,7 +14,7 @@ from gatenav.perception.offline.datasets import format as fmt
 from gatenav.perception.offline.datasets.domains import HELD_OUT, UNSEEN_FAMILIES, SYNTH_ROOM_FAMILIES, lab_scene, synthetic_scene, unseen_scene
 from gatenav.perception.offline.datasets.generate import ShardGenerator, generate_dataset
 from gatenav.perception.offline.datasets.poses import grid_sweep_poses
-from gatenav.perception.offline.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan
+from gatenav.perception.offline.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan, no_gate_plan
 from gatenav.sitl.camera import TinyRenderer, render_raw
 from gatenav.sitl.world import build_world
 
@@ -256,6 +256,43 @@ def test_projection_fast_path_gives_the_same_doubles():
     assert 300 < all_front < 2700  # both branches were taken
     edge = np.array([[-0.5, 3.0], [-0.5000000000000001, 3.0], [159.49999999999997, 3.0], [159.5, 3.0], [3.0, 159.5]])
     assert in_image(intr, edge).tolist() == [True, False, True, False, False]
+
+
+@pytest.mark.parametrize("domain", ["synthetic", "lab"])
+def test_no_gate_samples_show_no_gate_and_bars_samples_only_bars(domain):
+    """``no_gate_share``: re-rendered with PyBullet's own renderer, a no-gate view has not one pixel of any
+    gate, a bars view has the labelled gate's bars and no visible corner."""
+    cfg = DatasetConfig(domain=domain, n=12, visibility_mix=(0, 0, 0, 0, 1), no_gate_share=0.5, shadows="off")
+    gen = ShardGenerator(cfg)
+    try:
+        rng = np.random.default_rng(4)
+        scene = None
+        for j, kind in enumerate(["no_gate", "bars"] * 5):
+            if domain == "synthetic" and j % 4 == 0:
+                scene = synthetic_scene(rng)
+            elif scene is None:
+                scene = lab_scene()
+            _, label, cam_pos, R, _, tidx = gen.sample(rng, scene, 0, kind)
+            world = gen._built[1]
+            _, seg = render_raw(gen.client, gen.intr, cam_pos, R, shadows=False, segmentation=True,
+                                lighting=scene.lighting)
+            assert label.n_visible == 0
+            if kind == "no_gate":
+                assert not np.isin(seg, [b for g in world.gates for b in g.body_ids]).any(), j
+                assert not label.gate_present
+            else:
+                assert np.isin(seg, world.gates[tidx].body_ids).sum() >= fmt.GATE_PRESENT_MIN_PX, j
+                assert label.gate_present
+    finally:
+        gen.close()
+
+
+def test_no_gate_plan_keeps_its_share_on_every_class():
+    plan = class_plan((0.6, 0.05, 0.1, 0.05, 0.2), 0, 10000)
+    free = no_gate_plan(0.5, 0, 10000)
+    zero = plan == 0
+    assert abs(int(free[zero].sum()) - 0.5 * zero.sum()) <= 0.02 * zero.sum()
+    assert not no_gate_plan(None, 0, 50).any()
 
 
 def test_class_plan_follows_the_mix():

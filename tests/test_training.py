@@ -97,6 +97,12 @@ def test_train_writes_curves_and_resumes(tiny_lab, tmp_path):
     assert [h["epoch"] for h in r2["history"]] == [1, 2]
     assert r2["history"][0] == r1["history"][0]
     assert json.loads((out / "history.json").read_text())["history"][-1]["epoch"] == 2
+    # the heads' thresholds are picked on the validation split and written into the best weights
+    from gatenav.perception.model_files import load_torch
+
+    t = load_torch(out / "best.pt")["meta"]["thresholds"]
+    assert t == r2["thresholds"] and 0 < t["present"] < 1 and 0 < t["visible"] < 1
+    assert t["n"]["frames"] == 1  # the last 5 % of 24 images
     # the dummy is fitted, not trained
     rd = train(TrainConfig(model="dummy", train=[str(tiny_lab)], out=str(tmp_path / "d")), log=None)
     assert rd["stopped"] == "fitted"

@@ -190,8 +190,16 @@ def build_detector(name: str, weights: str | Path | None = None, precision: str 
         if weights is None and precision == "int8" and det.precision != "int8":
             raise ConfigError(f"detector error: {path} is not int8")
         return det
+    from .model_files import load_weights
+
+    model = build_model(name)
     try:
-        model = load_torch_model(name, path, "detector")
+        ck = load_weights(model, path, "detector")
     except (RuntimeError, KeyError, TypeError, AttributeError) as err:  # a state dict of another shape
         raise ConfigError(f"detector error: {path} does not hold {name} weights ({str(err).splitlines()[0]})") from None
-    return TorchDetector(model, name, threads=threads, model_id=model_id(name))
+    meta = ck.get("meta") if isinstance(ck.get("meta"), dict) else {}
+    try:
+        return TorchDetector(model.eval(), name, threads=threads, model_id=model_id(name),
+                             thresholds=meta.get("thresholds"))
+    except ValueError as err:
+        raise ConfigError(f"detector error: {err}") from None

@@ -18,10 +18,15 @@ and parses the same bytes; a mismatch or a file that does not parse is an
 ``IntegrityError`` (a ``ConfigError``, one line naming the file).
 
 What a detection says: ``corners_px`` (4, 2) in network-input pixels, TL, BL,
-BR, TR; ``visible`` a corner's probability >= 0.5 *and* the gate-present
-probability >= 0.5 (corners of a gate the model says is not there are not
-visible); ``confidence`` the gate-present probability (regression models:
-the gate-present head; heatmap models: the largest map peak).
+BR, TR; ``visible`` a corner's probability >= ``visible_threshold`` *and* the
+gate-present probability >= ``present_threshold`` (corners of a gate the model
+says is not there are not visible); ``confidence`` the gate-present
+probability (regression models: the gate-present head; heatmap models: the
+largest map peak), re-centred so that 0.5 falls on ``present_threshold``
+(``recentre``): the mission's "no gate below 0.5" and the UART's confidence
+byte then mean the model's own cut. The thresholds come from the weight
+file's metadata (picked on a validation split by ``gatenav train``,
+``offline/thresholds.py``); a file without them uses 0.5, as before.
 """
 
 from __future__ import annotations
@@ -38,13 +43,35 @@ from .model_files import WEIGHTS_DIR, load_onnx, read_metadata, unreadable  # no
 
 
 
+def recentre(prob, threshold: float):
+    """``prob`` moved on the logit scale so that ``threshold`` maps to 0.5 (the identity at 0.5)."""
+    p = np.clip(np.asarray(prob, dtype=np.float64), 1e-12, 1 - 1e-12)
+    t = min(max(float(threshold), 1e-12), 1 - 1e-12)
+    shift = np.log(t / (1 - t))
+    return 1.0 / (1.0 + np.exp(-(np.log(p / (1 - p)) - shift)))
+
+
+def _threshold(meta: dict, key: str, path) -> float:
+    v = meta.get(key, VIS_THRESHOLD)
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not 0.0 < v < 1.0:
+        raise ValueError(f"{path}: {key} must be a probability in (0, 1), got {meta.get(key)!r}")
+    return v
+
+
 class _NetworkDetector(GateDetector):
     kind = "regression"
 
-    def __init__(self, name: str, model_id: int) -> None:
+    def __init__(self, name: str, model_id: int, thresholds: dict | None = None, source="weights") -> None:
         self.name = name
         self.model_id = model_id
         self.image_size = (160, 160)
+        t = thresholds or {}
+        self.present_threshold = _threshold(t, "present", source)
+        self.visible_threshold = _threshold(t, "visible", source)
 
     def raw(self, x: np.ndarray) -> np.ndarray:  # x float32 (N, 1, H, W)
         raise NotImplementedError
@@ -63,16 +90,18 @@ class _NetworkDetector(GateDetector):
         if img.shape != (self.image_size[1], self.image_size[0]):
             raise ValueError(f"{self.name}: expected a {self.image_size[0]}x{self.image_size[1]} frame, got {img.shape}")
         corners, vis, present = decode(self.raw(img.astype(np.float32)[None, None] / np.float32(255.0)), self.kind)
-        conf = float(present[0])
-        visible = (vis[0] >= VIS_THRESHOLD) & (conf >= VIS_THRESHOLD)
+        p = float(present[0])
+        visible = (vis[0] >= self.visible_threshold) & (p >= self.present_threshold)
+        conf = p if self.present_threshold == VIS_THRESHOLD else float(recentre(p, self.present_threshold))
         return GateEstimate(corners[0].astype(np.float64), visible, conf)
 
 
 class TorchDetector(_NetworkDetector):
-    def __init__(self, model, name: str, threads: int | None = None, model_id: int = 0) -> None:
+    def __init__(self, model, name: str, threads: int | None = None, model_id: int = 0,
+                 thresholds: dict | None = None) -> None:
         import torch
 
-        super().__init__(name, model_id)
+        super().__init__(name, model_id, thresholds, name)
         self.model = model.eval()
         self.kind = model.kind
         self._torch = torch
@@ -97,7 +126,11 @@ class OnnxDetector(_NetworkDetector):
             mid = int(meta.get("model_id", fallback_model_id))
         except ValueError as err:
             raise unreadable(path, "ONNX", err, what) from None
-        super().__init__(name, mid)
+        try:
+            super().__init__(name, mid, {k: meta[f"{k}_threshold"] for k in ("present", "visible")
+                                         if f"{k}_threshold" in meta}, path)
+        except ValueError as err:
+            raise unreadable(path, "ONNX", err, what) from None
         self.kind = meta.get("kind", "regression")
         self.precision = meta.get("precision", "float")
         if self.precision == "int8":

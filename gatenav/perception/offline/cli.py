@@ -85,12 +85,16 @@ def cmd_export(args) -> int:
 
     from gatenav.perception.model_files import write_sidecar
 
+    from gatenav.perception.model_files import load_torch
+
     w = _file(args.weights, "weights")
     try:
         m = load_torch_model(args.model, w, "export")
     except (RuntimeError, KeyError) as err:
         raise ConfigError(f"export error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
-    p = export_onnx(m, args.out, args.model)
+    ck = load_torch(w, "export")
+    meta = ck.get("meta") if isinstance(ck, dict) and isinstance(ck.get("meta"), dict) else {}
+    p = export_onnx(m, args.out, args.model, thresholds=meta.get("thresholds"))
     write_sidecar(p)
     print(f"float ONNX written to {p} ({p.stat().st_size / 1024:.0f} KiB; checksum in {p.name}.sha256)")
     return 0

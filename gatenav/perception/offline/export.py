@@ -4,7 +4,8 @@ The graph takes ``image`` float32 (N, 1, 160, 160) in [0, 1] (N dynamic) and
 gives ``output`` in the model's layout (``models.decode``). Metadata
 (``onnx`` ``metadata_props``): ``gatenav.model`` (name), ``gatenav.kind``
 (regression / heatmap), ``gatenav.model_id``, ``gatenav.precision``
-(float / int8). The TorchScript exporter (``dynamo=False``) is used: it needs
+(float / int8), and where training picked them ``gatenav.present_threshold`` and
+``gatenav.visible_threshold`` (``offline/thresholds.py``). The TorchScript exporter (``dynamo=False``) is used: it needs
 no extra package and gives plain Conv / Gemm / MaxPool graphs that
 onnxruntime's quantizer handles.
 """
@@ -40,8 +41,10 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     return m
 
 
-def export_onnx(model: nn.Module, path: str | Path, name: str, opset: int = 17, size: int = 160) -> Path:
-    """Write ``model`` (BN folded) as float ONNX to ``path``; returns the path."""
+def export_onnx(model: nn.Module, path: str | Path, name: str, opset: int = 17, size: int = 160,
+                thresholds: dict | None = None) -> Path:
+    """Write ``model`` (BN folded) as float ONNX to ``path``; returns the path. ``thresholds``: the
+    ``present`` / ``visible`` cuts picked in training (``offline/thresholds.py``), kept as metadata."""
     import onnx
 
     name = canonical_name(name)
@@ -54,7 +57,9 @@ def export_onnx(model: nn.Module, path: str | Path, name: str, opset: int = 17, 
                           dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
                           do_constant_folding=True)
     om = onnx.load_from_string(buf.getvalue())
-    set_metadata(om, model=name, kind=model.kind, model_id=model_id(name), precision="float")
+    set_metadata(om, model=name, kind=model.kind, model_id=model_id(name), precision="float",
+                 **{f"{k}_threshold": repr(float(thresholds[k])) for k in ("present", "visible")
+                    if thresholds and k in thresholds})
     onnx.checker.check_model(om)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -288,6 +288,35 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         if "stop" in rec:
             stopped = rec["stop"]
             break
-    (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": history, "stopped": stopped},
-                                                 indent=1))
-    return {"history": history, "best": str(out / "best.pt"), "stopped": stopped}
+    thresholds = None
+    if (out / "best.pt").exists():
+        thresholds = pick_best_thresholds(model, out / "best.pt", va, device)
+        print(f"[train] thresholds on the validation split: gate present {thresholds['present']:.3f}, "
+              f"corner visible {thresholds['visible']:.3f}", file=log, flush=True)
+    (out / "history.json").write_text(json.dumps({"config": asdict(cfg), "history": history, "stopped": stopped,
+                                                  "thresholds": thresholds}, indent=1))
+    return {"history": history, "best": str(out / "best.pt"), "stopped": stopped, "thresholds": thresholds}
+
+
+@torch.no_grad()
+def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size: int = 256) -> dict:
+    """Load ``best_path`` into ``model``, pick the heads' thresholds on ``data`` (``thresholds``) and
+    write them into the file's metadata (``meta["thresholds"]``, read by the runtime and ``export``)."""
+    from gatenav.perception.models.decode import decode
+
+    from .thresholds import pick_thresholds
+
+    ck = load_weights(model, best_path, "train")
+    model.to(device).eval()
+    vis, pres = [], []
+    for i in range(0, len(data["image"]), batch_size):
+        _, v, p = decode(model(images_to_input(data["image"][i:i + batch_size]).to(device)).cpu().numpy(),
+                         model.kind)
+        vis.append(v)
+        pres.append(p)
+    t = pick_thresholds(np.concatenate(vis), np.concatenate(pres), data["visible"].numpy(),
+                        data["gate_present"].numpy())
+    meta = dict(ck.get("meta") or {})
+    meta["thresholds"] = t
+    save_weights(model, best_path, meta)
+    return t

@@ -59,6 +59,8 @@ def cmd_generate(args) -> int:
               "compress": not args.no_compress, "camera": CameraConfig(renderer=renderer)}
     if args.mix:
         fields["visibility_mix"] = parse_mix(args.mix)
+    if args.no_gate is not None:
+        fields["no_gate_share"] = args.no_gate
     if args.shadows:
         fields["shadows"] = args.shadows
     if args.pose_source:
@@ -131,6 +133,9 @@ def register(subparsers, config_renderer: Callable[[], str] | None = None) -> ar
     gen.add_argument("--shard-size", type=_positive_int, default=256, help="images per shard (default 256)")
     gen.add_argument("--mix", metavar="P4,P3,P2,P1,P0",
                      help="share of images with 4,3,2,1,0 visible corners (default the paper's 83.75,2.6,11.88,1.72,0.05)")
+    gen.add_argument("--no-gate", type=float, metavar="SHARE",
+                     help="of the 0-visible samples, this share shows no gate at all, the rest only the gate's "
+                          "bars (default: whatever the pose shows, the paper's set)")
     gen.add_argument("--shadows", choices=("domain", "on", "off"), help="override the domain's shadows")
     gen.add_argument("--pose-source", choices=("domain", "random", "grid", "mixed"),
                      help="camera poses: random spawns, the lab grid sweep, or both (default: the domain's)")

@@ -60,9 +60,12 @@ from . import format as fmt
 from .domains import HELD_OUT, Scene, fixed_scene, synthetic_scene
 from .labels import confirm_with_mask, corners_in_image, geometric_label, max_visible, project_corners
 from .poses import PoseSampler
-from .spec import DatasetConfig, DatasetError, class_plan
+from .spec import DatasetConfig, DatasetError, class_plan, no_gate_plan
 
 MASK_RETRIES = 3
+# renders of a 0-visible sample before its no-gate / bars-only requirement is given up (the mask decides
+# it; the poses aim for it, so most samples need one or two)
+ZERO_RETRIES = 40
 DEFAULT_POSE_SOURCE = {"synthetic": "random", "lab": "mixed", "unseen": "random"}
 
 LABEL_CONVENTIONS = {
@@ -117,6 +120,20 @@ def _labelled_gate(world, target, intr, cam_pos, R):
     return target, project_corners(target, intr, cam_pos, R) if target_proj is None else target_proj
 
 
+def _zero_ok(zero: str | None, label, seg: np.ndarray, world) -> bool:
+    """A 0-visible view meets its requirement: "no_gate" no pixel of any gate in the mask, "bars" the
+    labelled gate present (``labels.ViewLabel.gate_present``)."""
+    if zero is None:
+        return True
+    if zero == "bars":
+        return label.gate_present
+    for g in world.gates:
+        for body in g.body_ids:
+            if (seg == body).any():
+                return False
+    return True
+
+
 class ShardGenerator:
     """Renders shards of one dataset: one PyBullet client (one per process) and a renderer per scene.
 
@@ -136,7 +153,7 @@ class ShardGenerator:
         self._renderer = None  # draws the scene now in the client
         self._tex_dir = tempfile.mkdtemp(prefix="gatenav-ds-tex-") if self._fixed is None else None
         self._samplers: dict = {}
-        self.stats = {"draws": 0, "mask_rejects": 0, "given_up": 0}
+        self.stats = {"draws": 0, "mask_rejects": 0, "given_up": 0, "zero_rejects": 0}
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -169,8 +186,9 @@ class ShardGenerator:
     def _shadows(self, scene: Scene) -> bool:
         return scene.shadows if self.cfg.shadows == "domain" else self.cfg.shadows == "on"
 
-    def sample(self, rng: np.random.Generator, scene: Scene, want: int):
-        """(image, label, cam_pos, R, shadows, target index) of one sample that should show ``want`` corners."""
+    def sample(self, rng: np.random.Generator, scene: Scene, want: int, zero: str | None = None):
+        """(image, label, cam_pos, R, shadows, target index) of one sample that should show ``want`` corners;
+        ``zero`` ("no_gate", "bars" or None) what a 0-visible sample must show besides (``_zero_ok``)."""
         # the pose is drawn around a random target, but the label is the gate the mission servoes on: the
         # nearest gate with a corner in view (``labelled_gate``, the oracle's rule)
         world = self._build(scene)
@@ -183,10 +201,11 @@ class ShardGenerator:
             sampler = self._samplers.setdefault(key, PoseSampler(self.cfg, world, target, self.intr))
         shadows = self._shadows(scene)
         best = None
-        for attempt in range(MASK_RETRIES + 1):
+        zero = zero if want == 0 else None
+        for attempt in range(MASK_RETRIES + 1 if zero is None else ZERO_RETRIES):
             found = None
             for _ in range(self.cfg.max_tries):
-                pose = sampler.draw(rng, want, self.source)
+                pose = sampler.draw(rng, want, self.source, zero)
                 self.stats["draws"] += 1
                 if pose is None:
                     continue
@@ -207,10 +226,18 @@ class ShardGenerator:
                 self.stats["given_up"] += 1
             grey, seg = self._renderer.render(self.intr, cam_pos, R, segmentation=True)
             label = confirm_with_mask(label, seg, gate)
-            best = (grey, label, cam_pos, R, gate)
-            if label.n_visible == want:
+            view = (grey, label, cam_pos, R, gate)
+            if label.n_visible != want:
+                self.stats["mask_rejects"] += 1
+                # the latest view is kept, but not over an earlier one of the right count that missed
+                # only the no-gate / bars requirement
+                if best is None or zero is None or best[1].n_visible != want:
+                    best = view
+                continue
+            best = view
+            if _zero_ok(zero, label, seg, world):
                 break
-            self.stats["mask_rejects"] += 1
+            self.stats["zero_rejects"] += 1
         grey, label, cam_pos, R, gate = best
         if scene.sensor_model:
             grey = postprocess(self.cfg.camera, grey, rng, self.gain)
@@ -221,6 +248,7 @@ class ShardGenerator:
         start, stop = cfg.shard_range(index)
         rng = np.random.default_rng([cfg.seed, index])
         plan = class_plan(cfg.visibility_mix, start, stop)
+        no_gate = no_gate_plan(cfg.no_gate_share, start, stop)
         n = stop - start
         h, w = self.intr.height, self.intr.width
         out = {name: np.zeros((n, *[(h if s == "H" else w if s == "W" else s) for s in shape]), dtype=dt)
@@ -230,7 +258,8 @@ class ShardGenerator:
         for j in range(n):
             if self._fixed is None and j % cfg.images_per_scene == 0:
                 scene = synthetic_scene(rng)
-            grey, lab, cam_pos, R, shadows, target = self.sample(rng, scene, int(plan[j]))
+            zero = None if cfg.no_gate_share is None else "no_gate" if no_gate[j] else "bars"
+            grey, lab, cam_pos, R, shadows, target = self.sample(rng, scene, int(plan[j]), zero)
             out["image"][j] = grey
             out["corners"][j] = lab.corners
             out["visible"][j] = lab.visible
@@ -259,7 +288,8 @@ class ShardGenerator:
         start, stop = self.cfg.shard_range(index)
         return {"index": index, "file": path.name, "start": start, "n": stop - start, "bytes": size, "sha256": sha,
                 "visibility_histogram": fmt.visibility_histogram(arrays["visible"]),
-                "gate_present": int(arrays["gate_present"].sum())}
+                "gate_present": int(arrays["gate_present"].sum()),
+                "zero_visible_gate_present": int((~arrays["visible"].any(1) & arrays["gate_present"]).sum())}
 
 
 # --------------------------------------------------------------------------- worker processes
@@ -340,6 +370,9 @@ def _finish_manifest(manifest: dict, cfg: DatasetConfig, shards: dict[int, dict]
             "achieved_mix": [round(h / n, 6) if n else 0.0 for h in hist],
         },
         "gate_present": sum(s["gate_present"] for s in listed),
+        # 0-visible samples showing the gate's bars; the other 0-visible ones show no labelled-gate pixel
+        # (with ``no_gate_share`` set: no pixel of any gate). Shards of older versions lack the count
+        "zero_visible_gate_present": sum(s.get("zero_visible_gate_present", 0) for s in listed),
     })
     return manifest
 
@@ -350,10 +383,11 @@ def _existing_shards(directory: Path, cfg: DatasetConfig, manifest_base: dict) -
     if not path.exists():
         return {}
     old = fmt.read_manifest(directory)
-    if old.get("generator", {}).get("config") != manifest_base["generator"]["config"]:
-        old_cfg = old.get("generator", {}).get("config", {})
-        diff = sorted(k for k in set(old_cfg) | set(manifest_base["generator"]["config"])
-                      if old_cfg.get(k) != manifest_base["generator"]["config"].get(k))
+    old_cfg = old.get("generator", {}).get("config", {})
+    # a field missing from an older manifest was then None (``no_gate_share``): the same dataset
+    diff = sorted(k for k in set(old_cfg) | set(manifest_base["generator"]["config"])
+                  if old_cfg.get(k) != manifest_base["generator"]["config"].get(k))
+    if diff:
         raise DatasetError(f"dataset error: {directory} holds a different dataset (differs in {', '.join(diff[:4])}); "
                            "use another --out or remove it")
     done = {}

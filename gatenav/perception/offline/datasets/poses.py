@@ -173,8 +173,15 @@ class PoseSampler:
         tilt = math.radians(HOVER_TILT_DEG)
         return BodyPose(tuple(map(float, pos)), (rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), yaw))
 
-    def draw(self, rng: np.random.Generator, want_visible: int, source: str) -> BodyPose | None:
-        """One candidate pose for a sample that should show ``want_visible`` corners (None: try again)."""
+    def draw(self, rng: np.random.Generator, want_visible: int, source: str, zero: str | None = None) -> BodyPose | None:
+        """One candidate pose for a sample that should show ``want_visible`` corners (None: try again).
+
+        ``zero`` (0-visible samples of a dataset with ``no_gate_share``): "no_gate" looks away from the gate,
+        "bars" at it from near or past its border (corners out of the image, bars in it)."""
+        if zero == "no_gate":
+            return self.random_spawn(rng, "away")
+        if zero == "bars":
+            return self.random_spawn(rng, "centred" if rng.random() < 0.5 else "edge")
         if source == "grid" or (source == "mixed" and rng.random() < self.cfg.grid_fraction):
             pose = self.grid_candidate(rng)
             if pose is not None:

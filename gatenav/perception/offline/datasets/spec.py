@@ -30,6 +30,9 @@ DOMAINS = ("synthetic", "lab", "unseen")
 PAPER_LAB_MIX = (0.8375, 0.026, 0.1188, 0.0172, 0.0005)
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+# a second irrational step for the no-gate plan: with 1 and the golden step it is rationally independent,
+# so the two sequences are jointly equidistributed and every visibility class gets its share of no-gate draws
+_SILVER = math.sqrt(2.0) - 1.0
 
 
 class DatasetError(ConfigError):
@@ -49,6 +52,11 @@ class DatasetConfig(BaseModel):
     images_per_scene: int = Field(32, gt=0)
     # share of samples with 4, 3, 2, 1, 0 visible corners
     visibility_mix: tuple[float, float, float, float, float] = PAPER_LAB_MIX
+    # of the samples with 0 visible corners, the share that must show no gate at all (not one pixel of any
+    # gate); the others must show the labelled gate's bars (>= GATE_PRESENT_MIN_PX pixels), no corner. A
+    # detector learns "no gate" only from both (issue 13: trained on the paper's mix, 6 gate-free frames in
+    # 12,000, its gate-present head said "gate" on every gate-free frame). None: whatever the pose shows
+    no_gate_share: float | None = Field(None, ge=0, le=1)
     # where camera poses come from: random spawns, the lab grid sweep, or both (grid_fraction of them)
     pose_source: Literal["domain", "random", "grid", "mixed"] = "domain"
     grid_fraction: float = Field(0.5, ge=0, le=1)
@@ -112,3 +120,14 @@ def class_plan(mix, start: int, stop: int) -> np.ndarray:
     edges = np.cumsum(np.asarray(mix, dtype=np.float64))
     bucket = np.minimum(np.searchsorted(edges, x, side="right"), 4)  # bucket 0 -> 4 visible, ... 4 -> 0
     return (4 - bucket).astype(np.int8)
+
+
+def no_gate_plan(share: float | None, start: int, stop: int) -> np.ndarray:
+    """(stop - start,) bool: True where a 0-visible sample must show no gate (``DatasetConfig.no_gate_share``).
+
+    Only read for samples whose class is 0; the same Weyl construction as ``class_plan``, so the share holds
+    on every prefix of the 0-visible samples within a couple of samples."""
+    if share is None:
+        return np.zeros(stop - start, dtype=bool)
+    idx = np.arange(start, stop, dtype=np.float64)
+    return np.mod((idx + 1.0) * _SILVER, 1.0) < share

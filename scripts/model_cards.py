@@ -103,6 +103,12 @@ def hand_sections(path: Path) -> str:
     return text[m.start():] if m else ""
 
 
+def _with_ci(m: dict) -> str:
+    """"RMSE [lo, hi]" of a ``gatenav eval`` metrics dict (a table written before the intervals: the RMSE)."""
+    lo, hi = m.get("errors", {}).get("all", {}).get("rmse_ci95") or (None, None)
+    return f"{m['rmse_px']:.2f}" + (f" [{lo:.2f}, {hi:.2f}]" if lo is not None else "")
+
+
 def card(name: str, runs: Path, table: dict) -> str:
     row = table["models"][name]
     cnt = row["counts"]
@@ -121,13 +127,16 @@ def card(name: str, runs: Path, table: dict) -> str:
     out += ["", "Datasets (`gatenav dataset generate`, see `scripts/train_models.sh` for the seeds): "
             "synthetic 24,000 (pretraining, last 5 % validation), lab_train 12,000, lab_val 1,000, "
             "lab_test 2,000, unseen_test 2,000.", "", "## Metrics (`gatenav eval`)", "",
-            "RMSE in pixels over the visible corners (160x160 input).", "",
+            "RMSE in pixels over the visible corners (160x160 input), with its 95 % bootstrap interval over "
+            "images where the table has one.", "",
             "| split | float32 | int8 | mean error float32 | visibility acc. | gate-present acc. |",
             "| --- | --- | --- | --- | --- | --- |"]
     for split, res in row["results"].items():
         f = res["float"]
+        if f.get("errors", {}).get("all", {}).get("n_corners") == 0:  # a no-gate split: no corner, no RMSE
+            continue
         i8 = res.get("int8", {}).get("rmse_px")
-        out.append(f"| {split} | {f['rmse_px']:.2f} | {'-' if i8 is None else f'{i8:.2f}'} | "
+        out.append(f"| {split} | {_with_ci(f)} | {'-' if i8 is None else _with_ci(res['int8'])} | "
                    f"{f['mean_error_px']:.2f} | {f['visibility_accuracy']:.3f} | {f['gate_present_accuracy']:.3f} |")
     p = row.get("paper") or {}
     out += ["", f"Paper (real lab images): float {p.get('float')} px, int8 {p.get('int8')} px.", ""]

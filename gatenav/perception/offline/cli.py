@@ -62,9 +62,11 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from .evaluate import build_table, table_markdown, write_json
 
-    splits = {"lab": _dataset_dir(args.lab_test)}
+    splits = {"lab": [_dataset_dir(d) for d in args.lab_test]}
     if args.unseen:
-        splits["unseen"] = _dataset_dir(args.unseen)
+        splits["unseen"] = [_dataset_dir(d) for d in args.unseen]
+    if args.no_gate:
+        splits["no_gate"] = [_dataset_dir(d) for d in args.no_gate]
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     if not models:
         raise ConfigError(f"eval error: --models {args.models!r} names no model (choose from {', '.join(detector_choices())})")
@@ -72,7 +74,8 @@ def cmd_eval(args) -> int:
         models = [canonical_name(m) for m in models]
     except KeyError as err:
         raise ConfigError(f"eval error: {err.args[0]}") from None
-    table = build_table(splits, models, args.weights_dir, args.limit, log=sys.stderr)
+    table = build_table(splits, models, args.weights_dir, args.limit, log=sys.stderr, robustness=args.robustness,
+                        seed=args.seed, robustness_limit=args.robustness_limit)
     print(table_markdown(table))
     if args.json:
         write_json(table, args.json)
@@ -164,15 +167,28 @@ def register(subparsers) -> None:
     tr.add_argument("--no-augment", action="store_true")
     tr.set_defaults(func=cmd_train)
 
-    ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8",
-                               description="Evaluate the models on the lab test split (and the unseen room); "
-                                           "print Markdown, write JSON.")
-    ev.add_argument("--lab-test", required=True, metavar="DIR")
-    ev.add_argument("--unseen", metavar="DIR")
+    ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",
+                               description="Evaluate the models on the lab test sets (and the unseen room, and "
+                                           "frames without visible corners): RMSE with 95 %% bootstrap intervals, "
+                                           "median and p99 by visible corners, per set and pooled; false-present "
+                                           "and phantom-corner rates; visibility precision / recall; optionally "
+                                           "a robustness table. Print Markdown, write JSON.")
+    ev.add_argument("--lab-test", required=True, nargs="+", metavar="DIR",
+                    help="lab test sets (several seeds: pooled, and each set's RMSE listed)")
+    ev.add_argument("--unseen", nargs="+", metavar="DIR", help="unseen-room test sets")
+    ev.add_argument("--no-gate", nargs="+", metavar="DIR",
+                    help="sets of frames with no visible corner (gate-free and bars-only): negatives only")
+    ev.add_argument("--robustness", action="store_true",
+                    help="also RMSE under fixed perturbations of the lab images (blur, exposure, noise, Himax look, "
+                         "occlusion)")
+    ev.add_argument("--robustness-limit", type=_positive_int, metavar="N",
+                    help="robustness on at most N lab images, evenly spaced over the sets (default all; each "
+                         "perturbation costs a clean evaluation of them)")
+    ev.add_argument("--seed", type=_seed, default=0, help="seed of the bootstrap and the perturbations (0)")
     ev.add_argument("--models", default=",".join(detector_names()), help="comma-separated (default all: %(default)s)")
     ev.add_argument("--weights-dir", metavar="DIR", help="where NAME.pt / NAME_int8.onnx are (default shipped)")
     ev.add_argument("--json", metavar="FILE", help="write the table as JSON")
-    ev.add_argument("--limit", type=_positive_int, help="at most N images per split")
+    ev.add_argument("--limit", type=_positive_int, help="at most N images per set")
     ev.set_defaults(func=cmd_eval)
 
     qz = subparsers.add_parser("quantize", help="int8 ONNX (QDQ, per-tensor) calibrated on lab images",

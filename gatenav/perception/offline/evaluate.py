@@ -1,12 +1,27 @@
-"""Table II: size, cost and corner RMSE of every model, float32 and int8, lab test and unseen room.
+"""Table II and the statistics behind it: size, cost and corner error of every model, float32 and int8.
+
+Splits: ``lab`` (one or several lab test sets, e.g. seeds), ``unseen`` (the
+unseen room) and ``no_gate`` (frames with no visible corner: gate-free and
+bars-only). Each split's metrics are over its pooled images, and each set's
+RMSE is listed too (``per_set``, ``rmse_per_set``) so the spread between seeds
+is in view.
 
 RMSE (px) is over the *visible* corners (``visible`` label) and over both
 coordinates: sqrt(mean((du^2 + dv^2) / 2)), i.e. the RMSE of the 8-vector of
 coordinates restricted to visible corners, the paper's "RMSE over the four
-corners". It is also broken down by the number of visible corners in the
-image (1..4). Besides, per split: the mean Euclidean corner error, the
-visibility accuracy (per corner, our head vs the label) and the gate-present
-accuracy (images with >= 10 gate pixels).
+corners". ``errors`` gives it with a 95 % bootstrap interval over images, with
+the median and 99th percentile of the Euclidean corner error, overall and by
+the number of visible corners (4..1) (``eval_stats.error_stats``). Besides, per
+split: the mean Euclidean corner error, the visibility accuracy (per corner,
+our head vs the label), the gate-present accuracy (images with >= 10 gate
+pixels), the false-present and phantom-corner rates on frames without visible
+corners (``eval_stats.negatives``) and the precision / recall of "invisible"
+(``eval_stats.visibility_pr``). ``--robustness`` adds the RMSE under fixed
+perturbations of the lab images (``robustness.py``).
+
+Thresholds: a detector's ``present_threshold`` / ``visible_threshold`` where it
+has them (picked on validation, read from its weight file), else the runtime's
+0.5; the JSON records the ones used (``thresholds``).
 
 float32 runs the ``.pt`` weights in torch; int8 runs the ``_int8.onnx`` file in
 onnxruntime. The models are the detector registry's (``perception/registry.py``);
@@ -22,6 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from .counting import count, receptive_field
+from .eval_stats import error_by_visible, error_stats, negatives, visibility_pr
+from .robustness import PERTURBATIONS, perturb
 from gatenav.perception.models.decode import VIS_THRESHOLD
 from gatenav.perception.registry import build_detector, build_model, detector_names, detector_spec
 
@@ -41,7 +58,13 @@ def rmse_px(pred: np.ndarray, corners: np.ndarray, visible: np.ndarray) -> float
     return math.sqrt(float(d2[vis].mean()) / 2.0)
 
 
-def metrics(pred, vis_prob, present_prob, labels: dict) -> dict:
+def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float = VIS_THRESHOLD,
+            visible_threshold: float = VIS_THRESHOLD, seed: int = 0) -> dict:
+    """Every metric of one detector on one set of images (the module doc; ``eval_stats`` for the new ones).
+
+    ``errors``: RMSE with its bootstrap interval, median and p99 of the corner error, overall and by visible
+    count; ``negatives``: false-present and phantom-corner rates; ``visibility_pr``: "invisible" precision
+    and recall. The two accuracies use the same thresholds."""
     corners, visible, present = labels["corners"], labels["visible"].astype(bool), labels["gate_present"].astype(bool)
     nvis = visible.sum(1)
     d = np.sqrt(((pred - corners) ** 2).sum(-1))
@@ -50,8 +73,12 @@ def metrics(pred, vis_prob, present_prob, labels: dict) -> dict:
         "rmse_px": rmse_px(pred, corners, visible),
         "mean_error_px": float(d[visible].mean()) if visible.any() else float("nan"),
         "rmse_by_visible": {},
-        "visibility_accuracy": float(((vis_prob >= VIS_THRESHOLD) == visible).mean()),
-        "gate_present_accuracy": float(((present_prob >= VIS_THRESHOLD) == present).mean()),
+        "visibility_accuracy": float(((vis_prob >= visible_threshold) == visible).mean()),
+        "gate_present_accuracy": float(((present_prob >= present_threshold) == present).mean()),
+        "thresholds": {"present": float(present_threshold), "visible": float(visible_threshold)},
+        "errors": error_by_visible(pred, corners, visible, seed),
+        "negatives": negatives(vis_prob, present_prob, labels, present_threshold, visible_threshold),
+        "visibility_pr": visibility_pr(vis_prob, present_prob, labels, present_threshold, visible_threshold),
     }
     for k in range(5):
         sel = nvis == k
@@ -60,76 +87,208 @@ def metrics(pred, vis_prob, present_prob, labels: dict) -> dict:
     return out
 
 
-def evaluate_detector(det, labels: dict) -> dict:
+def thresholds(det) -> tuple[float, float]:
+    """(present, visible) thresholds of a detector: its own (picked on validation, from its weight file's
+    metadata) where it has them, else the runtime's default."""
+    return (float(getattr(det, "present_threshold", VIS_THRESHOLD)),
+            float(getattr(det, "visible_threshold", VIS_THRESHOLD)))
+
+
+def evaluate_detector(det, labels: dict, seed: int = 0) -> dict:
     pred, vis, present = det.predict(labels["image"])
-    return metrics(pred, vis, present, labels)
+    return metrics(pred, vis, present, labels, *thresholds(det), seed=seed)
 
 
-def build_table(splits: dict[str, str], models=None, weights_dir: str | Path | None = None,
-                limit: int | None = None, log=None) -> dict:
-    """{model: {counts, results: {split: {float: metrics, int8: metrics}}}} for the given dataset dirs;
-    ``models``: registry names (default every registered one)."""
+def _concat(sets: list[dict]) -> dict:
+    return {k: np.concatenate([s[k] for s in sets]) for k in sets[0]}
+
+
+def evaluate_sets(det, sets: list[tuple[str, dict]], seed: int = 0) -> dict:
+    """``metrics`` over the pooled images of ``sets`` [(dir, arrays)], plus ``per_set``: each set's size,
+    RMSE with interval, median and p99 (the spread between seeds), and ``rmse_per_set``, their RMSEs."""
+    pt, vt = thresholds(det)
+    outs = [det.predict(lab["image"]) for _, lab in sets]
+    pooled = metrics(*(np.concatenate(o) for o in zip(*outs)), _concat([lab for _, lab in sets]), pt, vt, seed)
+    pooled["per_set"] = [{"dir": str(d), **error_stats(o[0], lab["corners"], lab["visible"].astype(bool), seed)}
+                         for (d, lab), o in zip(sets, outs)]
+    pooled["rmse_per_set"] = [s["rmse_px"] for s in pooled["per_set"]]
+    return pooled
+
+
+def _detectors(name: str, wd: Path) -> dict:
+    dets = {"float": build_detector(name, wd / f"{name}.pt", "float", "torch", threads=None)}
+    if "int8" in detector_spec(name).precisions and (wd / f"{name}_int8.onnx").exists():
+        dets["int8"] = build_detector(name, wd / f"{name}_int8.onnx", "int8", "onnxruntime")
+    return dets
+
+
+def build_table(splits: dict[str, str | list[str]], models=None, weights_dir: str | Path | None = None,
+                limit: int | None = None, log=None, robustness: bool = False, seed: int = 0,
+                robustness_limit: int | None = None) -> dict:
+    """{splits, seed, models: {model: {counts, thresholds, results: {split: {float: metrics, int8: metrics}},
+    robustness?}}} for the given dataset dirs (one or several per split; ``limit``: images per set);
+    ``models``: registry names (default every registered one); ``robustness``: the perturbation table on
+    the pooled ``lab`` sets (``robustness_limit``: at most N of them, evenly spaced); ``seed``: of the
+    bootstrap and the perturbations."""
     from .data import load_arrays
     from gatenav.perception.runtime import WEIGHTS_DIR
 
     wd = Path(weights_dir) if weights_dir else WEIGHTS_DIR
-    data = {s: load_arrays(d, limit) for s, d in splits.items()}
-    table = {"splits": {s: str(d) for s, d in splits.items()}, "models": {}}
+    splits = {s: [d] if isinstance(d, (str, Path)) else list(d) for s, d in splits.items()}
+    data = {s: [(str(d), load_arrays(d, limit)) for d in dirs] for s, dirs in splits.items()}
+    table = {"splits": {s: [str(d) for d in dirs] for s, dirs in splits.items()}, "seed": seed, "models": {}}
+    if robustness:
+        table["robustness"] = {"split": "lab", "perturbations": list(PERTURBATIONS), "seed": seed}
+        lab = _concat([lab for _, lab in data["lab"]])
+        # evenly spaced, so every set (seed) is in the subset; an image keeps its pooled index (its generator)
+        keep = np.arange(len(lab["image"])) if robustness_limit is None or robustness_limit >= len(lab["image"]) \
+            else np.unique(np.linspace(0, len(lab["image"]) - 1, robustness_limit).round().astype(int))
+        table["robustness"]["n_images"] = int(len(keep))
     for name in (detector_names() if models is None else models):
         m = build_model(name)
         row = {"counts": {**count(m), "params_with_aux": count(m, include_aux=True)["params"],
                           "receptive_field_px": receptive_field(m)}, "results": {}, "paper": PAPER.get(name)}
-        dets = {"float": build_detector(name, wd / f"{name}.pt", "float", "torch", threads=None)}
-        if "int8" in detector_spec(name).precisions and (wd / f"{name}_int8.onnx").exists():
-            dets["int8"] = build_detector(name, wd / f"{name}_int8.onnx", "int8", "onnxruntime")
-        for s, lab in data.items():
-            row["results"][s] = {p: evaluate_detector(d, lab) for p, d in dets.items()}
+        dets = _detectors(name, wd)
+        row["thresholds"] = {p: dict(zip(("present", "visible"), thresholds(d))) for p, d in dets.items()}
+        for s, sets in data.items():
+            row["results"][s] = {p: evaluate_sets(d, sets, seed) for p, d in dets.items()}
             if log:
-                print(f"[eval] {name} {s}: " + ", ".join(f"{p} {r['rmse_px']:.2f} px"
-                                                         for p, r in row["results"][s].items()), file=log, flush=True)
+                print(f"[eval] {name} {s}: " + ", ".join(f"{p} {_log(r)}" for p, r in row["results"][s].items()),
+                      file=log, flush=True)
         table["models"][name] = row
+    if robustness:
+        _robustness(table, {k: v[keep] for k, v in lab.items()}, keep, wd, seed, log)
     return table
+
+
+def _log(r: dict) -> str:
+    """RMSE, or for a split without corners the gate-free phantom-corner rate."""
+    return f"{_f(r['rmse_px'])} px" if r["errors"]["all"]["n_corners"] else \
+        f"gate-free phantom corners {_rate(r['negatives']['gate_free']['phantom_corner'])}"
+
+
+def _robustness(table: dict, lab: dict, indices: np.ndarray, wd: Path, seed: int, log) -> None:
+    """Each model's RMSE (with interval) on the pooled lab images under every perturbation; each perturbed
+    set is made once and given to every detector (the same pixels for float32 and int8)."""
+    dets = {name: _detectors(name, wd) for name in table["models"]}
+    for name, by_prec in dets.items():  # the clean images themselves first: the row to compare with
+        table["models"][name]["robustness"] = {"none": {p: error_stats(d.predict(lab["image"])[0], lab["corners"],
+                                                                      lab["visible"], seed)
+                                                        for p, d in by_prec.items()}}
+    for pert in PERTURBATIONS:
+        imgs, vis = perturb(pert, lab["image"], lab["corners"], lab["visible"], seed, indices)
+        for name, by_prec in dets.items():
+            table["models"][name]["robustness"][pert] = {
+                p: error_stats(d.predict(imgs)[0], lab["corners"], vis, seed) for p, d in by_prec.items()}
+        if log:
+            print(f"[eval] robustness: {pert} done", file=log, flush=True)
 
 
 def _f(x, nd=2):
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
 
-def table_markdown(table: dict) -> str:
-    splits = list(table["splits"])
+PREC = {"float": "float32", "int8": "int8"}
+
+
+def _ci(e: dict) -> str:
+    """"RMSE [lo, hi]" of an ``error_stats`` dict."""
+    lo, hi = e["rmse_ci95"]
+    return f"{_f(e['rmse_px'])} [{_f(lo)}, {_f(hi)}]" if e["rmse_px"] is not None else "-"
+
+
+def _rate(r: dict) -> str:
+    """"k/n = rate % [lo, hi]" of an ``eval_stats.rate`` dict."""
+    if not r["n"]:
+        return "- (n=0)"
+    lo, hi = r["ci95"]
+    return f"{r['k']}/{r['n']} = {100 * r['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _rows(table: dict, split: str):
+    """(model, precision label, metrics) for every model and precision evaluated on ``split``."""
+    for name, row in table["models"].items():
+        for p, r in row["results"][split].items():
+            yield name, PREC[p], r
+
+
+def _md(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _has_rmse(table: dict, split: str) -> bool:
+    return any(r["errors"]["all"]["n_corners"] for _, _, r in _rows(table, split))
+
+
+def table_ii(table: dict) -> list[str]:
+    """The paper's Table II: size, cost and RMSE per split with visible corners (float32 / int8)."""
+    splits = [s for s in table["splits"] if _has_rmse(table, s)]
     head = ["model", "params", "MMAC", "memory (MiB)"]
     for s in splits:
         head += [f"RMSE {s} float32 (px)", f"RMSE {s} int8 (px)"]
-    head += ["paper float / int8 (px)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    rows = []
     for name, row in table["models"].items():
-        c = row["counts"]
+        c, p = row["counts"], row.get("paper") or {}
         cells = [name, f"{c['params']:,}", f"{c['macs'] / 1e6:.2f}", f"{c['memory_mib']:.2f}"]
         for s in splits:
             r = row["results"][s]
-            cells += [_f(r["float"]["rmse_px"]), _f(r.get("int8", r["float"])["rmse_px"]) if "int8" in r else "-"]
-        p = row.get("paper") or {}
-        cells.append(f"{_f(p.get('float'))} / {_f(p.get('int8'))}")
-        lines.append("| " + " | ".join(cells) + " |")
-    out = ["\n".join(lines), ""]
-    # breakdown by visible corners (float / int8)
-    for s in splits:
-        out.append(f"RMSE (px) by number of visible corners, {s}, float32 / int8:")
-        out.append("")
-        h = ["model"] + [f"{k} visible (n={next(iter(table['models'].values()))['results'][s]['float']['rmse_by_visible'][str(k)]['n']})"
-                         for k in (4, 3, 2, 1)] + ["visibility acc.", "gate-present acc."]
-        out.append("| " + " | ".join(h) + " |")
-        out.append("|" + " --- |" * len(h))
-        for name, row in table["models"].items():
-            r = row["results"][s]
-            cells = [name]
-            for k in (4, 3, 2, 1):
-                fl = r["float"]["rmse_by_visible"][str(k)]["rmse_px"]
-                i8 = r["int8"]["rmse_by_visible"][str(k)]["rmse_px"] if "int8" in r else None
-                cells.append(f"{_f(fl)} / {_f(i8)}")
-            cells += [f"{r['float']['visibility_accuracy']:.3f}", f"{r['float']['gate_present_accuracy']:.3f}"]
-            out.append("| " + " | ".join(cells) + " |")
-        out.append("")
+            cells += [_f(r["float"]["rmse_px"]), _f(r["int8"]["rmse_px"]) if "int8" in r else "-"]
+        rows.append(cells + [f"{_f(p.get('float'))} / {_f(p.get('int8'))}"])
+    return _md(head + ["paper float / int8 (px)"], rows)
+
+
+def errors_markdown(table: dict, split: str) -> list[str]:
+    """RMSE [95 % bootstrap interval] / median / p99 by visible-corner count, and the RMSE of each set."""
+    first = next(iter(table["models"].values()))["results"][split]["float"]["errors"]
+    head = ["model", "precision"] + [f"{'all' if k == 'all' else k + ' visible'} (n={first[k]['n_images']})"
+                                     for k in ("all", "4", "3", "2", "1")] + ["RMSE per set"]
+    rows = [[name, p] + [f"{_ci(r['errors'][k])} / {_f(r['errors'][k]['median_px'])} / {_f(r['errors'][k]['p99_px'])}"
+                         for k in ("all", "4", "3", "2", "1")] + [", ".join(_f(x) for x in r["rmse_per_set"])]
+            for name, p, r in _rows(table, split)]
+    n_sets = len(table["splits"][split])
+    return [f"Corner error (px), {split} ({n_sets} set{'s' * (n_sets > 1)}): RMSE [95 % bootstrap interval over "
+            "images] / median / 99th percentile of the Euclidean corner error, by visible corners in the label:",
+            ""] + _md(head, rows)
+
+
+def negatives_markdown(table: dict, split: str) -> list[str]:
+    """False-present and phantom-corner rates (Wilson 95 % intervals), visibility precision / recall."""
+    head = ["model", "precision", "thresholds present / visible", "gate-free: called present",
+            "gate-free: phantom corner", "bars only: phantom corner", "invisible recall", "invisible precision",
+            "visibility acc.", "gate-present acc."]
+    rows = []
+    for name, p, r in _rows(table, split):
+        n, v, t = r["negatives"], r["visibility_pr"], r["thresholds"]
+        rows.append([name, p, f"{t['present']:.2f} / {t['visible']:.2f}", _rate(n["gate_free"]["false_present"]),
+                     _rate(n["gate_free"]["phantom_corner"]), _rate(n["bars_only"]["phantom_corner"]),
+                     f"{_f(v['recall'], 3)} ({v['both']}/{v['invisible']})",
+                     f"{_f(v['precision'], 3)} ({v['both']}/{v['called_invisible']})",
+                     f"{r['visibility_accuracy']:.3f}", f"{r['gate_present_accuracy']:.3f}"])
+    return [f"Negatives and visibility, {split}: frames with no visible corner (gate-free: gate_present False; "
+            "bars only: gate in view, no corner visible) and \"invisible\" as the positive class on frames with "
+            "a gate (rates: k/n, 95 % Wilson interval):", ""] + _md(head, rows)
+
+
+def robustness_markdown(table: dict) -> list[str]:
+    """RMSE [95 % interval] per perturbation and model / precision, the clean lab images first."""
+    cols = [(name, p) for name, row in table["models"].items() for p in row["robustness"]["none"]]
+    head = ["perturbation"] + [f"{name} {PREC[p]}" for name, p in cols]
+    rows = []
+    for pert in ["none"] + table["robustness"]["perturbations"]:
+        rows.append([pert] + [_ci(table["models"][n]["robustness"][pert][p]) for n, p in cols])
+    r = table["robustness"]
+    return [f"Robustness, lab ({r['n_images']} images, seed {r['seed']}): RMSE (px) [95 % bootstrap interval] over "
+            "the visible corners of the perturbed images:", ""] + _md(head, rows)
+
+
+def table_markdown(table: dict) -> str:
+    out = table_ii(table) + [""]
+    for s in table["splits"]:
+        if _has_rmse(table, s):
+            out += errors_markdown(table, s) + [""]
+        out += negatives_markdown(table, s) + [""]
+    if "robustness" in table and any("robustness" in r for r in table["models"].values()):
+        out += robustness_markdown(table) + [""]
     return "\n".join(out)
 
 

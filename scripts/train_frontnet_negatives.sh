@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Frontnet that knows when there is no gate (issue 13): fine-tunes the shipped CNN on data with no-gate and
+# bars-only views (10 % of training views each), lab and synthetic rooms in the same batches, with the flight
+# augmentation (motion blur from the drone's own motion, exposure drift, sensor noise, the Himax column
+# pattern); the heads' thresholds are picked on the validation split; then float ONNX, int8, and the
+# evaluation on fresh seeds (never used in training) with intervals, gate-free rates and robustness.
+# Everything is resumable: rerun the same command after an interruption.
+#   PROFILE=cpu (default): this 2-core machine, ~1 h of training, in the background:
+#       nohup scripts/train_frontnet_negatives.sh data runs > runs/negatives.log 2>&1 &
+#   PROFILE=gpu: one GPU host with 16 cores: data rendered on its cores, training on the GPU, ~12 min
+#       (CUDA is picked by `gatenav train` when present).
+# Nothing is copied into the shipped weights folder: ship with SHIP=1 (then `scripts/model_cards.py`).
+set -euo pipefail
+DATA=${1:-data}; RUNS=${2:-data/runs}; PROFILE=${PROFILE:-cpu}
+case "$PROFILE" in
+  cpu) W=2; N_LAB=16000; N_SYN=8000; EP=${EP:-30}; BUDGET=${BUDGET:-3300}; BATCH=64 ;;
+  gpu) W=16; N_LAB=48000; N_SYN=32000; EP=${EP:-40}; BUDGET=${BUDGET:-480}; BATCH=256 ;;
+  *) echo "PROFILE must be cpu or gpu" >&2; exit 2 ;;
+esac
+MIX=60,4,12,4,20  # 4/3/2/1/0 visible corners; half of the 0-visible views show no gate, half only bars
+g() { gatenav dataset generate --workers "$W" -q "$@"; }
+g --domain lab --n 1500 --mix $MIX --no-gate 0.5 --seed 32 --out "$DATA/lab_val_neg"
+g --domain lab --n "$N_LAB" --mix $MIX --no-gate 0.5 --seed 31 --out "$DATA/lab_neg"
+g --domain synthetic --n "$N_SYN" --mix $MIX --no-gate 0.5 --seed 30 --out "$DATA/synth_neg"
+# fresh test seeds: the paper's mix (Table II), the unseen hall, and sets of 0-visible views only
+for s in 41 42 43 44; do g --domain lab --n 1000 --seed $s --out "$DATA/lab_test_$s"; done
+for s in 45 46; do g --domain unseen --n 1000 --seed $s --out "$DATA/unseen_test_$s"; done
+for s in 47 48; do g --domain lab --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed $s --out "$DATA/lab_nogate_$s"; done
+g --domain unseen --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed 49 --out "$DATA/unseen_nogate_49"
+R="$RUNS/frontnet_neg"
+gatenav train frontnet --train "$DATA/lab_neg" "$DATA/synth_neg" --val "$DATA/lab_val_neg" \
+    --init gatenav/perception/weights/frontnet.pt --out "$R" --epochs "$EP" --patience 8 --lr 5e-4 \
+    --lr-schedule cosine --batch-size "$BATCH" --augment flight --time-budget "$BUDGET"
+S="$R/ship"; mkdir -p "$S"
+python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$R/best.pt" "$S/frontnet.pt"
+gatenav export frontnet --weights "$S/frontnet.pt" --out "$S/frontnet.onnx"
+gatenav quantize frontnet --weights "$S/frontnet.onnx" --calib "$DATA/lab_neg" --out "$S/frontnet_int8.onnx"
+gatenav eval --models frontnet --weights-dir "$S" --lab-test "$DATA"/lab_test_4[1-4] \
+    --unseen "$DATA"/unseen_test_4[56] --no-gate "$DATA"/lab_nogate_4[78] "$DATA/unseen_nogate_49" --robustness \
+    --json "$R/eval.json" | tee "$R/eval.md"
+if [ "${SHIP:-0}" = 1 ]; then
+  cp "$S/frontnet.pt" "$S/frontnet.onnx" "$S/frontnet_int8.onnx" gatenav/perception/weights/
+  python scripts/model_cards.py --checksums >/dev/null
+fi

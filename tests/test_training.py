@@ -62,7 +62,7 @@ def test_batched_augmentation_moves_labels_with_pixels():
     from gatenav.perception.offline.data import TorchAugmentConfig
 
     aug = TorchAugmenter(TorchAugmentConfig(p_flip=0.5, p_affine=1.0, p_erase=0, p_gamma=0, p_vignette=0, p_blur=0,
-                                            p_noise=0))
+                                            p_noise=0, p_motion=0, p_gain=0))
     y, c2, v2 = aug(img, cs, torch.ones(6, 4, dtype=bool), torch.Generator().manual_seed(1))
     yy, xx = torch.meshgrid(torch.arange(-2, 3.0), torch.arange(-2, 3.0), indexing="ij")
     for i in range(6):

@@ -41,6 +41,7 @@ def cmd_train(args) -> int:
                       val=[_dataset_dir(d) for d in (args.val or [])], out=args.out,
                       init=str(_file(args.init, "weights")) if args.init else None, epochs=args.epochs,
                       patience=args.patience, lr=args.lr, lr_schedule=args.lr_schedule, batch_size=args.batch_size, augment=not args.no_augment,
+                      augment_preset=args.augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
                       limit=args.limit)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
@@ -165,6 +166,9 @@ def register(subparsers) -> None:
     tr.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     tr.add_argument("--limit", type=_positive_int, help="use at most N training images")
     tr.add_argument("--no-augment", action="store_true")
+    tr.add_argument("--augment", choices=("flight", "basic"), default="flight",
+                    help="flight: with the camera's motion blur, gain drift and sensor noise (default); "
+                         "basic: the augmentation of the runs before them")
     tr.set_defaults(func=cmd_train)
 
     ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",

@@ -12,6 +12,11 @@ when fine-tuning on the lab domain (``--init`` the pretrained weights). Losses:
   visibility score);
 * dummy: no training, ``fit`` on the training labels.
 
+Augmentation (``data.TorchAugmenter``) runs on the device after the batch is moved there, drawing from
+a generator on that device; ``augment_preset`` "flight" (default) adds the camera's flight effects,
+"basic" is the set of the runs before them. The batch order comes from a CPU generator, so it is the
+same on every device and on resume.
+
 Every epoch writes ``OUT/checkpoint.pt`` (model, optimizer, epoch, history,
 best state, patience counter); a run started again with the same ``OUT``
 resumes from it. ``OUT/best.pt`` holds the best weights by validation loss,
@@ -44,7 +49,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
+from .data import PRESETS, TorchAugmentConfig, TorchAugmenter, images_to_input, load_arrays, to_tensors
 from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
 from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_torch, load_weights, save_torch, save_weights  # noqa: F401 (re-exported)
@@ -66,6 +71,9 @@ class TrainConfig:
     batch_size: int = 64
     aux_weight: float = 1.0
     augment: bool = True
+    # "flight": with the camera's flight effects (motion blur, gain drift, sensor noise; issue 13);
+    # "basic": the augmentation of the runs before them
+    augment_preset: str = "flight"
     seed: int = 0
     time_budget_s: float | None = None
     threads: int | None = None
@@ -166,6 +174,9 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
     if log is _STDOUT:
         log = sys.stdout
     name = canonical_name(cfg.model)
+    if cfg.augment_preset not in PRESETS:
+        raise ConfigError(f"train error: augment_preset must be one of {', '.join(PRESETS)}, "
+                          f"got {cfg.augment_preset!r}")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
@@ -221,7 +232,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
                               f"{(str(err).splitlines() or [''])[0][:120]}): {CHECKPOINT_REMEDY}") from None
         print(f"[train] resumed from {ck_path} at epoch {start_epoch} (best val loss {best_loss:.4g})", file=log,
               flush=True)
-    aug = TorchAugmenter() if cfg.augment else None
+    aug = TorchAugmenter(TorchAugmentConfig.preset(cfg.augment_preset)) if cfg.augment else None
     n = len(tr["image"])
     stopped = "max epochs"
     t0 = time.time() - elapsed0
@@ -239,16 +250,18 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
             raise ValueError(f"lr_schedule must be constant or cosine, got {cfg.lr_schedule!r}")
         model.train()
         g = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
-        perm = torch.randperm(n, generator=g)
+        perm = torch.randperm(n, generator=g)  # on the CPU: the same order on every device, and on resume
+        # the augmentation's draws on the device, where it runs (a GPU is not left waiting on the CPU);
+        # seeded apart from the permutation's stream
+        g_aug = torch.Generator(device=device).manual_seed(cfg.seed * 100003 + epoch + (1 << 40))
         run_loss, seen, te = 0.0, 0, time.time()
         nb = math.ceil(n / cfg.batch_size)
         for bi in range(nb):
             idx = perm[bi * cfg.batch_size:(bi + 1) * cfg.batch_size]
-            x = images_to_input(tr["image"][idx])
-            c, v, p = tr["corners"][idx], tr["visible"][idx], tr["gate_present"][idx]
+            x = images_to_input(tr["image"][idx].to(device))
+            c, v, p = (tr[k][idx].to(device) for k in ("corners", "visible", "gate_present"))
             if aug is not None:
-                x, c, v = aug(x, c, v, g)
-            x, c, v, p = x.to(device), c.to(device), v.to(device), p.to(device)
+                x, c, v = aug(x, c, v, g_aug)
             loss, _ = loss_fn(kind, model(x), c, v, p, cfg.aux_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()

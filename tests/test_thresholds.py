@@ -36,6 +36,27 @@ def test_the_cut_maximises_balanced_accuracy_against_brute_force():
         assert bal == pytest.approx(brute) and _balanced(score, y, t) == pytest.approx(brute)
 
 
+def test_the_visibility_cut_maximises_the_f1_of_unseen_corners_against_brute_force():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        y = rng.random(80) > rng.uniform(0.03, 0.3)  # positive = visible; unseen corners are rare
+        y[:2] = [True, False]
+        score = np.clip(rng.normal(np.where(y, 0.75, 0.35), 0.2), 0, 1)
+        t, f1 = best_threshold(score, y, "f1_below")
+
+        def f1_at(c):
+            below, unseen = score < c, ~y
+            return 2 * (below & unseen).sum() / (below.sum() + unseen.sum())
+        grid = np.unique(score)
+        brute = max(f1_at(0.5 * (a + b)) for a, b in zip(grid, grid[1:]) if 0.02 <= 0.5 * (a + b) <= 0.98)
+        assert f1 == pytest.approx(brute) and f1_at(t) == pytest.approx(brute)
+        # it never buys recall with more seen corners called unseen than the balanced cut does
+        tb, _ = best_threshold(score, y, "balanced")
+        assert t <= tb + 1e-12 or f1_at(t) >= f1_at(tb)
+    with pytest.raises(ValueError, match="rule must be"):
+        best_threshold([0.1, 0.9], [False, True], "accuracy")
+
+
 def test_a_split_without_both_classes_keeps_one_half():
     assert best_threshold([0.9, 0.95], [True, True]) == (0.5, None)
     t = pick_thresholds(np.full((3, 4), 0.9), np.array([0.2, 0.8, 0.9]), np.ones((3, 4), bool),
@@ -100,3 +121,25 @@ def test_a_file_without_thresholds_uses_one_half_and_a_bad_one_is_refused(tmp_pa
     write_sidecar(tmp_path / "bad.onnx")
     with pytest.raises(ConfigError, match="visible must be a probability"):
         build_detector("frontnet", tmp_path / "bad.onnx", "float")
+
+
+def test_cli_picks_the_thresholds_of_shipped_weights_on_a_set_with_gate_free_frames(tmp_path, capsys):
+    from gatenav.cli import main
+    from gatenav.perception.model_files import load_torch
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+    from gatenav.perception.runtime import WEIGHTS_DIR
+
+    d = tmp_path / "val"
+    generate_dataset(DatasetConfig(domain="lab", n=16, seed=9, visibility_mix=(0.5, 0, 0, 0, 0.5), no_gate_share=1.0), d)
+    out = tmp_path / "with_thresholds.pt"
+    assert main(["thresholds", "frontnet", "--weights", str(WEIGHTS_DIR / "frontnet.pt"), "--val", str(d),
+                 "--out", str(out)]) == 0
+    line = capsys.readouterr().out
+    assert "gate present >=" in line and "8 gate-free" in line
+    t = load_torch(out)["meta"]["thresholds"]
+    assert t["n"] == {"frames": 16, "gate_free": 8, "corners_invisible": 0}
+    det = build_detector("frontnet", out, "float", "torch")
+    assert det.present_threshold == pytest.approx(t["present"]) and det.visible_threshold == 0.5
+    assert main(["thresholds", "frontnet", "--weights", str(tmp_path / "nope.pt"), "--val", str(d),
+                 "--out", str(out)]) == 2

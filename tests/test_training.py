@@ -108,7 +108,7 @@ def test_train_writes_curves_and_resumes(tiny_lab, tmp_path):
     assert rd["stopped"] == "fitted"
 
 
-@pytest.mark.parametrize("cmd", ["train", "eval", "quantize", "export"])
+@pytest.mark.parametrize("cmd", ["train", "eval", "thresholds", "quantize", "export"])
 def test_cli_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--help"])

@@ -84,6 +84,28 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_thresholds(args) -> int:
+    from .data import load_arrays, to_tensors
+    from .train import pick_best_thresholds, pick_device
+
+    from gatenav.perception.registry import build_model
+
+    w = _file(args.weights, "weights")
+    if w.suffix != ".pt":
+        raise ConfigError(f"thresholds error: --weights must be float torch weights (.pt), got {w.name}")
+    data = to_tensors(load_arrays([_dataset_dir(d) for d in args.val]))
+    model = build_model(args.model)
+    try:
+        t = pick_best_thresholds(model, w, data, pick_device(None), out=Path(args.out))
+    except (RuntimeError, KeyError) as err:
+        raise ConfigError(f"thresholds error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
+    print(f"gate present >= {t['present']:.3f} (balanced accuracy {t['score']['present_balanced_accuracy'] or float('nan'):.3f}), "
+          f"corner visible >= {t['visible']:.3f} (F1 of unseen corners {t['score']['invisible_f1'] or float('nan'):.3f}), "
+          f"picked on {t['n']['frames']} frames ({t['n']['gate_free']} gate-free); written to {args.out} "
+          f"(then `gatenav export` / `gatenav quantize` carry them)")
+    return 0
+
+
 def cmd_export(args) -> int:
     from .export import export_onnx, load_torch_model
 
@@ -204,6 +226,17 @@ def register(subparsers) -> None:
     qz.add_argument("--n-calib", type=_positive_int, default=256, help="calibration images (256)")
     qz.add_argument("--out", required=True, metavar="ONNX")
     qz.set_defaults(func=cmd_quantize)
+
+    th = subparsers.add_parser("thresholds", help="pick the heads' thresholds on a validation set",
+                               description="Run float weights on validation datasets, pick the gate-present and "
+                                           "corner-visible thresholds (docs/models.md) and write a copy of the "
+                                           "weights that carries them. `gatenav train` does this at its end.")
+    th.add_argument("model", choices=detector_choices())
+    th.add_argument("--weights", required=True, metavar="PT", help="float torch weights")
+    th.add_argument("--val", nargs="+", required=True, metavar="DIR",
+                    help="validation datasets (with gate-free frames: `dataset generate --no-gate`)")
+    th.add_argument("--out", required=True, metavar="PT", help="the weights with the thresholds")
+    th.set_defaults(func=cmd_thresholds)
 
     ex = subparsers.add_parser("export", help="float ONNX export (BN folded)",
                                description="Export trained torch weights to a float ONNX file that onnxruntime runs.")

@@ -312,9 +312,11 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
 
 
 @torch.no_grad()
-def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size: int = 256) -> dict:
+def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size: int = 256,
+                         out: Path | None = None) -> dict:
     """Load ``best_path`` into ``model``, pick the heads' thresholds on ``data`` (``thresholds``) and
-    write them into the file's metadata (``meta["thresholds"]``, read by the runtime and ``export``)."""
+    write them into the file's metadata (``meta["thresholds"]``, read by the runtime and ``export``),
+    or into a copy at ``out``."""
     from gatenav.perception.models.decode import decode
 
     from .thresholds import pick_thresholds
@@ -331,5 +333,5 @@ def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size:
                         data["gate_present"].numpy())
     meta = dict(ck.get("meta") or {})
     meta["thresholds"] = t
-    save_weights(model, best_path, meta)
+    save_weights(model, best_path if out is None else out, meta)
     return t

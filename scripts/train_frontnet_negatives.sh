@@ -4,7 +4,11 @@
 # augmentation (motion blur from the drone's own motion, exposure drift, sensor noise, the Himax column
 # pattern); the heads' thresholds are picked on the validation split; then float ONNX, int8, and the
 # evaluation on fresh seeds (never used in training) with intervals, gate-free rates and robustness.
-# Everything is resumable: rerun the same command after an interruption.
+# Everything is resumable: rerun the same command after an interruption. It starts from the Frontnet of
+# scripts/train_models.sh (INIT, default its frontnet_ft3 run: the weights shipped on 2026-12-15); the
+# shipped frontnet of 2026-12-22 is this script's PROFILE=cpu run (its model card has the figures).
+# LAB_TAIL=1 adds a measured alternative, not shipped: 4 more epochs on the lab data alone at lr 1e-4
+# (lab 2.55 px against 2.65 and fewer phantom corners, but unseen 14.1 px against 13.5; no flights yet).
 #   PROFILE=cpu (default): this 2-core machine, ~1 h of training, in the background:
 #       nohup scripts/train_frontnet_negatives.sh data runs > runs/negatives.log 2>&1 &
 #   PROFILE=gpu: one GPU host with 16 cores: data rendered on its cores, training on the GPU, ~12 min
@@ -13,7 +17,7 @@
 set -euo pipefail
 DATA=${1:-data}; RUNS=${2:-data/runs}; PROFILE=${PROFILE:-cpu}
 case "$PROFILE" in
-  cpu) W=2; N_LAB=16000; N_SYN=8000; EP=${EP:-30}; BUDGET=${BUDGET:-3300}; BATCH=64 ;;
+  cpu) W=2; N_LAB=16000; N_SYN=8000; EP=${EP:-20}; BUDGET=${BUDGET:-3300}; BATCH=64 ;;
   gpu) W=16; N_LAB=48000; N_SYN=32000; EP=${EP:-40}; BUDGET=${BUDGET:-480}; BATCH=256 ;;
   *) echo "PROFILE must be cpu or gpu" >&2; exit 2 ;;
 esac
@@ -27,17 +31,25 @@ for s in 41 42 43 44; do g --domain lab --n 1000 --seed $s --out "$DATA/lab_test
 for s in 45 46; do g --domain unseen --n 1000 --seed $s --out "$DATA/unseen_test_$s"; done
 for s in 47 48; do g --domain lab --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed $s --out "$DATA/lab_nogate_$s"; done
 g --domain unseen --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed 49 --out "$DATA/unseen_nogate_49"
-R="$RUNS/frontnet_neg"
+R="$RUNS/frontnet_neg"; INIT=${INIT:-$RUNS/frontnet_ft3/best.pt}
 gatenav train frontnet --train "$DATA/lab_neg" "$DATA/synth_neg" --val "$DATA/lab_val_neg" \
-    --init gatenav/perception/weights/frontnet.pt --out "$R" --epochs "$EP" --patience 8 --lr 5e-4 \
+    --init "$INIT" --out "$R" --epochs "$EP" --patience 8 --lr 5e-4 \
     --lr-schedule cosine --batch-size "$BATCH" --augment flight --time-budget "$BUDGET"
+if [ "${LAB_TAIL:-0}" = 1 ]; then
+  gatenav train frontnet --train "$DATA/lab_neg" --val "$DATA/lab_val_neg" --init "$R/best.pt" --out "$R-lab" \
+      --epochs 4 --patience 4 --lr 1e-4 --lr-schedule cosine --batch-size "$BATCH" --augment flight
+  R="$R-lab"
+fi
 S="$R/ship"; mkdir -p "$S"
 python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$R/best.pt" "$S/frontnet.pt"
 gatenav export frontnet --weights "$S/frontnet.pt" --out "$S/frontnet.onnx"
 gatenav quantize frontnet --weights "$S/frontnet.onnx" --calib "$DATA/lab_neg" --out "$S/frontnet_int8.onnx"
 gatenav eval --models frontnet --weights-dir "$S" --lab-test "$DATA"/lab_test_4[1-4] \
-    --unseen "$DATA"/unseen_test_4[56] --no-gate "$DATA"/lab_nogate_4[78] "$DATA/unseen_nogate_49" --robustness \
+    --unseen "$DATA"/unseen_test_4[56] --no-gate "$DATA"/lab_nogate_4[78] --robustness --robustness-limit 1000 \
     --json "$R/eval.json" | tee "$R/eval.md"
+# the unseen hall's 0-visible views on their own (the no-gate split pools whatever it is given)
+gatenav eval --models frontnet --weights-dir "$S" --lab-test "$DATA/lab_test_41" --no-gate "$DATA/unseen_nogate_49" \
+    --json "$R/eval_unseen_no_gate.json" | tee "$R/eval_unseen_no_gate.md"
 if [ "${SHIP:-0}" = 1 ]; then
   cp "$S/frontnet.pt" "$S/frontnet.onnx" "$S/frontnet_int8.onnx" gatenav/perception/weights/
   python scripts/model_cards.py --checksums >/dev/null

@@ -41,7 +41,7 @@ gatenav train frontnet --train "$DATA/lab_train" --val "$DATA/lab_val" --init "$
 [ "${FAR:-0}" = 1 ] && gatenav train frontnet --train "$DATA/lab_train" "$DATA/lab_far" --val "$DATA/lab_val" \
     --init "$RUNS/frontnet_ft3/best.pt" --out "$RUNS/frontnet_ft2" --epochs "$FT2_EP" --patience 5 --lr 3e-4 \
     --lr-schedule cosine --time-budget "$FT_S"
-ship frontnet "$RUNS/frontnet_ft3"
+ship frontnet "$RUNS/frontnet_ft3"  # the shipped frontnet since 2026-12-22: then scripts/train_frontnet_negatives.sh
 # an experiment, off by default (MIX=1): a third step on lab + synthetic together at half the lr, to keep
 # what the synthetic rooms taught about unseen looks. Tried before the nearest-gate labelling; stopped after
 # 3 of 8 epochs (~11 min) it scored lab_test 2.92 px / unseen 16.3 px against the lab-only 2.00 / 23.2

@@ -147,16 +147,6 @@ def test_runs_on_the_device_with_a_device_generator():
     assert float(y.min()) >= 0 and float(y.max()) <= 1
 
 
-@pytest.fixture(scope="module")
-def tiny_lab(tmp_path_factory):
-    from gatenav.perception.offline.datasets.generate import generate_dataset
-    from gatenav.perception.offline.datasets.spec import DatasetConfig
-
-    d = tmp_path_factory.mktemp("lab")
-    generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=12, seed=3), d, workers=1)
-    return d
-
-
 def test_train_records_the_preset_and_resumes_to_the_same_losses(tiny_lab, tmp_path):
     import json
 

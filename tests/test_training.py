@@ -77,16 +77,6 @@ def test_batched_augmentation_moves_labels_with_pixels():
                 assert abs(float((patch * yy).sum()) / s + iv - v) < 0.3
 
 
-@pytest.fixture(scope="module")
-def tiny_lab(tmp_path_factory):
-    from gatenav.perception.offline.datasets.generate import generate_dataset
-    from gatenav.perception.offline.datasets.spec import DatasetConfig
-
-    d = tmp_path_factory.mktemp("lab")
-    generate_dataset(DatasetConfig(domain="lab", n=24, shard_size=12, seed=3), d, workers=1)
-    return d
-
-
 def test_train_writes_curves_and_resumes(tiny_lab, tmp_path):
     out = tmp_path / "run"
     cfg = TrainConfig(model="crupi", train=[str(tiny_lab)], out=str(out), epochs=1, batch_size=8, threads=2)

@@ -38,7 +38,7 @@ import numpy as np
 from gatenav.hal.types import Frame
 
 from .detector import GateDetector, GateEstimate
-from .models.decode import VIS_THRESHOLD, decode
+from .models.decode import VIS_THRESHOLD, decode, reported
 from .model_files import WEIGHTS_DIR, load_onnx, read_metadata, unreadable  # noqa: F401 (WEIGHTS_DIR re-exported)
 
 
@@ -91,7 +91,7 @@ class _NetworkDetector(GateDetector):
             raise ValueError(f"{self.name}: expected a {self.image_size[0]}x{self.image_size[1]} frame, got {img.shape}")
         corners, vis, present = decode(self.raw(img.astype(np.float32)[None, None] / np.float32(255.0)), self.kind)
         p = float(present[0])
-        visible = (vis[0] >= self.visible_threshold) & (p >= self.present_threshold)
+        visible = reported(vis, present, self.present_threshold, self.visible_threshold)[1][0]
         conf = p if self.present_threshold == VIS_THRESHOLD else float(recentre(p, self.present_threshold))
         return GateEstimate(corners[0].astype(np.float64), visible, conf)
 

@@ -59,6 +59,15 @@ def decode(output: np.ndarray, kind: str):
     raise ValueError(f"unknown output kind {kind!r}")
 
 
+def reported(vis_prob, present_prob, present_threshold: float = VIS_THRESHOLD,
+             visible_threshold: float = VIS_THRESHOLD):
+    """(present (B,), visible (B, 4)) as a detection reports them: the gate is present when its probability
+    is >= ``present_threshold``; a corner is visible when its probability is >= ``visible_threshold`` and
+    the gate is present (the runtime's rule, which ``gatenav eval`` measures)."""
+    present = np.asarray(present_prob) >= present_threshold
+    return present, (np.asarray(vis_prob) >= visible_threshold) & present[:, None]
+
+
 def gaussian_heatmaps(corners: np.ndarray, visible: np.ndarray, size: int = MAP, sigma: float = 1.0) -> np.ndarray:
     """Training targets: (B, 4, 2) px + (B, 4) visible -> (B, 4, size, size), peak 1 at each visible corner."""
     c = px_to_map(np.nan_to_num(np.asarray(corners, dtype=np.float64)), size)

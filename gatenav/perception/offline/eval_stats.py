@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from gatenav.perception.models.decode import reported
+
 N_BOOT = 1000  # resamples: Efron & Tibshirani (1993, ch. 13) ask for >= 1000 for percentile intervals
 LEVEL = 0.95
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile (two-sided 95 %)
@@ -120,12 +122,6 @@ def rate(hits: np.ndarray) -> dict:
     return {"k": k, "n": n, "rate": k / n if n else None, "ci95": list(wilson(k, n))}
 
 
-def called(vis_prob, present_prob, present_threshold: float, visible_threshold: float):
-    """(called present (N,), called visible (N, 4)) by the runtime's rule (module doc)."""
-    present = np.asarray(present_prob) >= present_threshold
-    return present, (np.asarray(vis_prob) >= visible_threshold) & present[:, None]
-
-
 def negatives(vis_prob, present_prob, labels: dict, present_threshold: float, visible_threshold: float) -> dict:
     """What the detector says where the label has no visible corner.
 
@@ -139,7 +135,7 @@ def negatives(vis_prob, present_prob, labels: dict, present_threshold: float, vi
     """
     vis = np.asarray(labels["visible"], dtype=bool)
     gp = np.asarray(labels["gate_present"], dtype=bool)
-    pres, cvis = called(vis_prob, present_prob, present_threshold, visible_threshold)
+    pres, cvis = reported(vis_prob, present_prob, present_threshold, visible_threshold)
     phantom = cvis.any(1)
     zero = ~vis.any(1)
     return {"gate_free": {"false_present": rate(pres[~gp]), "phantom_corner": rate(phantom[zero & ~gp])},
@@ -155,7 +151,7 @@ def visibility_pr(vis_prob, present_prob, labels: dict, present_threshold: float
     """
     gp = np.asarray(labels["gate_present"], dtype=bool)
     inv = ~np.asarray(labels["visible"], dtype=bool)[gp]
-    _, cvis = called(vis_prob, present_prob, present_threshold, visible_threshold)
+    _, cvis = reported(vis_prob, present_prob, present_threshold, visible_threshold)
     cinv = ~cvis[gp]
     tp, n_inv, n_called = int((inv & cinv).sum()), int(inv.sum()), int(cinv.sum())
     return {"n_corners": int(inv.size), "invisible": n_inv, "called_invisible": n_called, "both": tp,

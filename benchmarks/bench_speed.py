@@ -8,7 +8,8 @@ machine: cores, CPU model, load):
 
 * gatenav's real-time factor of a ``--seconds`` gate mission with the shipped int8 CNN (the
   default config), renderers tiny and gl, on one core (this process pinned to ``--core``, as
-  ``taskset -c 0``, and ``render_workers: 0``) and on two cores (the default render worker), with
+  ``taskset -c 0``, the whole frame in this process) and on two cores (one render worker drawing
+  a band of each frame, and the AI-deck worker drawing frames and running the network), with
   its ms per simulated second split as camera + detector + the rest (``bench_mission.py rtf``);
 * the oracle without pixels (``render: false``) on one core;
 * with ``GYM_PYBULLET_DRONES`` set to a gym-pybullet-drones checkout (imported from there, with
@@ -141,13 +142,22 @@ def section_gatenav(args, renderers) -> None:
     print(f"\ngatenav gate mission, default config (two_gates, int8 CNN, camera 160x160 at 30 Hz), "
           f"mission.gates.duration_s {args.seconds:g}; real-time factor", flush=True)
     for name in renderers:
+        # one core: the whole frame in this process (aideck_worker "auto" is off there)
         with cores(1, args.core):
-            figure(f"CNN, {name}, 1 core (render_workers 0)",
+            figure(f"CNN, {name}, 1 core (in process)",
                    mission(args.seconds, {"sitl.sensors.camera.renderer": name,
-                                          "sitl.sensors.camera.render_workers": 0}), "x")
+                                          "sitl.sensors.camera.render_workers": 0,
+                                          "sitl.sensors.camera.aideck_worker": False}), "x")
         with cores(2, args.core) as n:
-            figure(f"CNN, {name}, {n} cores (default render worker)",
-                   mission(args.seconds, {"sitl.sensors.camera.renderer": name}), "x")
+            # two cores, both ways of using the second: a band of each frame drawn by a render worker
+            # (the default before 2026-12-23), and the AI-deck worker (frames and network; the default, "auto")
+            figure(f"CNN, {name}, {n} cores (1 render worker, bands)",
+                   mission(args.seconds, {"sitl.sensors.camera.renderer": name,
+                                          "sitl.sensors.camera.render_workers": 1,
+                                          "sitl.sensors.camera.aideck_worker": False}), "x")
+            figure(f"CNN, {name}, {n} cores (AI-deck worker)",
+                   mission(args.seconds, {"sitl.sensors.camera.renderer": name,
+                                          "sitl.sensors.camera.aideck_worker": True}), "x")
     with cores(1, args.core):
         figure("oracle, no pixels (render: false), 1 core",
                mission(args.seconds, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False}), "x")

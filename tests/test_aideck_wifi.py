@@ -287,7 +287,10 @@ def test_the_wifi_backend_hands_the_gap8s_detections_to_the_hal():
     assert st.bad_crc == st.bad_checksum == st.wrong_route == st.duplicates == st.reordered == 0
     assert reader.latest.image_size == (160, 160) and age < 0.5
     assert backend["aideck_wifi"]["mode"] == "detections" and backend["aideck_wifi"]["other_route"] == 0
-    assert report["aideck_wifi"]["clients_accepted"] == 1 and report["aideck_wifi"]["dropped_total"] == 0
+    assert report["aideck_wifi"]["clients_accepted"] == 1
+    # nothing lost to garbage or errors; on a loaded machine the starved client can fall behind the
+    # lockstep simulation, and then the deck's queue drops whole packets by design (queue_full_*)
+    assert all(k.startswith("queue_full_") for k in report["aideck_wifi"]["dropped"]), report["aideck_wifi"]["dropped"]
 
 
 def test_gate_mission_over_crazyflie_and_wifi_passes_a_gate_and_lands_when_the_wifi_goes():

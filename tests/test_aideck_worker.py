@@ -110,8 +110,10 @@ def _fly(d: Path, *sets: str):
 
 def test_a_cnn_flight_is_byte_identical_with_the_worker(tmp_path):
     gl = [f"{k}={v}" for k, v in GL.items()]
-    log_a, s_a = _fly(tmp_path / "here", *gl)
+    log_a, s_a = _fly(tmp_path / "here", *gl, "sitl.sensors.camera.aideck_worker=false")
     log_b, s_b = _fly(tmp_path / "worker", *gl, "sitl.sensors.camera.aideck_worker=true")
+    assert s_a["backend_report"]["camera"]["aideck_worker"] is False
+    assert s_b["backend_report"]["camera"]["aideck_worker"] is True
     assert len(log_a) > 1000 and s_a["gates_passed"] >= 1
     assert log_a == log_b
     g_a, g_b = s_a["backend_report"]["gap8"], s_b["backend_report"]["gap8"]
@@ -155,3 +157,23 @@ def test_a_network_the_worker_cannot_build_is_a_config_error():
     with AideckWorker(cam, ("cnn", "/nonexistent/frontnet_int8.onnx", "int8", "onnxruntime")) as worker:
         with pytest.raises(ConfigError, match=r"detector error: no weights at /nonexistent/frontnet_int8.onnx"):
             worker.wait_ready(timeout=30)
+
+
+def test_auto_runs_the_aideck_worker_only_where_two_cores_are_usable(monkeypatch):
+    """The default, "auto", is on with two or more usable cores and off on one (where the worker would only
+    take turns with the loop); true and false are obeyed whatever the cores; the config refuses other words."""
+    from gatenav.sitl.sensors.config import aideck_worker_on
+
+    assert CameraConfig().aideck_worker == "auto"
+    for cores, want in (({0}, False), ({0, 1}, True), ({3, 5, 7}, True)):
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, c=cores: set(c))
+        assert aideck_worker_on(CameraConfig()) is want, cores
+        assert aideck_worker_on(CameraConfig(aideck_worker=True)) is True
+        assert aideck_worker_on(CameraConfig(aideck_worker=False)) is False
+    # macOS and Windows have no sched_getaffinity: the machine's core count decides
+    monkeypatch.delattr(os, "sched_getaffinity")
+    for count, want in ((1, False), (None, False), (8, True)):
+        monkeypatch.setattr(os, "cpu_count", lambda n=count: n)
+        assert aideck_worker_on(CameraConfig()) is want, count
+    with pytest.raises(ConfigError, match="sitl.sensors.camera.aideck_worker"):
+        load_config(None, {"sitl.sensors.camera.aideck_worker": "sometimes"})

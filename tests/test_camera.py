@@ -202,7 +202,7 @@ def test_box_silhouette_matches_projection(client, intr):
 def test_left_right_up_down(client):
     """An object to the camera's left appears at small u, one above at small v, in the grey image too."""
     cfg = CameraConfig()
-    cam = HimaxCamera(cfg, np.random.default_rng(0))
+    cam = HimaxCamera(cfg, np.random.default_rng(0), renderer="tiny")  # it draws the bodies added to the client
     tiny = cam.make_renderer(client=client)
     vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.05, 0.05, 0.05], rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     body_pos, body_q = [0, 0, 1], quat(yaw=0.3)
@@ -538,7 +538,7 @@ def test_the_pipeline_draws_with_the_named_renderer(monkeypatch):
     monkeypatch.setitem(registry._RENDERERS, "flat", f"{__name__}:FlatRenderer")
     FlatRenderer.made.clear()
     spec = load_world("empty_room")
-    cfg = CameraConfig(render_workers=0, noise_std_dn=0, vignetting=0, shadows=True)
+    cfg = CameraConfig(render_workers=0, aideck_worker=False, noise_std_dn=0, vignetting=0, shadows=True)
     pipe = CameraPipeline(cfg, np.random.default_rng(0), spec, renderer="flat")
     try:
         (flat,) = FlatRenderer.made
@@ -623,8 +623,10 @@ def test_the_config_picks_the_renderer_and_a_bad_name_is_a_config_error_naming_t
     with pytest.raises(ConfigError, match=r"sitl\.sensors\.camera\.renderer: unknown renderer 'no_such_renderer' "
                                           r"\(allowed: tiny"):
         Simulation(cfg)
-    sim = Simulation(load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render_workers": 0}))
-    try:
-        assert type(sim.camera._renderer).__name__ == "TinyRenderer"
-    finally:
-        sim.close()
+    for name, cls in (("tiny", "TinyRenderer"), (None, "GLRenderer")):  # None: the default, gl
+        ov = {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.aideck_worker": False}
+        sim = Simulation(load_config(None, ov if name is None else {**ov, "sitl.sensors.camera.renderer": name}))
+        try:
+            assert type(sim.camera._renderer).__name__ == cls
+        finally:
+            sim.close()

@@ -16,6 +16,7 @@ from gatenav.perception.offline.datasets.generate import ShardGenerator, generat
 from gatenav.perception.offline.datasets.poses import grid_sweep_poses
 from gatenav.perception.offline.datasets.spec import PAPER_LAB_MIX, DatasetConfig, DatasetError, class_plan, no_gate_plan
 from gatenav.sitl.camera import TinyRenderer, render_raw
+from gatenav.sitl.sensors.config import CameraConfig
 from gatenav.sitl.world import build_world
 
 
@@ -55,7 +56,8 @@ def _check_view(client, world, tidx, cam_pos, R, label, intr, shadows, lighting)
 
 @pytest.mark.parametrize("domain", ["synthetic", "lab", "unseen"])
 def test_visible_corners_lie_on_the_gate(domain):
-    cfg = DatasetConfig(domain=domain, n=24, shard_size=24, shadows="off")
+    # drawn by the reference renderer, which _check_view re-renders with (gl against tiny: test_renderer_gl.py)
+    cfg = DatasetConfig(domain=domain, n=24, shard_size=24, shadows="off", camera=CameraConfig(renderer="tiny"))
     gen = ShardGenerator(cfg)
     try:
         rng = np.random.default_rng(11)

@@ -72,7 +72,8 @@ def test_a_gate_on_legs_is_lifted_never_sunk_and_a_path_may_change_its_height():
     z = np.array([on_legs.pose(t)[3] for t in np.arange(0.0, 200.0, 0.05)])
     assert z.min() >= 1.0 - 1e-12 and z.max() > 1.2 and z.max() <= 1.3 + 1e-12
     floating = {"room": ROOM, "gates": [{"name": "g", "position_m": [1.5, 0.0], "legs": False, "motion": walk}]}
-    z = np.array([gate_tracks(world_from_dict(floating))["g"].pose(t)[3] for t in np.arange(0.0, 200.0, 0.05)])
+    held = gate_tracks(world_from_dict(floating))["g"]  # built once (rebuilt for each sample the test took 48 s)
+    z = np.array([held.pose(t)[3] for t in np.arange(0.0, 200.0, 0.05)])
     assert z.min() < 0.85 and z.max() > 1.15  # held up by hand: down as well as up
     lift = {"kind": "path", "waypoints": [{"t_s": 4.0, "position_m": [1.5, 0.0], "height_m": 1.4}]}
     assert gate_tracks(world_from_dict(_world(lift)))["g"].pose(4.0)[3] == pytest.approx(1.4)
@@ -258,7 +259,7 @@ def test_the_renderer_and_the_render_worker_draw_the_gate_where_it_was_moved():
         assert abs(us.min() - uv[:, 0].min()) <= 2 and abs(us.max() - uv[:, 0].max()) <= 2
         assert abs(vs.min() - uv[:, 1].min()) <= 2  # the top bar: lifted with the gate
         assert np.abs(grey.astype(int) - before.astype(int)).mean() > 1.0
-    with RenderWorker(cam, spec) as w:
+    with RenderWorker(cam, spec, renderer="tiny") as w:  # the same renderer as the frames above
         w.submit(0, *body, {"gate_a": pose})
         w.submit(1, *body)  # a later frame without poses: the gate stays where it was put
         assert np.array_equal(w.collect(0), grey) and np.array_equal(w.collect(1), grey)

@@ -247,19 +247,19 @@ def test_set_gate_poses_moves_the_gate_as_in_tiny(pair):
 
 def test_dataset_generate_draws_with_the_renderer_it_is_given(tmp_path, capsys, monkeypatch):
     """``gatenav dataset generate`` draws with the flight config's ``sitl.sensors.camera.renderer``, or
-    ``--renderer``: the manifest names it, a worker's generator (built from the manifest's config)
-    draws with it, and the labels are tiny's (the default's) on the same poses."""
+    ``--renderer``, or the camera's default (gl): the manifest names it, a worker's generator (built
+    from the manifest's config) draws with it, and gl's labels are tiny's (the reference's) on the same poses."""
     import gatenav.cli
     import gatenav.config
     from gatenav.perception.offline.datasets import cli, format as fmt
     from gatenav.perception.offline.datasets.generate import ShardGenerator
     from gatenav.perception.offline.datasets.spec import DatasetConfig
 
-    flight = tmp_path / "flight.yaml"  # a flight config that picks gl, as the default one
-    flight.write_text("sitl: {sensors: {camera: {renderer: gl}}}\n")
+    flight = tmp_path / "flight.yaml"  # a flight config that picks tiny, not the default
+    flight.write_text("sitl: {sensors: {camera: {renderer: tiny}}}\n")
     monkeypatch.setattr(gatenav.config, "DEFAULT_CONFIG", flight)
     argv = ["dataset", "generate", "--domain", "lab", "--n", "6", "--seed", "5", "-q", "--out"]
-    runs = {"tiny": (cli.main, []), "gl, from the config": (gatenav.cli.main, []),
+    runs = {"tiny, from the config": (gatenav.cli.main, []), "gl, the default": (cli.main, []),
             "gl, --renderer": (cli.main, ["--renderer", "gl"])}
     shards = {}
     for key, (main, extra) in runs.items():
@@ -277,9 +277,9 @@ def test_dataset_generate_draws_with_the_renderer_it_is_given(tmp_path, capsys, 
         assert isinstance(gen._renderer, GLRenderer)
     finally:
         gen.close()
-    a = shards["tiny"]
+    a = shards["tiny, from the config"]
     means = lambda x: x["image"].reshape(len(x["image"]), -1).mean(axis=1)  # noqa: E731
-    for key in ("gl, from the config", "gl, --renderer"):
+    for key in ("gl, the default", "gl, --renderer"):
         b = shards[key]
         for field in ("corners", "visible", "corner_state", "cam_pos", "cam_R", "target"):
             np.testing.assert_array_equal(a[field], b[field], err_msg=f"{key}: {field}")
@@ -314,7 +314,7 @@ def test_gl_draws_in_the_pipeline_and_its_render_worker():
     from gatenav.sitl.camera import CameraPipeline, camera_pose
 
     spec = load_world("two_gates")
-    cfg = CameraConfig(render_workers=1, noise_std_dn=0, vignetting=0)
+    cfg = CameraConfig(render_workers=1, aideck_worker=False, noise_std_dn=0, vignetting=0)
     pipe = CameraPipeline(cfg, np.random.default_rng(0), spec, renderer="gl")
     try:
         assert isinstance(pipe._renderer, GLRenderer)
@@ -335,6 +335,7 @@ def test_the_config_field_picks_gl():
     from gatenav.sitl.simulator import Simulation
 
     sim = Simulation(load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render_workers": 0,
+                                        "sitl.sensors.camera.aideck_worker": False,
                                         "sitl.sensors.camera.renderer": "gl"}))
     try:
         assert type(sim.camera._renderer).__name__ == "GLRenderer"

@@ -55,6 +55,7 @@ from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
 from .config import ORACLE_DETECTOR
+from .sensors.config import aideck_worker_on
 from .estimator import OnboardEstimator
 from .faults import FaultInjector, FaultyUart, capped_range
 from .firmware.commander import PRIORITY_HIGHLEVEL, Commander
@@ -183,7 +184,7 @@ class Simulation:
 
             g8 = sc.gap8  # with the AI-deck worker, a network runs there on every frame (the oracle stays here)
             network = ((g8.detector, g8.weights, g8.precision, g8.runtime)
-                       if ss.camera.aideck_worker and gap8_on and g8.detector != ORACLE_DETECTOR else None)
+                       if aideck_worker_on(ss.camera) and gap8_on and g8.detector != ORACLE_DETECTOR else None)
             self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer,
                                          network=network)
         self.gap8 = None

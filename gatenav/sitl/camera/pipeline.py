@@ -35,7 +35,7 @@ import pybullet as p
 
 from gatenav.hal.geometry import to_body
 from gatenav.hal.types import Frame, Pose
-from gatenav.sitl.sensors.config import CameraConfig
+from gatenav.sitl.sensors.config import CameraConfig, aideck_worker_on
 from gatenav.sitl.world import WorldSpec
 
 from .bands import band_intrinsics, split_rows
@@ -67,7 +67,7 @@ class CameraPipeline:
         self._aideck = None
         self.worker_s = np.zeros(3)  # the AI-deck worker's host time: render, post-process, network
         self.estimates = 0  # network outputs taken from the AI-deck worker
-        if cfg.render and cfg.aideck_worker:
+        if cfg.render and aideck_worker_on(cfg):
             from .aideck import AideckWorker
 
             self._aideck = AideckWorker(self.camera, network)

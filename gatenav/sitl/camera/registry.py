@@ -1,8 +1,9 @@
 """Renderers by name: ``make_renderer(name, world_spec, ...)`` is where a new renderer plugs in.
 
-Two today: ``"tiny"`` (``tiny.TinyRenderer``, PyBullet's software rasteriser: the reference, and the
-default) and ``"gl"`` (``gl.GLRenderer``, OpenGL through moderngl on a headless EGL context: Mesa's
-llvmpipe on a CPU machine, the GPU where there is one). Where "gl" cannot start (no moderngl, no
+Two today: ``"tiny"`` (``tiny.TinyRenderer``, PyBullet's software rasteriser: the reference, and what
+draws wherever EGL is missing) and ``"gl"`` (``gl.GLRenderer``, OpenGL through moderngl on a headless
+EGL context: Mesa's llvmpipe on a CPU machine, the GPU where there is one; the default, as it draws
+tiny's pixels, but for a few on edges, ~9x cheaper). Where "gl" cannot start (no moderngl, no
 EGL) ``make_renderer`` draws with its fallback, "tiny", and says so in one line (``FALLBACKS``).
 
 Adding a renderer (``gl`` is a worked example):
@@ -37,7 +38,7 @@ from .renderer import DEFAULT_LIGHTING, Lighting, Renderer
 if TYPE_CHECKING:
     from gatenav.sitl.world import WorldSpec
 
-DEFAULT_RENDERER = "tiny"
+DEFAULT_RENDERER = "gl"  # falls back to "tiny" (FALLBACKS) where it cannot start
 
 _RENDERERS: dict[str, str] = {
     "tiny": "gatenav.sitl.camera.tiny:TinyRenderer",

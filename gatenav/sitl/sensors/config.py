@@ -5,6 +5,7 @@ Defaults carry their sources (datasheets, firmware drivers).
 
 from __future__ import annotations
 
+import os
 from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -69,18 +70,22 @@ class CameraConfig(_Section):
     # frames reach the flight side this long after capture (HM01B0 readout + CPX transfer; our estimate)
     latency_s: float = Field(0.02, ge=0)
     # extra processes that draw bands of each frame beside this one (0: the whole frame here); see
-    # gatenav/sitl/camera/pipeline.py. On 2 cores, 1 is fastest (benchmarks/bench_sitl.py)
-    render_workers: int = Field(1, ge=0, le=8)
+    # gatenav/sitl/camera/pipeline.py. Worth 1 with "tiny" on 2 cores (benchmarks/bench_sitl.py); with "gl"
+    # a frame is ~1 ms and bands no longer pay (docs/sitl.md, Speed), so 0
+    render_workers: int = Field(0, ge=0, le=8)
     # true: one process, the simulated AI-deck, draws each whole frame, adds its noise and runs the GAP8's
     # network on it while this one flies on (gatenav/sitl/camera/aideck.py; render_workers unused): the
-    # same flight, byte for byte, as render_workers 0 without it. For the fast "gl" renderer
-    aideck_worker: bool = False
+    # same flight, byte for byte, as render_workers 0 without it. "auto": on where this process may use
+    # two or more cores (on one core the worker only takes turns with the loop); see aideck_worker_on
+    aideck_worker: bool | Literal["auto"] = "auto"
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster
     render: bool = True
-    # who draws the frames: a name in gatenav/sitl/camera/registry.py ("tiny": PyBullet's TinyRenderer).
+    # who draws the frames: a name in gatenav/sitl/camera/registry.py ("gl": OpenGL on a headless EGL
+    # context, ~9x cheaper than "tiny", PyBullet's TinyRenderer, which it matches to the pixel but for
+    # a few edge pixels; where EGL is missing it draws with "tiny" and says so in one line).
     # Checked when the camera is built, so loading a config never imports a renderer's libraries
-    renderer: str = "tiny"
+    renderer: str = "gl"
 
     @field_validator("sensor_size", "crop_size")
     @classmethod
@@ -94,6 +99,22 @@ class CameraConfig(_Section):
         if w > sw or h > sh:
             raise FieldError("crop_size", f"{list(self.crop_size)} does not fit the sensor_size {list(self.sensor_size)}")
         return self
+
+
+def aideck_worker_on(cfg: CameraConfig) -> bool:
+    """Whether frames are drawn (and the network run) in the AI-deck worker: ``aideck_worker`` true, or
+    "auto" on a process that may use two or more cores. Either way the flight is the same, byte for byte
+    (tests/test_aideck_worker.py); only the wall time differs."""
+    if cfg.aideck_worker == "auto":
+        return usable_cores() >= 2
+    return bool(cfg.aideck_worker)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on: its affinity where the OS has one (Linux: ``taskset``, a
+    container's cpuset), else the machine's count (macOS and Windows have no ``sched_getaffinity``)."""
+    getaffinity = getattr(os, "sched_getaffinity", None)
+    return len(getaffinity(0)) if getaffinity is not None else (os.cpu_count() or 1)
 
 
 class SensorsConfig(_Section):

@@ -34,11 +34,11 @@ def rate(cfg, workers: int, tmp: str) -> tuple[float, dict]:
 def render_only(domain: str, shadows: bool, n: int = 150) -> float:
     """Images/s of the renderer alone (grey + segmentation) over the poses of a small dataset."""
     from gatenav.config import CameraConfig
-    from gatenav.perception.offline.datasets.domains import fixed_scene, synthetic_scene
+    from gatenav.perception.offline.datasets.domains import RANDOM_SCENES, fixed_scene
     from gatenav.sitl.camera import DEFAULT_RENDERER, camera_intrinsics, make_renderer
     from gatenav.sitl.world import gate_geometry
 
-    scene = fixed_scene(domain) or synthetic_scene(np.random.default_rng(0))
+    scene = fixed_scene(domain) or RANDOM_SCENES[domain](np.random.default_rng(0))
     renderer = make_renderer(DEFAULT_RENDERER, scene.world, shadows=shadows, lighting=scene.lighting)
     intr = camera_intrinsics(CameraConfig())
     g = gate_geometry(scene.world.gates[0])
@@ -64,7 +64,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="images in the histogram run (default 2000)")
     ap.add_argument("--rate-n", type=int, default=384, help="images per throughput run (default 384)")
-    ap.add_argument("--domain", default="lab", choices=("synthetic", "lab", "unseen"), help="domain of the histogram run")
+    ap.add_argument("--domain", default="lab", choices=("synthetic", "synthetic_wide", "lab", "unseen"), help="domain of the histogram run")
     ap.add_argument("--workers", type=int, default=2, help="workers of the histogram run (default 2)")
     args = ap.parse_args()
 

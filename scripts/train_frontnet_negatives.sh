@@ -9,6 +9,8 @@
 # shipped frontnet of 2026-12-22 is this script's PROFILE=cpu run (its model card has the figures).
 # LAB_TAIL=1 adds a measured alternative, not shipped: 4 more epochs on the lab data alone at lr 1e-4
 # (lab 2.55 px against 2.65 and fewer phantom corners, but unseen 14.1 px against 13.5; no flights yet).
+# SYN=synthetic_wide INIT=<shipped frontnet.pt> EP=4 LR=3e-4: measured, not shipped (docs/models.md): unseen
+# 12.9 px against 13.8 for the same 4 epochs on synthetic, lab unchanged, more bars-only phantom corners.
 #   PROFILE=cpu (default): this 2-core machine, ~1 h of training, in the background:
 #       nohup scripts/train_frontnet_negatives.sh data runs > runs/negatives.log 2>&1 &
 #   PROFILE=gpu: one GPU host with 16 cores: data rendered on its cores, training on the GPU, ~12 min
@@ -25,15 +27,17 @@ MIX=60,4,12,4,20  # 4/3/2/1/0 visible corners; half of the 0-visible views show 
 g() { gatenav dataset generate --workers "$W" -q "$@"; }
 g --domain lab --n 1500 --mix $MIX --no-gate 0.5 --seed 32 --out "$DATA/lab_val_neg"
 g --domain lab --n "$N_LAB" --mix $MIX --no-gate 0.5 --seed 31 --out "$DATA/lab_neg"
-g --domain synthetic --n "$N_SYN" --mix $MIX --no-gate 0.5 --seed 30 --out "$DATA/synth_neg"
+# SYN=synthetic_wide: the widened rooms (light, dark gates, more textures, gate-like clutter; docs/datasets.md)
+SYN=${SYN:-synthetic}; SYN_DIR="$DATA/synth_neg"; [ "$SYN" = synthetic ] || SYN_DIR="$DATA/${SYN}_neg"
+g --domain "$SYN" --n "$N_SYN" --mix $MIX --no-gate 0.5 --seed 30 --out "$SYN_DIR"
 # fresh test seeds: the paper's mix (Table II), the unseen hall, and sets of 0-visible views only
 for s in 41 42 43 44; do g --domain lab --n 1000 --seed $s --out "$DATA/lab_test_$s"; done
 for s in 45 46; do g --domain unseen --n 1000 --seed $s --out "$DATA/unseen_test_$s"; done
 for s in 47 48; do g --domain lab --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed $s --out "$DATA/lab_nogate_$s"; done
 g --domain unseen --n 500 --mix 0,0,0,0,1 --no-gate 0.5 --seed 49 --out "$DATA/unseen_nogate_49"
-R="$RUNS/frontnet_neg"; INIT=${INIT:-$RUNS/frontnet_ft3/best.pt}
-gatenav train frontnet --train "$DATA/lab_neg" "$DATA/synth_neg" --val "$DATA/lab_val_neg" \
-    --init "$INIT" --out "$R" --epochs "$EP" --patience 8 --lr 5e-4 \
+R="$RUNS/frontnet_neg${SYN#synthetic}"; INIT=${INIT:-$RUNS/frontnet_ft3/best.pt}
+gatenav train frontnet --train "$DATA/lab_neg" "$SYN_DIR" --val "$DATA/lab_val_neg" \
+    --init "$INIT" --out "$R" --epochs "$EP" --patience 8 --lr "${LR:-5e-4}" \
     --lr-schedule cosine --batch-size "$BATCH" --augment flight --time-budget "$BUDGET"
 if [ "${LAB_TAIL:-0}" = 1 ]; then
   gatenav train frontnet --train "$DATA/lab_neg" --val "$DATA/lab_val_neg" --init "$R/best.pt" --out "$R-lab" \
@@ -43,7 +47,10 @@ fi
 S="$R/ship"; mkdir -p "$S"
 python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$R/best.pt" "$S/frontnet.pt"
 gatenav export frontnet --weights "$S/frontnet.pt" --out "$S/frontnet.onnx"
-gatenav quantize frontnet --weights "$S/frontnet.onnx" --calib "$DATA/lab_neg" --out "$S/frontnet_int8.onnx"
+# calibrated on clean lab images and the same once more through the flight augmentation: without it the
+# int8 network saturates on clipped frames (x1.6 exposure: 4.13 px int8 against 2.62 float; with it 2.62-2.76)
+gatenav quantize frontnet --weights "$S/frontnet.onnx" --calib "$DATA/lab_neg" --calib-augment flight \
+    --out "$S/frontnet_int8.onnx"
 gatenav eval --models frontnet --weights-dir "$S" --lab-test "$DATA"/lab_test_4[1-4] \
     --unseen "$DATA"/unseen_test_4[56] --no-gate "$DATA"/lab_nogate_4[78] --robustness --robustness-limit 1000 \
     --json "$R/eval.json" | tee "$R/eval.md"

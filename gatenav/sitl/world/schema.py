@@ -30,15 +30,18 @@ A world file (``gatenav/sitl/worlds/<name>.yaml``) holds::
                                   # room's one directional light (default: the renderer's)
 
     SURFACE = {color: [r, g, b] (0..1),
-               texture: none|checker|noise|stripes|tiles|bricks|gradient|planks|cells,
+               texture: none|checker|noise|stripes|tiles|bricks|gradient|planks|cells|dots|waves|veins|grid,
                texture_scale_m: size of one pattern feature (checker square, stripe, tile, noise blob,
-                                brick height, gradient period, plank width, cell),
+                                brick height, gradient period, plank width, cell, dot spacing, wave
+                                period, vein spacing, grid cell),
                contrast: pattern contrast around its mean (default 1 = the generator's own)}
 
 The families ``bricks``, ``gradient``, ``planks`` and ``cells`` were added
 for the randomized gate datasets (``gatenav/perception/offline/datasets``); the
 first four families and their cache names are unchanged by them (a
-``contrast`` of 1 leaves every texture byte-identical).
+``contrast`` of 1 leaves every texture byte-identical). ``dots``, ``waves``,
+``veins`` and ``grid`` were added later for the ``synthetic_wide`` domain; no
+earlier family changed with them.
 
     MOTION = {kind: path, waypoints: [{t_s, position_m: [x, y], yaw_deg, height_m}, ...], loop: false,
               max_speed_mps: 0.5, max_yaw_rate_dps: 30, hold_within_m: 1.0}
@@ -88,7 +91,8 @@ def _positive(v: tuple[float, ...]) -> tuple[float, ...]:
 
 class Surface(_M):
     color: tuple[float, float, float] = (0.7, 0.7, 0.7)
-    texture: Literal["none", "checker", "noise", "stripes", "tiles", "bricks", "gradient", "planks", "cells"] = "none"
+    texture: Literal["none", "checker", "noise", "stripes", "tiles", "bricks", "gradient", "planks", "cells",
+                     "dots", "waves", "veins", "grid"] = "none"
     texture_scale_m: float = Field(0.25, gt=0)
     # luminance contrast about the pattern's mean; 1 keeps the generator's pattern as it is
     contrast: float = Field(1.0, gt=0, le=4)

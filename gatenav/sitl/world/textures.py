@@ -7,6 +7,13 @@ and mapped with UVs in metres, so ``texture_scale_m`` is a physical size on
 every face whatever its shape.
 
 ``texture_tile_m`` is the patch of surface one texture image covers, which the meshes' UVs use.
+
+The families ``dots``, ``waves``, ``veins`` and ``grid`` were added for the
+``synthetic_wide`` dataset domain (``gatenav/perception/offline/datasets/domains.py``).
+They are built only from integer-period components (periodic distances, whole
+cycles per tile, FFT noise), so they tile like the others. New family names get
+new cache names, so ``_TEXTURE_VERSION`` did not change and no existing texture
+moved by a byte.
 """
 
 from __future__ import annotations
@@ -42,7 +49,8 @@ def texture_cache_dir() -> Path:
 
 def _texture_periods(kind: str) -> int:
     """How many pattern features one texture image holds along each side."""
-    return {"checker": 4, "stripes": 8, "tiles": 4, "noise": 8, "bricks": 8, "gradient": 1, "planks": 8, "cells": 4}[kind]
+    return {"checker": 4, "stripes": 8, "tiles": 4, "noise": 8, "bricks": 8, "gradient": 1, "planks": 8, "cells": 4,
+            "dots": 4, "waves": 8, "veins": 2, "grid": 8}[kind]
 
 
 def texture_tile_m(surface: Surface) -> float:
@@ -133,6 +141,56 @@ def make_texture(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
             owner = np.where(closer, i, owner)
             d = np.where(closer, dist, d)
         lum = np.where(d2 - d < 1.5, 0.3, shade[owner])
+    elif kind == "dots":
+        # random discs on a light ground, about one per cell; distances wrap around the tile, so discs
+        # cut by an edge continue on the other side (our choice: radii 0.15..0.45 of a cell, shades 0.3..0.7)
+        k = periods * periods
+        centres = rng.uniform(0, n, size=(k, 2))
+        radii = rng.uniform(0.15, 0.45, size=k) * cell
+        shade = rng.uniform(0.3, 0.7, size=k)
+        lum = np.full((n, n), 1.0)
+        for (sx, sy), r, g in zip(centres, radii, shade):
+            # only the disc's bounding window, its indices wrapped around the tile (not a full-image pass per disc)
+            reach = int(math.ceil(r)) + 1
+            rows = np.arange(int(sy) - reach, int(sy) + reach + 1)
+            cols = np.arange(int(sx) - reach, int(sx) + reach + 1)
+            inside = np.hypot(rows[:, None] - sy, cols[None, :] - sx) <= r
+            win = np.ix_(rows % n, cols % n)
+            lum[win] = np.where(inside, g, lum[win])
+        lum = lum * (0.95 + 0.05 * _periodic_noise(rng, n, 4, n / 4))
+    elif kind == "waves":
+        # sinusoidal bands at a random orientation, bent by low-frequency noise so the orientation drifts
+        # across the tile; the wave vector is a whole number of cycles per tile in x and y (tileable)
+        a = rng.uniform(0.0, math.pi)
+        kx, ky = int(round(periods * math.cos(a))), int(round(periods * math.sin(a)))
+        if kx == 0 and ky == 0:
+            kx = periods
+        bend = _periodic_noise(rng, n, 1, 3)
+        phase = 2.0 * math.pi * (kx * xx + ky * yy) / n + rng.uniform(1.0, 3.0) * 2.0 * math.pi * bend
+        lum = 0.5 + 0.5 * (0.5 + 0.5 * np.sin(phase))
+    elif kind == "veins":
+        # marble: turbulence (summed |noise - 1/2| over octaves) distorting a whole-cycle sine; thin dark veins
+        turb = np.zeros((n, n))
+        for octave in range(4):
+            f = 2 ** octave
+            turb += np.abs(_periodic_noise(rng, n, f, 2 * f + 1) - 0.5) / f
+        a = rng.uniform(0.0, math.pi)
+        kx, ky = int(round(periods * math.cos(a))), int(round(periods * math.sin(a)))
+        if kx == 0 and ky == 0:
+            kx = periods
+        # |sin| of a half-cycle phase: one vein per feature, and |sin(t + pi m)| = |sin t| keeps it tileable
+        band = np.abs(np.sin(math.pi * (kx * xx + ky * yy) / n + 3.0 * turb))
+        lum = 1.0 - 0.6 * (1.0 - band) ** 6  # near 1 off the veins, down to 0.4 on them
+    elif kind == "grid":
+        # graph paper: thin minor lines every cell, bolder major lines every 4 cells, at a random offset
+        # (whole pixels, so still tileable) on a faintly mottled ground
+        ox, oy = (int(v) for v in rng.integers(0, n, size=2))
+        gx, gy = (xx + ox) % n, (yy + oy) % n
+        minor = ((gx % cell) == 0) | ((gy % cell) == 0)
+        major = ((gx % (4 * cell)) < 2) | ((gy % (4 * cell)) < 2)
+        lum = 0.92 + 0.08 * _periodic_noise(rng, n, 2, n / 4)
+        lum = np.where(minor, 0.62, lum)
+        lum = np.where(major, 0.3, lum)
     else:
         raise ValueError(f"no texture for {kind!r}")
     if surface.contrast != 1.0:

@@ -11,7 +11,7 @@ Modules, one job each:
 
 Generation only (these, and only these, import ``gatenav.sitl``; tests/test_architecture.py keeps it so):
 
-* ``domains``  the synthetic / lab / unseen scene specs and what is held out.
+* ``domains``  the synthetic / synthetic_wide / lab / unseen scene specs and what is held out.
 * ``poses``    camera pose sampling (random spawns, the paper-like grid sweep, partial views).
 * ``labels``   corners, visibility (ray test + segmentation mask), relative pose.
 * ``generate`` shard generation in parallel worker processes.

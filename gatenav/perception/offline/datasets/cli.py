@@ -125,7 +125,9 @@ def register(subparsers, config_renderer: Callable[[], str] | None = None) -> ar
                          description="Render N labelled images of the domain into DIR (shards + manifest.json). "
                          "Deterministic by seed whatever --workers; rerun the same command to resume.")
     gen.add_argument("--domain", choices=DOMAINS, required=True,
-                     help="synthetic (random rooms, pretraining), lab (the two-gate SITL world), unseen (held-out hall)")
+                     help="synthetic (random rooms, pretraining), synthetic_wide (random rooms randomized wider: "
+                     "low and dim light, dark gates on bright walls, more textures, posters and gate-like frames), "
+                     "lab (the two-gate SITL world), unseen (held-out hall)")
     gen.add_argument("--n", type=_positive_int, required=True, help="number of images")
     gen.add_argument("--out", required=True, metavar="DIR", help="output directory (under data/ or datasets/: never in git)")
     gen.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1: in this process)")

@@ -46,7 +46,6 @@ import pybullet as p
 from gatenav.hal.camera_model import CORNER_ORDER
 from gatenav.hal.camera_model import camera_pose as hal_camera_pose
 from gatenav.sitl.camera import (
-    DEFAULT_RENDERER,
     camera_intrinsics,
     camera_mount,
     crop_offset,
@@ -54,10 +53,11 @@ from gatenav.sitl.camera import (
     postprocess,
     vignetting_gain,
 )
+from gatenav.sitl.camera.registry import FALLBACKS
 from gatenav.sitl.world import build_world, load_world
 
 from . import format as fmt
-from .domains import HELD_OUT, Scene, fixed_scene, synthetic_scene
+from .domains import HELD_OUT, RANDOM_SCENES, Scene, fixed_scene
 from .labels import confirm_with_mask, corners_in_image, geometric_label, max_visible, project_corners
 from .poses import PoseSampler
 from .spec import DatasetConfig, DatasetError, class_plan, no_gate_plan
@@ -66,7 +66,7 @@ MASK_RETRIES = 3
 # renders of a 0-visible sample before its no-gate / bars-only requirement is given up (the mask decides
 # it; the poses aim for it, so most samples need one or two)
 ZERO_RETRIES = 40
-DEFAULT_POSE_SOURCE = {"synthetic": "random", "lab": "mixed", "unseen": "random"}
+DEFAULT_POSE_SOURCE = {"synthetic": "random", "synthetic_wide": "random", "lab": "mixed", "unseen": "random"}
 
 LABEL_CONVENTIONS = {
     "corners": f"target gate inner corners on the frame mid-plane, order {', '.join(CORNER_ORDER)} as the viewer sees them "
@@ -257,7 +257,7 @@ class ShardGenerator:
         scene = self._fixed
         for j in range(n):
             if self._fixed is None and j % cfg.images_per_scene == 0:
-                scene = synthetic_scene(rng)
+                scene = RANDOM_SCENES[cfg.domain](rng)
             zero = None if cfg.no_gate_share is None else "no_gate" if no_gate[j] else "bars"
             grey, lab, cam_pos, R, shadows, target = self.sample(rng, scene, int(plan[j]), zero)
             out["image"][j] = grey
@@ -321,7 +321,7 @@ def resolve_renderer(cfg: DatasetConfig) -> DatasetConfig:
     (gl without EGL) is replaced by its fallback, said in one line by this process, so that the
     manifest names what drew the images and spawned workers do not each say it again."""
     name = cfg.camera.renderer
-    if name == DEFAULT_RENDERER:
+    if name not in FALLBACKS:  # it starts, or it raises when the generator builds it
         return cfg
     # the smallest shipped world: only whether the renderer starts here matters
     with make_renderer(name, load_world("empty_room")) as renderer:

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from gatenav.hal.config_base import ConfigError
 from gatenav.sitl.sensors.config import CameraConfig
 
-DOMAINS = ("synthetic", "lab", "unseen")
+DOMAINS = ("synthetic", "synthetic_wide", "lab", "unseen")
 
 # share of samples with 4, 3, 2, 1, 0 visible corners in the paper's real lab set (paper, sec. III-C)
 PAPER_LAB_MIX = (0.8375, 0.026, 0.1188, 0.0172, 0.0005)
@@ -44,11 +44,11 @@ class DatasetConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    domain: Literal["synthetic", "lab", "unseen"] = "synthetic"
+    domain: Literal["synthetic", "synthetic_wide", "lab", "unseen"] = "synthetic"
     n: int = Field(1000, gt=0)
     seed: int = 0
     shard_size: int = Field(256, gt=0, le=65536)
-    # synthetic only: a new random room every this many images (a world build costs ~25 ms, ~4 frames)
+    # synthetic and synthetic_wide only: a new random room every this many images (a world build costs ~25 ms, ~4 frames)
     images_per_scene: int = Field(32, gt=0)
     # share of samples with 4, 3, 2, 1, 0 visible corners
     visibility_mix: tuple[float, float, float, float, float] = PAPER_LAB_MIX

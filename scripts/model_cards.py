@@ -74,12 +74,25 @@ def write_manifest() -> Path:
     return write_sums(W / MANIFEST_NAME, {f.name: sha256_file(f) for f in weight_files()})
 
 
+def calibration(path: Path) -> str:
+    """How an int8 file was calibrated, from its metadata (``gatenav quantize`` writes it)."""
+    import onnx
+
+    from gatenav.perception.model_files import read_metadata
+
+    meta = read_metadata(onnx.load(str(path), load_external_data=False))
+    n = meta.get("calibration_images", "256")
+    if meta.get("calibration_augment", "none") == "flight":
+        return f"{n} calibration images: {int(n) // 2} lab and the same through the flight augmentation"
+    return f"{n} lab calibration images"
+
+
 def file_lines(name: str) -> list[str]:
     out = []
     for f in weight_files(name):
         kind = {".pt": "float32 torch state dict (weights only)"}.get(f.suffix, "")
         if f.suffix == ".onnx":
-            kind = "int8 ONNX (QDQ, per-tensor, BN folded, 256 lab calibration images)" if "int8" in f.name \
+            kind = f"int8 ONNX (QDQ, per-tensor, BN folded, {calibration(f)})" if "int8" in f.name \
                 else "float32 ONNX (BN folded)"
         out.append(f"- `{f.name}`: {kind}, {f.stat().st_size / 1024:.0f} KiB, SHA-256 `{sha256_file(f)}`")
     return out

@@ -74,6 +74,26 @@ def test_the_manifest_lists_every_shipped_weight_file_with_its_checksum():
     assert not list(WEIGHTS_DIR.glob("*.sha256"))  # shipped files are checked against the manifest, not sidecars
 
 
+def test_each_card_says_how_its_int8_file_was_calibrated():
+    """The card's Files line states the calibration that the int8 file's metadata records (a re-quantized
+    file shipped without ``scripts/model_cards.py --checksums`` fails here, even if the sums were fixed by hand)."""
+    import onnx
+
+    from gatenav.perception.model_files import read_metadata
+
+    checked = 0
+    for f in sorted(WEIGHTS_DIR.glob("*_int8.onnx")):
+        meta = read_metadata(onnx.load(str(f), load_external_data=False))
+        line = next(ln for ln in (WEIGHTS_DIR / f"{f.stem.removesuffix('_int8')}.md").read_text().splitlines()
+                    if ln.startswith(f"- `{f.name}`"))
+        n = meta["calibration_images"]
+        assert f"BN folded, {n} " in line, (f.name, n, line)
+        flight = meta.get("calibration_augment", "none") == "flight"
+        assert ("flight augmentation" in line) == flight, (f.name, line)
+        checked += 1
+    assert checked >= 3  # frontnet, fcnn, crupi
+
+
 def test_every_shipped_file_loads_verified():
     for name in detector_names():
         for precision in detector_spec(name).precisions:

@@ -84,3 +84,46 @@ def test_gap8_config_selects_a_network():
     assert (g.precision, g.runtime, g.weights) == ("int8", "onnxruntime", None)
     with pytest.raises(Exception):
         Gap8Config(detector="yolo")
+
+
+def _activation_scales(path) -> dict[str, float]:
+    """Each quantized activation's scale (the QuantizeLinear nodes' scale initializers), by tensor name."""
+    import onnx
+    from onnx import numpy_helper
+
+    m = onnx.load(str(path))
+    inits = {t.name: numpy_helper.to_array(t) for t in m.graph.initializer}
+    return {n.input[0]: float(inits[n.input[1]]) for n in m.graph.node
+            if n.op_type == "QuantizeLinear" and n.input[1] in inits and n.input[0] not in inits}
+
+
+def test_flight_calibration_adds_augmented_images_and_only_widens_the_ranges(lab_frames, tmp_path):
+    """``--calib-augment flight``: the clean images, then each once more through the flight augmentation
+    (seeded); MinMax over a superset of images can only widen each activation's range, and the augmented
+    half (clipping gain, blur, noise) does widen some."""
+    from gatenav.perception.offline.quantize import calibration_images
+
+    imgs, corners, vis = lab_frames["image"], lab_frames["corners"], lab_frames["visible"]
+    plain = calibration_images(imgs, corners, vis, "none")
+    assert plain.shape == imgs.shape and np.array_equal(plain, imgs)
+    flight = calibration_images(imgs, corners, vis, "flight", seed=3)
+    assert flight.shape == (2 * len(imgs), *imgs.shape[1:]) and flight.dtype == np.uint8
+    assert np.array_equal(flight[:len(imgs)], imgs)
+    assert np.mean(flight[len(imgs):] != imgs) > 0.2  # the second half is changed, not copied
+    assert np.array_equal(flight, calibration_images(imgs, corners, vis, "flight", seed=3))
+    assert not np.array_equal(flight, calibration_images(imgs, corners, vis, "flight", seed=4))
+    with pytest.raises(ValueError, match="one of none, flight"):
+        calibration_images(imgs, corners, vis, "fancy")
+
+    torch.manual_seed(0)
+    f = export_onnx(build_model("frontnet").eval(), tmp_path / "f.onnx", "frontnet")
+    a = _activation_scales(quantize_onnx(f, tmp_path / "a.onnx", plain))
+    q = quantize_onnx(f, tmp_path / "b.onnx", flight, "flight")
+    b = _activation_scales(q)
+    assert a.keys() == b.keys() and len(a) > 5
+    assert all(b[k] >= a[k] * (1 - 1e-6) for k in a)
+    assert sum(b[k] > a[k] * 1.01 for k in a) >= 1
+    import onnx
+
+    from gatenav.perception.offline.export import read_metadata
+    assert read_metadata(onnx.load(str(q)))["calibration_augment"] == "flight"

@@ -131,14 +131,16 @@ def cmd_quantize(args) -> int:
 
     from .data import load_arrays
     from .export import export_onnx, load_torch_model
-    from .quantize import quantize_onnx
+    from .quantize import calibration_images, quantize_onnx
 
     from gatenav.perception.model_files import load_onnx, write_sidecar
 
     w = _file(args.weights, "weights")
     if w.suffix not in (".pt", ".onnx"):
         raise ConfigError(f"quantize error: --weights must be a .pt or a float .onnx, got {w.name}")
-    calib = load_arrays(_dataset_dir(args.calib), args.n_calib)["image"]
+    arrays = load_arrays(_dataset_dir(args.calib), args.n_calib)
+    calib = calibration_images(arrays["image"], arrays["corners"], arrays["visible"], args.calib_augment,
+                               seed=args.calib_seed)
     with tempfile.TemporaryDirectory() as td:
         if w.suffix == ".pt":
             try:
@@ -150,9 +152,10 @@ def cmd_quantize(args) -> int:
             _, data = load_onnx(w, "quantize")
             src = Path(td) / "float.onnx"
             src.write_bytes(data)
-        p = quantize_onnx(src, args.out, calib)
+        p = quantize_onnx(src, args.out, calib, args.calib_augment)
     write_sidecar(p)
-    print(f"int8 ONNX (QDQ, per-tensor, calibrated on {len(calib)} images of {args.calib}) written to {p} "
+    how = "" if args.calib_augment == "none" else f", half of them through the {args.calib_augment} augmentation"
+    print(f"int8 ONNX (QDQ, per-tensor, calibrated on {len(calib)} images of {args.calib}{how}) written to {p} "
           f"({p.stat().st_size / 1024:.0f} KiB; checksum in {p.name}.sha256)")
     return 0
 
@@ -224,6 +227,10 @@ def register(subparsers) -> None:
     qz.add_argument("--weights", required=True, metavar="PT|ONNX", help="float .pt or float .onnx")
     qz.add_argument("--calib", required=True, metavar="DIR", help="calibration dataset (lab training split)")
     qz.add_argument("--n-calib", type=_positive_int, default=256, help="calibration images (256)")
+    qz.add_argument("--calib-augment", choices=("none", "flight"), default="none",
+                    help="flight: calibrate on each image and on it once more through the training's flight "
+                         "augmentation (clipping gain, motion blur, noise), so int8 keeps its ranges (none)")
+    qz.add_argument("--calib-seed", type=int, default=0, help="seed of the calibration augmentation (0)")
     qz.add_argument("--out", required=True, metavar="ONNX")
     qz.set_defaults(func=cmd_quantize)
 

@@ -115,16 +115,25 @@ def test_gatenav_fly_into_a_wall_exits_1(tmp_path):
 
 @pytest.mark.parametrize("aideck_worker", [False, True], ids=["in_process", "aideck_worker"])
 def test_the_same_seed_flies_the_same_flight_in_another_process(tmp_path, aideck_worker):
-    """Same config and seed, two processes (the render worker and the CNN included, or the AI-deck
-    worker drawing the frames and running the CNN): byte-identical flight logs; another seed flies
-    differently (the seed reaches the sensors)."""
-    logs = []
-    for k, seed in enumerate((3, 3, 4)):
+    """Same config and seed, two processes (the CNN included, and with the AI-deck worker drawing the
+    frames and running the CNN): byte-identical flight logs; another seed flies differently (the seed
+    reaches the sensors; once is enough, in process). The flights run side by side: lockstep flights do
+    not depend on the wall clock, so sharing the cores must not change a byte."""
+    seeds = (3, 3, 4) if not aideck_worker else (3, 3)
+    procs = []
+    for k, seed in enumerate(seeds):
         d = tmp_path / str(k)
-        proc, _ = _fly(d, "--quiet", "--duration", "6", "--seed", str(seed),
-                       "--set", f"sitl.sensors.camera.aideck_worker={str(aideck_worker).lower()}")
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        args = ["--quiet", "--duration", "6", "--seed", str(seed),
+                "--set", f"sitl.sensors.camera.aideck_worker={str(aideck_worker).lower()}"]
+        procs.append((d, subprocess.Popen(
+            [sys.executable, "-m", "gatenav.cli", "fly", "--json", str(d / "summary.json"), "--out", str(d / "run"),
+             *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+    logs = []
+    for d, proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, out[-2000:] + err[-2000:]
         logs.append((d / "run" / "flightlog.csv").read_bytes())
     assert len(logs[0]) > 1000
     assert logs[0] == logs[1]
-    assert logs[0] != logs[2]
+    if len(logs) > 2:
+        assert logs[0] != logs[2]

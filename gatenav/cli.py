@@ -368,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     from gatenav.perception.offline.datasets.cli import register as register_dataset
 
     register_dataset(sub, config_renderer=lambda: load_config(None).sitl.sensors.camera.renderer)
-    __import__("gatenav.perception.offline.cli", fromlist=["register"]).register(sub)  # train, eval, thresholds, quantize, export
+    __import__("gatenav.perception.offline.cli", fromlist=["register"]).register(sub)  # train, eval, thresholds, heads, quantize, export
 
     worlds = sub.add_parser("worlds", help="list the shipped SITL worlds", description="List the shipped SITL worlds.")
     worlds.set_defaults(func=cmd_worlds)
@@ -385,6 +385,7 @@ _OUTPUT_PATHS = {
     "eval": (("json", "--json", False),),
     "export": (("out", "--out", False),),
     "thresholds": (("out", "--out", False),),
+    "heads": (("out", "--out", False),),
     "quantize": (("out", "--out", False),),
 }
 

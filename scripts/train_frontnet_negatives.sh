@@ -44,8 +44,16 @@ if [ "${LAB_TAIL:-0}" = 1 ]; then
       --epochs 4 --patience 4 --lr 1e-4 --lr-schedule cosine --batch-size "$BATCH" --augment flight
   R="$R-lab"
 fi
+BEST="$R/best.pt"
+# the spatial visibility / gate-present head refit on the frozen backbone (docs/models.md; HEADS=0 keeps the
+# trained head): the corners stay bit for bit, the thresholds are picked again on lab_val_neg
+if [ "${HEADS:-1}" = 1 ]; then
+  gatenav heads frontnet --weights "$BEST" --train "$DATA/lab_neg" "$SYN_DIR" --val "$DATA/lab_val_neg" \
+      --augment-passes 1 --out "$R/heads.pt"
+  BEST="$R/heads.pt"
+fi
 S="$R/ship"; mkdir -p "$S"
-python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$R/best.pt" "$S/frontnet.pt"
+python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$BEST" "$S/frontnet.pt"
 gatenav export frontnet --weights "$S/frontnet.pt" --out "$S/frontnet.onnx"
 # calibrated on clean lab images and the same once more through the flight augmentation: without it the
 # int8 network saturates on clipped frames (x1.6 exposure: 4.13 px int8 against 2.62 float; with it 2.62-2.76)

@@ -10,11 +10,23 @@ Layers (convs have no bias, as in Frontnet)::
     dropout 0.5, linear 3200 -> 8           the four corners (u, v), normalised
 
 That is 322,280 parameters and 23.58 MMAC (conv + linear; 23.83 with BN),
-the paper's 322k / 23.87 MMAC. Our addition, ``aux`` (global average pool of
-the 128 x 5 x 5 features, linear 128 -> 5: four corner-visibility logits and
-one gate-present logit, 645 parameters, 640 MAC), answers what the mission
-needs beyond the corners; ``counting`` leaves ``aux`` out of the paper's
-numbers unless asked.
+the paper's 322k / 23.87 MMAC. Our addition, ``aux`` (four corner-visibility
+logits and one gate-present logit), answers what the mission needs beyond the
+corners; ``counting`` leaves ``aux`` out of the paper's numbers unless asked.
+It comes in two shapes (``AUX_HEADS``):
+
+* ``"spatial"`` (the default since 2026-12-24): conv 1x1 128 -> 8 + ReLU on the
+  128 x 5 x 5 features, linear 200 -> 32 + ReLU, linear 32 -> 5; 7,629
+  parameters, 32k MAC (0.14 % of the network). It sees *where* the features
+  are, which a corner's visibility is about;
+* ``"pooled"``: global average pool of the features, linear 128 -> 5 (645
+  parameters, 640 MAC), the head of every Frontnet file before it. Pooling
+  throws away the position: on frozen shipped features, refit on the same
+  data, the spatial head found 87 % of the invisible corners at 82 %
+  precision where the pooled one found 74 % at 75 % (docs/models.md, Heads).
+
+Loading weights picks the shape the file holds (``load_state_dict``), so
+every earlier file loads as it was.
 
 Coordinates are normalised as (px - 79.5) / 80, so 0 is the image centre.
 """
@@ -30,10 +42,25 @@ def conv_bn_relu(cin: int, cout: int, k: int, stride: int) -> nn.Sequential:
                          nn.ReLU(inplace=True))
 
 
+AUX_HEADS = ("spatial", "pooled")
+AUX_REDUCED = 8  # channels of the spatial head's 1x1 conv (our choice: 8 and 16 measured alike, 8 is smaller)
+AUX_HIDDEN = 32
+
+
+class SpatialAux(nn.Sequential):
+    """The visibility / gate-present head that keeps the features' layout (module doc)."""
+
+    def __init__(self, channels: int, side: int) -> None:
+        super().__init__(nn.Conv2d(channels, AUX_REDUCED, 1), nn.ReLU(inplace=True), nn.Flatten(1),
+                         nn.Linear(AUX_REDUCED * side * side, AUX_HIDDEN), nn.ReLU(inplace=True),
+                         nn.Linear(AUX_HIDDEN, 5))
+
+
 class Frontnet(nn.Module):
     kind = "regression"
 
-    def __init__(self, c: int = 32, size: int = 160, outputs: int = 8, dropout: float = 0.5) -> None:
+    def __init__(self, c: int = 32, size: int = 160, outputs: int = 8, dropout: float = 0.5,
+                 aux_head: str = "spatial") -> None:
         super().__init__()
         self.stem = nn.Sequential(conv_bn_relu(1, c, 5, 2), nn.MaxPool2d(2))
         self.block1 = nn.Sequential(conv_bn_relu(c, c, 3, 2), conv_bn_relu(c, c, 3, 1))
@@ -42,11 +69,38 @@ class Frontnet(nn.Module):
         side = size // 32
         self.dropout = nn.Dropout(dropout)
         self.fc = nn.Linear(4 * c * side * side, outputs)
-        self.aux_pool = nn.AdaptiveAvgPool2d(1)
-        self.aux = nn.Linear(4 * c, 5)  # 4 visibility logits + 1 gate-present logit
+        self._channels, self._side = 4 * c, side
+        self.set_aux_head(aux_head)
+
+    def set_aux_head(self, kind: str) -> None:
+        """A fresh (untrained) aux head of ``kind`` (``AUX_HEADS``) in place of the present one."""
+        if kind not in AUX_HEADS:
+            raise ValueError(f"aux head must be one of {', '.join(AUX_HEADS)}, got {kind!r}")
+        self.aux_head = kind
+        if kind == "pooled":
+            self.aux = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten(1), nn.Linear(self._channels, 5))
+        else:
+            self.aux = SpatialAux(self._channels, self._side)
+        self.aux.to(self.fc.weight.device)  # where the rest of the network is (a head rebuilt on loading)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The backbone's (B, 128, 5, 5) features, which both heads read."""
+        return self.block3(self.block2(self.block1(self.stem(x))))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        f = self.block3(self.block2(self.block1(self.stem(x))))
+        f = self.features(x)
         corners = self.fc(self.dropout(torch.flatten(f, 1)))
-        extra = self.aux(torch.flatten(self.aux_pool(f), 1))
-        return torch.cat([corners, extra], dim=1)
+        return torch.cat([corners, self.aux(f)], dim=1)
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """As nn.Module's, the aux head first rebuilt in the shape the weights hold: ``aux.weight``
+        (files before 2026-12-24, ``aux = Linear(128, 5)`` after a pool) is the pooled head,
+        renamed to its place in the Sequential; ``aux.0.weight`` of a 4-D conv is the spatial one."""
+        state = dict(state_dict)
+        if "aux.weight" in state:  # the pooled head as it was saved: a bare Linear
+            state["aux.2.weight"], state["aux.2.bias"] = state.pop("aux.weight"), state.pop("aux.bias")
+        w0 = state.get("aux.0.weight")
+        kind = "spatial" if w0 is not None and w0.dim() == 4 else "pooled" if "aux.2.weight" in state else None
+        if kind is not None and kind != self.aux_head:
+            self.set_aux_head(kind)
+        return super().load_state_dict(state, strict=strict, assign=assign)

@@ -106,6 +106,32 @@ def cmd_thresholds(args) -> int:
     return 0
 
 
+def cmd_heads(args) -> int:
+    from .heads import HeadsConfig, refit_heads
+
+    w = _file(args.weights, "weights")
+    if w.suffix != ".pt":
+        raise ConfigError(f"heads error: --weights must be float torch weights (.pt), got {w.name}")
+    cfg = HeadsConfig(train=tuple(str(_dataset_dir(d)) for d in args.train),
+                      val=tuple(str(_dataset_dir(d)) for d in args.val), aux_head=args.head, epochs=args.epochs,
+                      augment_passes=args.augment_passes, seed=args.seed)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        r = refit_heads(args.model, w, cfg, Path(args.out), log=sys.stdout)
+    except ValueError as err:
+        raise ConfigError(f"heads error: {err}") from None
+    except (RuntimeError, KeyError) as err:
+        raise ConfigError(f"heads error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
+    t = r["thresholds"]
+    print(f"{args.head} head written to {args.out}: gate present >= {t['present']:.3f}, corner visible >= "
+          f"{t['visible']:.3f} (picked on {t['n']['frames']} validation frames); corners unchanged "
+          f"(then `gatenav export` / `gatenav quantize`)")
+    return 0
+
+
 def cmd_export(args) -> int:
     from .export import export_onnx, load_torch_model
 
@@ -244,6 +270,25 @@ def register(subparsers) -> None:
                     help="validation datasets (with gate-free frames: `dataset generate --no-gate`)")
     th.add_argument("--out", required=True, metavar="PT", help="the weights with the thresholds")
     th.set_defaults(func=cmd_thresholds)
+
+    hd = subparsers.add_parser("heads", help="refit the visibility / gate-present head on the frozen backbone",
+                               description="Keep the backbone and the corner regressor, train a fresh aux head "
+                                           "(spatial: 1x1 conv + MLP on the 5x5 features; pooled: the earlier "
+                                           "linear after a global pool) on its features, pick its thresholds on "
+                                           "--val, write a copy of the weights. Minutes on a CPU.")
+    hd.add_argument("model", choices=("frontnet", "cnn"))
+    hd.add_argument("--weights", required=True, metavar="PT", help="float torch weights")
+    hd.add_argument("--train", nargs="+", required=True, metavar="DIR",
+                    help="training datasets (with gate-free and bars-only frames: `dataset generate --no-gate`)")
+    hd.add_argument("--val", nargs="+", required=True, metavar="DIR", help="validation datasets (thresholds)")
+    hd.add_argument("--out", required=True, metavar="PT", help="the weights with the new head")
+    hd.add_argument("--head", choices=("spatial", "pooled"), default="spatial", help="head shape (spatial)")
+    hd.add_argument("--epochs", type=_positive_int, default=40, help="epochs over the features (40)")
+    hd.add_argument("--augment-passes", type=int, default=0, metavar="K",
+                    help="K more passes of the training images through the flight augmentation (0)")
+    hd.add_argument("--seed", type=_seed, default=0)
+    hd.add_argument("--threads", type=_positive_int, help="torch CPU threads")
+    hd.set_defaults(func=cmd_heads)
 
     ex = subparsers.add_parser("export", help="float ONNX export (BN folded)",
                                description="Export trained torch weights to a float ONNX file that onnxruntime runs.")

@@ -49,11 +49,12 @@ if [ "${LAB_TAIL:-0}" = 1 ]; then
   R="$R-lab"
 fi
 BEST="$R/best.pt"
-# the spatial visibility / gate-present head refit on the frozen backbone (docs/models.md; HEADS=0 keeps the
-# trained head): the corners stay bit for bit, the thresholds are picked again on lab_val_neg
+# the visibility / gate-present head refit on the frozen backbone with more 0-visible views (docs/models.md;
+# HEADS=0 keeps the trained head; HEAD=spatial: the better classifier that flew worse, not shipped): the corners
+# stay bit for bit, the thresholds are picked again on lab_val_neg
 if [ "${HEADS:-1}" = 1 ]; then
   gatenav heads frontnet --weights "$BEST" --train "$DATA/lab_neg" "$SYN_DIR" "${SYN_DIR%_neg}_zero" --val "$DATA/lab_val_neg" \
-      --augment-passes 1 --out "$R/heads.pt"
+      --head "${HEAD:-pooled}" --augment-passes 1 --out "$R/heads.pt"
   BEST="$R/heads.pt"
 fi
 S="$R/ship"; mkdir -p "$S"

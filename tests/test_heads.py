@@ -26,9 +26,12 @@ def with_negatives(tmp_path_factory):
     return d
 
 
-def test_a_fresh_frontnet_has_the_spatial_head_and_the_pooled_one_is_what_it_was():
-    assert build_model("frontnet").aux_head == "spatial"
-    assert count(build_model("frontnet"), include_aux=True)["params"] == 322_280 + 7_629
+def test_the_two_head_shapes_and_the_pooled_one_is_what_it_was():
+    assert build_model("frontnet").aux_head == "pooled"
+    spatial = Frontnet(aux_head="spatial")
+    # conv 1x1 128 -> 8 on 5 x 5, linear 200 -> 32, linear 32 -> 5
+    assert count(spatial, include_aux=True)["params"] == 322_280 + (128 * 8 + 8) + (200 * 32 + 32) + (32 * 5 + 5)
+    assert count(spatial, include_aux=True)["macs"] == 23_577_600 + 25 * 8 * 128 + 200 * 32 + 32 * 5
     pooled = Frontnet(aux_head="pooled")
     assert count(pooled, include_aux=True)["params"] == 322_280 + 645
     # the pooled head computes what the files before it hold: a linear layer on the features' spatial mean
@@ -39,23 +42,25 @@ def test_a_fresh_frontnet_has_the_spatial_head_and_the_pooled_one_is_what_it_was
     lin = pooled.aux[2]
     want = f.mean(dim=(2, 3)) @ lin.weight.T + lin.bias
     torch.testing.assert_close(pooled(x)[:, 8:], want, rtol=1e-5, atol=1e-5)
-    with pytest.raises(ValueError, match="aux head must be one of spatial, pooled"):
+    with pytest.raises(ValueError, match="aux head must be one of pooled, spatial"):
         Frontnet(aux_head="round")
 
 
 def test_weights_load_into_the_head_shape_they_hold(tmp_path):
-    """A file of the old layout (``aux.weight``: a bare Linear after the pool) loads into a default
-    (spatial) Frontnet as the pooled head with its values; a spatial file loads into a pooled one."""
+    """A file of the old layout (``aux.weight``: a bare Linear after the pool) loads into a spatial
+    Frontnet as the pooled head with its values; a spatial file loads into a pooled one."""
     torch.manual_seed(1)
     old = Frontnet(aux_head="pooled").eval()
     state = {k: v for k, v in old.state_dict().items()}
     state["aux.weight"], state["aux.bias"] = state.pop("aux.2.weight"), state.pop("aux.2.bias")
     save_torch({"model": state, "meta": {}}, tmp_path / "old.pt")
-    m = load_torch_model("frontnet", tmp_path / "old.pt")
+    m = Frontnet(aux_head="spatial")
+    m.load_state_dict(load_torch(tmp_path / "old.pt")["model"])
     assert m.aux_head == "pooled"
+    m.eval()
     x = torch.rand(2, 1, 160, 160)
     torch.testing.assert_close(m(x), old(x))
-    spatial = Frontnet().eval()
+    spatial = Frontnet(aux_head="spatial").eval()
     save_weights(spatial, tmp_path / "spatial.pt")
     m = Frontnet(aux_head="pooled")
     m.load_state_dict(load_torch(tmp_path / "spatial.pt")["model"])
@@ -86,13 +91,13 @@ def test_refitting_the_heads_keeps_the_corners_and_learns_the_negatives(tmp_path
     train(TrainConfig(model="frontnet", train=(str(tiny_lab),), out=str(tmp_path / "run"), epochs=1, batch_size=12,
                       augment=False))
     src = tmp_path / "run" / "best.pt"
-    cfg = HeadsConfig(train=(str(with_negatives),), val=(str(with_negatives),), epochs=100, lr=1e-2,
-                      augment_passes=1)
+    cfg = HeadsConfig(train=(str(with_negatives),), val=(str(with_negatives),), aux_head="spatial", epochs=100,
+                      lr=1e-2, augment_passes=1)
     r = refit_heads("frontnet", src, cfg, tmp_path / "h.pt")
     r2 = refit_heads("frontnet", src, cfg, tmp_path / "h2.pt")
     a = load_torch_model("frontnet", src)
     b = load_torch_model("frontnet", tmp_path / "h.pt")
-    assert a.aux_head == "spatial" and b.aux_head == "spatial"
+    assert a.aux_head == "pooled" and b.aux_head == "spatial"
     data = load_arrays([with_negatives])
     x = images_to_input(data["image"])
     with torch.no_grad():

@@ -19,10 +19,9 @@ def test_frontnet_counts_are_the_papers():
     assert c["macs"] == 23_577_600  # conv + linear; paper 23.87 MMAC
     assert c["macs_with_bn"] == 23_827_200
     assert round(c["memory_mib"], 2) == 5.14  # the paper's memory column
-    # our spatial aux head: conv 1x1 128 -> 8 on 5 x 5, linear 200 -> 32, linear 32 -> 5
+    # our aux head (pooled, the default): linear 128 -> 5 after the global pool
     aux = count(build_model("frontnet"), include_aux=True)
-    assert aux["params"] == 322_280 + (128 * 8 + 8) + (200 * 32 + 32) + (32 * 5 + 5)
-    assert aux["macs"] == 23_577_600 + 25 * 8 * 128 + 200 * 32 + 32 * 5
+    assert aux["params"] == 322_280 + 128 * 5 + 5 and aux["macs"] == 23_577_600 + 128 * 5
 
 
 def test_fcnn_meets_the_papers_figures():

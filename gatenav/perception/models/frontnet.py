@@ -15,15 +15,17 @@ logits and one gate-present logit), answers what the mission needs beyond the
 corners; ``counting`` leaves ``aux`` out of the paper's numbers unless asked.
 It comes in two shapes (``AUX_HEADS``):
 
-* ``"spatial"`` (the default since 2026-12-24): conv 1x1 128 -> 8 + ReLU on the
-  128 x 5 x 5 features, linear 200 -> 32 + ReLU, linear 32 -> 5; 7,629
-  parameters, 32k MAC (0.14 % of the network). It sees *where* the features
-  are, which a corner's visibility is about;
-* ``"pooled"``: global average pool of the features, linear 128 -> 5 (645
-  parameters, 640 MAC), the head of every Frontnet file before it. Pooling
-  throws away the position: on frozen shipped features, refit on the same
-  data, the spatial head found 87 % of the invisible corners at 82 %
-  precision where the pooled one found 74 % at 75 % (docs/models.md, Heads).
+* ``"pooled"`` (the default, and every shipped file's): global average pool of
+  the features, linear 128 -> 5 (645 parameters, 640 MAC);
+* ``"spatial"``: conv 1x1 128 -> 8 + ReLU on the 128 x 5 x 5 features, linear
+  200 -> 32 + ReLU, linear 32 -> 5; 7,629 parameters, 32k MAC (0.14 % of the
+  network). It sees *where* the features are, which a corner's visibility is
+  about, and it is the better visibility classifier (invisible corners 0.84 /
+  0.84 recall / precision against 0.74 / 0.72 for a pooled head refit on the
+  same data), but it flew worse: it reports the truly visible corners of
+  oblique views that the regressor places badly, which the pooled head
+  happened to call unseen, and from 45 deg off axis the mission then backs off
+  again and again (docs/models.md, "the heads refit"). Not shipped.
 
 Loading weights picks the shape the file holds (``load_state_dict``), so
 every earlier file loads as it was.
@@ -42,7 +44,7 @@ def conv_bn_relu(cin: int, cout: int, k: int, stride: int) -> nn.Sequential:
                          nn.ReLU(inplace=True))
 
 
-AUX_HEADS = ("spatial", "pooled")
+AUX_HEADS = ("pooled", "spatial")
 AUX_REDUCED = 8  # channels of the spatial head's 1x1 conv (our choice: 8 and 16 measured alike, 8 is smaller)
 AUX_HIDDEN = 32
 
@@ -60,7 +62,7 @@ class Frontnet(nn.Module):
     kind = "regression"
 
     def __init__(self, c: int = 32, size: int = 160, outputs: int = 8, dropout: float = 0.5,
-                 aux_head: str = "spatial") -> None:
+                 aux_head: str = "pooled") -> None:
         super().__init__()
         self.stem = nn.Sequential(conv_bn_relu(1, c, 5, 2), nn.MaxPool2d(2))
         self.block1 = nn.Sequential(conv_bn_relu(c, c, 3, 2), conv_bn_relu(c, c, 3, 1))

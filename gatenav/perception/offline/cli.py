@@ -273,8 +273,8 @@ def register(subparsers) -> None:
 
     hd = subparsers.add_parser("heads", help="refit the visibility / gate-present head on the frozen backbone",
                                description="Keep the backbone and the corner regressor, train a fresh aux head "
-                                           "(spatial: 1x1 conv + MLP on the 5x5 features; pooled: the earlier "
-                                           "linear after a global pool) on its features, pick its thresholds on "
+                                           "(pooled: linear after a global pool, as shipped; spatial: 1x1 conv + "
+                                           "MLP on the 5x5 features) on its features, pick its thresholds on "
                                            "--val, write a copy of the weights. Minutes on a CPU.")
     hd.add_argument("model", choices=("frontnet", "cnn"))
     hd.add_argument("--weights", required=True, metavar="PT", help="float torch weights")
@@ -282,7 +282,8 @@ def register(subparsers) -> None:
                     help="training datasets (with gate-free and bars-only frames: `dataset generate --no-gate`)")
     hd.add_argument("--val", nargs="+", required=True, metavar="DIR", help="validation datasets (thresholds)")
     hd.add_argument("--out", required=True, metavar="PT", help="the weights with the new head")
-    hd.add_argument("--head", choices=("spatial", "pooled"), default="spatial", help="head shape (spatial)")
+    hd.add_argument("--head", choices=("pooled", "spatial"), default="pooled",
+                    help="head shape: pooled (the shipped one) or spatial (better at visibility, flew worse; pooled)")
     hd.add_argument("--epochs", type=_positive_int, default=40, help="epochs over the features (40)")
     hd.add_argument("--augment-passes", type=int, default=0, metavar="K",
                     help="K more passes of the training images through the flight augmentation (0)")

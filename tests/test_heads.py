@@ -137,3 +137,28 @@ def test_the_heads_command_refuses_what_it_cannot_refit(tmp_path, tiny_lab, caps
     assert main(["heads", "frontnet", "--weights", str(tmp_path / "fcnn.pt"), "--train", str(tiny_lab),
                  "--val", str(tiny_lab), "--out", str(tmp_path / "o.pt")]) == 2
     assert "does not hold frontnet weights" in capsys.readouterr().err
+
+
+def test_the_usable_target_is_visible_and_placed_within_the_distance(tiny_lab):
+    """``usable_px``: a corner is taught visible when the label says so *and* the frozen regressor's corner on
+    that input lies within the distance; the distances are the ones the network's decoded output gives."""
+    from gatenav.perception.models.decode import decode
+    from gatenav.perception.offline.data import images_to_input, load_arrays, to_tensors
+    from gatenav.perception.offline.heads import _target_visible, backbone_features
+
+    torch.manual_seed(3)
+    model = build_model("frontnet").eval()
+    data = to_tensors(load_arrays([tiny_lab]))
+    f, vis, err = backbone_features(model, data, batch_size=7)  # batches that do not divide the set
+    assert f.shape == (len(data["image"]), 128, 5, 5) and torch.equal(vis, data["visible"])
+    with torch.no_grad():
+        corners, _, _ = decode(model(images_to_input(data["image"])).numpy(), "regression")
+    want = np.linalg.norm(corners - data["corners"].numpy(), axis=-1)
+    v = vis.numpy()
+    np.testing.assert_allclose(err.numpy()[v], want[v], rtol=1e-4, atol=1e-3)
+    assert torch.equal(_target_visible(vis, err, None), vis)
+    cut = float(err[vis].median())
+    usable = _target_visible(vis, err, cut)
+    assert not (usable & ~vis).any()  # never a corner the label calls unseen
+    assert 0 < int(usable.sum()) < int(vis.sum())
+    assert torch.equal(usable, vis & (err < cut))

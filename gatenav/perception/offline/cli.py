@@ -114,7 +114,7 @@ def cmd_heads(args) -> int:
         raise ConfigError(f"heads error: --weights must be float torch weights (.pt), got {w.name}")
     cfg = HeadsConfig(train=tuple(str(_dataset_dir(d)) for d in args.train),
                       val=tuple(str(_dataset_dir(d)) for d in args.val), aux_head=args.head, epochs=args.epochs,
-                      augment_passes=args.augment_passes, seed=args.seed)
+                      augment_passes=args.augment_passes, seed=args.seed, usable_px=args.usable_px)
     if args.threads:
         import torch
 
@@ -287,6 +287,9 @@ def register(subparsers) -> None:
     hd.add_argument("--epochs", type=_positive_int, default=40, help="epochs over the features (40)")
     hd.add_argument("--augment-passes", type=int, default=0, metavar="K",
                     help="K more passes of the training images through the flight augmentation (0)")
+    hd.add_argument("--usable-px", type=_pos_float, metavar="PX",
+                    help="teach 'visible and placed by the regressor within PX of the truth' in place of 'visible' "
+                         "(a corner the network cannot place is then reported unseen)")
     hd.add_argument("--seed", type=_seed, default=0)
     hd.add_argument("--threads", type=_positive_int, help="torch CPU threads")
     hd.set_defaults(func=cmd_heads)

@@ -44,24 +44,40 @@ class HeadsConfig:
     batch_size: int = 512
     augment_passes: int = 0  # extra passes of the training images through the flight augmentation
     seed: int = 0
+    # None: the head learns the label's visibility. A number: it learns "usable": visible *and* the frozen
+    # regressor's corner within this many px (Euclidean) of the truth on that very input, so that a corner the
+    # network cannot place is reported unseen (docs/models.md, the heads refit: the mission relies on that)
+    usable_px: float | None = None
 
 
 @torch.no_grad()
 def backbone_features(model, data: dict, augment: TorchAugmenter | None = None, g: torch.Generator | None = None,
-                      batch_size: int = 512) -> tuple[torch.Tensor, torch.Tensor]:
-    """(features (N, C, S, S), visible (N, 4)) of ``data`` (``to_tensors``) through ``model.features``;
-    with ``augment``, each batch first goes through it (its visibility follows the warp)."""
+                      batch_size: int = 512) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(features (N, C, S, S), visible (N, 4), corner error (N, 4) px) of ``data`` (``to_tensors``) through
+    ``model.features``; the error is the Euclidean distance of the frozen regressor's corner from the label's
+    (meaningful for visible corners). With ``augment``, each batch first goes through it (its corners and
+    visibility follow the warp)."""
+    from gatenav.perception.models.decode import CENTRE, SCALE
+
     model.eval()
-    feats, vis = [], []
+    feats, vis, errs = [], [], []
     for i in range(0, len(data["image"]), batch_size):
         x = images_to_input(data["image"][i:i + batch_size])
+        c = data["corners"][i:i + batch_size]
         v = data["visible"][i:i + batch_size]
         if augment is not None:
-            x, _, v = augment(x, data["corners"][i:i + batch_size], v, g)
+            x, c, v = augment(x, c, v, g)
             x = x.clamp(0.0, 1.0)
-        feats.append(model.features(x))
+        f = model.features(x)
+        pred = model.fc(torch.flatten(f, 1)).view(-1, 4, 2) * SCALE + CENTRE
+        errs.append((pred - torch.nan_to_num(c)).norm(dim=-1))
+        feats.append(f)
         vis.append(v)
-    return torch.cat(feats), torch.cat(vis)
+    return torch.cat(feats), torch.cat(vis), torch.cat(errs)
+
+
+def _target_visible(vis: torch.Tensor, err: torch.Tensor, usable_px: float | None) -> torch.Tensor:
+    return vis if usable_px is None else vis & (err < usable_px)
 
 
 def _first_layer(model) -> torch.nn.Module:
@@ -92,17 +108,22 @@ def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
     g = torch.Generator().manual_seed(cfg.seed)
     tr = to_tensors(load_arrays(list(cfg.train)))
     va = to_tensors(load_arrays(list(cfg.val)))
-    fs, vs = [backbone_features(model, tr)[0]], [tr["visible"]]
+    f, v, e = backbone_features(model, tr)
+    fs, vs, n_visible = [f], [_target_visible(v, e, cfg.usable_px)], int(v.sum())
     aug = TorchAugmenter()
     for _ in range(cfg.augment_passes):
-        f, v = backbone_features(model, tr, aug, g)
+        f, v, e = backbone_features(model, tr, aug, g)
         fs.append(f)
-        vs.append(v)
+        vs.append(_target_visible(v, e, cfg.usable_px))
+        n_visible += int(v.sum())
     f_tr, v_tr = torch.cat(fs), torch.cat(vs)
     p_tr = tr["gate_present"].repeat(1 + cfg.augment_passes)
-    f_va, _ = backbone_features(model, va)
+    f_va, v_va, e_va = backbone_features(model, va)
+    v_va = _target_visible(v_va, e_va, cfg.usable_px)
     say(f"[heads] features of {len(tr['image'])} training images x {1 + cfg.augment_passes} passes, "
-        f"{len(va['image'])} validation images")
+        f"{len(va['image'])} validation images" + ("" if cfg.usable_px is None else
+        f"; target: visible and placed within {cfg.usable_px:g} px ({int(v_tr.sum()) / max(1, n_visible):.1%} "
+        f"of the visible corners)"))
 
     mu = f_tr.mean(dim=(0, 2, 3))
     sd = f_tr.std(dim=(0, 2, 3)) + 1e-3
@@ -131,7 +152,7 @@ def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
             total += float(loss.detach()) * len(idx)
         model.aux.eval()
         with torch.no_grad():
-            val = float(_loss(model, f_va, va["visible"], va["gate_present"]))
+            val = float(_loss(model, f_va, v_va, va["gate_present"]))
         history.append({"epoch": epoch, "train_loss": total / n, "val_loss": val})
         if val < best:
             best, best_state = val, {k: v.clone() for k, v in model.aux.state_dict().items()}
@@ -164,5 +185,7 @@ def refit_heads(name: str, weights: str | Path, cfg: HeadsConfig, out: str | Pat
     meta.pop("thresholds", None)  # the old head's cuts mean nothing for the new one
     save_weights(model, out, meta)
     va = to_tensors(load_arrays(list(cfg.val)))
+    if cfg.usable_px is not None:  # the cut is picked for what the head was taught
+        va["visible"] = _target_visible(va["visible"], backbone_features(model, va)[2], cfg.usable_px)
     t = pick_best_thresholds(model, Path(out), va, "cpu")
     return {"thresholds": t, "fit": fit}

@@ -99,7 +99,8 @@ def _loss(model, f: torch.Tensor, vis: torch.Tensor, present: torch.Tensor) -> t
 
 
 def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
-    """Train a fresh ``cfg.aux_head`` on ``model``'s frozen features (module doc); returns the history."""
+    """Train a fresh ``cfg.aux_head`` on ``model``'s frozen features (module doc); returns the history and
+    ``val``: the validation set (``to_tensors``) with ``visible`` the target the head was taught."""
     def say(msg: str) -> None:
         if log is not None:
             print(msg, file=log, flush=True)
@@ -163,7 +164,7 @@ def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
     model.eval()
     best_epoch = min(history, key=lambda h: h["val_loss"])["epoch"]
     say(f"[heads] {cfg.aux_head} head, {cfg.epochs} epochs, best validation loss {best:.4f} at epoch {best_epoch}")
-    return {"history": history, "best_val_loss": best, "best_epoch": best_epoch}
+    return {"history": history, "best_val_loss": best, "best_epoch": best_epoch, "val": {**va, "visible": v_va}}
 
 
 def refit_heads(name: str, weights: str | Path, cfg: HeadsConfig, out: str | Path, log=None) -> dict:
@@ -179,13 +180,11 @@ def refit_heads(name: str, weights: str | Path, cfg: HeadsConfig, out: str | Pat
                          f"``set_aux_head``, as frontnet)")
     ck = load_weights(model, weights, "heads")
     fit = fit_heads(model, cfg, log)
+    va = fit.pop("val")  # the cut is picked for what the head was taught
     meta = dict(ck.get("meta") or {})
     meta["heads"] = {**asdict(cfg), "from": Path(weights).name, "best_val_loss": fit["best_val_loss"],
                      "best_epoch": fit["best_epoch"]}
     meta.pop("thresholds", None)  # the old head's cuts mean nothing for the new one
     save_weights(model, out, meta)
-    va = to_tensors(load_arrays(list(cfg.val)))
-    if cfg.usable_px is not None:  # the cut is picked for what the head was taught
-        va["visible"] = _target_visible(va["visible"], backbone_features(model, va)[2], cfg.usable_px)
     t = pick_best_thresholds(model, Path(out), va, "cpu")
     return {"thresholds": t, "fit": fit}

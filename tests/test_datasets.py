@@ -462,3 +462,77 @@ def test_cli_generate_and_inspect(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             _run(sub)
         assert e.value.code == 0
+
+
+def test_oblique_views_mark_corners_the_gates_own_bar_hides_as_self_hidden():
+    """Seen 50 deg off its axis, a corner of the gate's far side is covered by the gate's own bar: state 5
+    (self-hidden), checked with rays of this test's own; head on, none is; a box on the line of sight makes
+    a corner hidden (3), not self-hidden."""
+    from gatenav.perception.offline.datasets.labels import geometric_label
+    from gatenav.sitl.camera import camera_pose
+
+    cfg = DatasetConfig(domain="lab", n=1)
+    gen = ShardGenerator(cfg)
+    try:
+        world = gen._build(lab_scene())
+        gate = world.gate("gate_a")
+        n = gate.normal / np.linalg.norm(gate.normal)
+
+        def view(angle_deg, dist=1.6):
+            a = math.radians(angle_deg)
+            yaw_axis = math.atan2(n[1], n[0])
+            pos = gate.centre - dist * np.array([math.cos(yaw_axis + a), math.sin(yaw_axis + a), 0.0])
+            pos[2] = gate.centre[2]
+            d = gate.centre - pos
+            cam_pos, R = camera_pose(cfg.camera, pos.tolist(), p.getQuaternionFromEuler([0, 0, math.atan2(d[1], d[0])]))
+            return cam_pos, R, geometric_label(gen.client, gate, gen.intr, cam_pos, R)
+
+        _, _, head_on = view(0.0)
+        assert head_on.visible.all() and not (head_on.state == fmt.STATE_SELF_HIDDEN).any()
+        cam_pos, R, lab = view(50.0)
+        self_hidden = np.flatnonzero(lab.state == fmt.STATE_SELF_HIDDEN)
+        assert len(self_hidden) >= 1 and not (lab.state == fmt.STATE_HIDDEN).any(), lab.state
+        seen = gate.corners_seen_from(cam_pos)
+        for k in self_hidden:
+            assert 0 <= lab.corners[k, 0] < 160 and 0 <= lab.corners[k, 1] < 160  # in the image
+            inward = (gate.centre - seen[k]) / np.linalg.norm(gate.centre - seen[k])
+            target = seen[k] + 0.003 * math.sqrt(2.0) * inward
+            hit = p.rayTest(cam_pos.tolist(), (cam_pos + 0.999 * (target - cam_pos)).tolist(), physicsClientId=gen.client)[0]
+            assert hit[0] in gate.body_ids  # the mid-plane corner is behind the gate itself, nothing else
+        # a box halfway along the line of sight to that corner: now something else is in the way
+        k = int(self_hidden[0])
+        mid = cam_pos + 0.5 * (seen[k] - cam_pos)
+        box = p.createMultiBody(0, p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.03] * 3, physicsClientId=gen.client),
+                                basePosition=mid.tolist(), physicsClientId=gen.client)
+        try:
+            blocked = geometric_label(gen.client, gate, gen.intr, cam_pos, R)
+            assert blocked.state[k] == fmt.STATE_HIDDEN
+        finally:
+            p.removeBody(box, physicsClientId=gen.client)
+    finally:
+        gen.close()
+
+
+def test_self_hidden_corners_load_as_visible_only_when_asked_and_only_from_datasets_that_have_them(tmp_path):
+    from gatenav.perception.offline.data import load_arrays
+
+    d = tmp_path / "oblique"
+    # far off the axis and close: views with corners behind the gate's own bar
+    generate_dataset(DatasetConfig(domain="lab", n=48, shard_size=48, seed=3, bearing_deg=60.0, distance_m=(0.8, 2.0),
+                                   pose_source="random", visibility_mix=(0.2, 0.4, 0.4, 0.0, 0.0)), d, workers=1)
+    m = json.loads((d / "manifest.json").read_text())
+    assert "self-hidden" in m["labels"]["corner_state"]["5"]
+    strict = load_arrays(d, extra=("corner_state",))
+    state = strict["corner_state"]
+    assert (state == fmt.STATE_SELF_HIDDEN).sum() > 0  # the sampler's oblique views have some
+    np.testing.assert_array_equal(strict["visible"], state == fmt.STATE_VISIBLE)
+    in_view = load_arrays(d, self_hidden_visible=True)
+    assert "corner_state" not in in_view
+    np.testing.assert_array_equal(in_view["visible"], (state == fmt.STATE_VISIBLE) | (state == fmt.STATE_SELF_HIDDEN))
+    np.testing.assert_array_equal(in_view["image"], strict["image"])
+    # a dataset made before the state existed has those corners as 3: refused, with what to do
+    m["labels"]["corner_state"].pop("5")
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(DatasetError, match="made before self-hidden corners .* run the command that made it again"):
+        load_arrays(d, self_hidden_visible=True)
+    assert load_arrays(d)["visible"].sum() == strict["visible"].sum()

@@ -125,6 +125,34 @@ def test_visibility_precision_recall_of_invisible():
     assert r["recall"] == pytest.approx(2 / 3) and r["precision"] == pytest.approx(2 / 6)
 
 
+def test_self_hidden_corners_counted_as_seen():
+    """``in_view_rates``: a bars-only frame whose reported corner is self-hidden (state 5) is no phantom when
+    self-hidden corners count as visible (it is not a bars-only frame then), and that corner, called visible,
+    is no longer a missed invisible one."""
+    from gatenav.perception.offline.datasets.format import STATE_OUTSIDE, STATE_SELF_HIDDEN, STATE_VISIBLE
+    from gatenav.perception.offline.evaluate import in_view_rates
+
+    O, S, V = STATE_OUTSIDE, STATE_SELF_HIDDEN, STATE_VISIBLE
+    state = np.array([[S, O, O, O],  # bars only by the label; its self-hidden corner is reported
+                      [O, O, O, O],  # bars only, a corner reported outside the image: a phantom either way
+                      [V, V, S, O]])
+    labels = {"visible": state == V, "gate_present": np.array([True, True, True]), "corner_state": state}
+    vis = np.array([[0.9, 0.1, 0.1, 0.1], [0.1, 0.9, 0.1, 0.1], [0.9, 0.9, 0.9, 0.1]])
+    present = np.full(3, 0.9)
+    strict = negatives(vis, present, labels, 0.5, 0.5)["bars_only"]["phantom_corner"]
+    assert (strict["k"], strict["n"]) == (2, 2)
+    r = in_view_rates(vis, present, labels, 0.5, 0.5)
+    assert r["self_hidden_corners"] == 2
+    iv = r["negatives"]["bars_only"]["phantom_corner"]
+    assert (iv["k"], iv["n"]) == (1, 1)
+    # invisible by the label: 4 + 4 + 2 = 10, called invisible 3 + 3 + 1 = 7, all of them rightly: recall 0.7;
+    # self-hidden as seen the two reported self-hidden corners are no longer missed: 8 invisible, recall 7/8
+    s = visibility_pr(vis, present, labels, 0.5, 0.5)
+    assert (s["invisible"], s["called_invisible"], s["both"]) == (10, 7, 7)
+    pr = r["visibility_pr"]
+    assert (pr["invisible"], pr["called_invisible"], pr["both"]) == (8, 7, 7)
+
+
 # --------------------------------------------------------------------------- detectors, perturbations, CLI
 
 

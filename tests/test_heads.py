@@ -162,3 +162,25 @@ def test_the_usable_target_is_visible_and_placed_within_the_distance(tiny_lab):
     assert not (usable & ~vis).any()  # never a corner the label calls unseen
     assert 0 < int(usable.sum()) < int(vis.sum())
     assert torch.equal(usable, vis & (err < cut))
+
+
+def test_self_hidden_corners_are_taught_visible_when_asked(tmp_path):
+    """``self_hidden_visible``: the head's target, train and validation, is visible or self-hidden
+    (corner_state 5); without it the label's visible. The thresholds are picked for that target."""
+    from gatenav.perception.offline.data import load_arrays
+    from gatenav.perception.offline.datasets import format as fmt
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+    from gatenav.perception.offline.heads import fit_heads
+
+    d = tmp_path / "oblique"
+    generate_dataset(DatasetConfig(domain="lab", n=48, shard_size=48, seed=3, bearing_deg=60.0, distance_m=(0.8, 2.0),
+                                   pose_source="random", visibility_mix=(0.2, 0.4, 0.4, 0.0, 0.0)), d, workers=1)
+    state = load_arrays(d, extra=("corner_state",))["corner_state"]
+    assert (state == fmt.STATE_SELF_HIDDEN).any()
+    torch.manual_seed(0)
+    for flag in (False, True):
+        cfg = HeadsConfig(train=(str(d),), val=(str(d),), epochs=1, self_hidden_visible=flag)
+        val = fit_heads(build_model("frontnet"), cfg)["val"]
+        want = (state == fmt.STATE_VISIBLE) | (flag & (state == fmt.STATE_SELF_HIDDEN))
+        np.testing.assert_array_equal(val["visible"].numpy(), want)

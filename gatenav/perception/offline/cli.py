@@ -114,7 +114,8 @@ def cmd_heads(args) -> int:
         raise ConfigError(f"heads error: --weights must be float torch weights (.pt), got {w.name}")
     cfg = HeadsConfig(train=tuple(str(_dataset_dir(d)) for d in args.train),
                       val=tuple(str(_dataset_dir(d)) for d in args.val), aux_head=args.head, epochs=args.epochs,
-                      augment_passes=args.augment_passes, seed=args.seed, usable_px=args.usable_px)
+                      augment_passes=args.augment_passes, seed=args.seed, usable_px=args.usable_px,
+                      self_hidden_visible=args.self_hidden_visible)
     if args.threads:
         import torch
 
@@ -290,6 +291,10 @@ def register(subparsers) -> None:
     hd.add_argument("--usable-px", type=_pos_float, metavar="PX",
                     help="teach 'visible and placed by the regressor within PX of the truth' in place of 'visible' "
                          "(a corner the network cannot place is then reported unseen)")
+    hd.add_argument("--self-hidden-visible", action="store_true",
+                    help="teach self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over "
+                         "the mid-plane corner) as visible: what a four-corner controller can use "
+                         "(datasets made since 2026-12-24)")
     hd.add_argument("--seed", type=_seed, default=0)
     hd.add_argument("--threads", type=_positive_int, help="torch CPU threads")
     hd.set_defaults(func=cmd_heads)

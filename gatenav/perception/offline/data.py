@@ -32,16 +32,21 @@ import torch
 import torch.nn.functional as F
 
 from .augment import FLIP_ORDER, vignette_gain
-from .datasets.format import DatasetReader
+from .datasets.format import STATE_SELF_HIDDEN, DatasetReader
 from .datasets.spec import DatasetError
 
 FIELDS = ("image", "corners", "visible", "gate_present")
 
 
-def load_arrays(dirs, limit: int | None = None) -> dict[str, np.ndarray]:
-    """Concatenate image, corners, visible, gate_present of one or more dataset directories.
+def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
+                self_hidden_visible: bool = False) -> dict[str, np.ndarray]:
+    """Concatenate image, corners, visible, gate_present (and the ``extra`` arrays) of one or more dataset
+    directories.
 
-    The shards that hold the first ``limit`` samples (all without one) are verified first."""
+    The shards that hold the first ``limit`` samples (all without one) are verified first.
+    ``self_hidden_visible``: ``visible`` also holds the self-hidden corners (``corner_state`` 5,
+    ``datasets/labels.py``), the target of a head that reports what a four-corner controller can use; a
+    dataset made before that state existed is refused (it has them as hidden)."""
     if isinstance(dirs, (str, os.PathLike)):
         dirs = [dirs]
     plan: list[tuple[DatasetReader, list[int]]] = []  # (reader, its shards to read), by the manifests' counts
@@ -50,6 +55,10 @@ def load_arrays(dirs, limit: int | None = None) -> dict[str, np.ndarray]:
         if limit is not None and n >= limit:
             break
         reader = DatasetReader(d)
+        if self_hidden_visible and str(STATE_SELF_HIDDEN) not in reader.manifest.get("labels", {}).get("corner_state", {}):
+            raise DatasetError(f"dataset error: {d} was made before self-hidden corners had their own corner_state "
+                               f"({STATE_SELF_HIDDEN}); run the command that made it again (same seed, same images) "
+                               "to count them as visible")
         idx = []
         for i, sh in enumerate(reader.shards):
             if limit is not None and n >= limit:
@@ -59,12 +68,15 @@ def load_arrays(dirs, limit: int | None = None) -> dict[str, np.ndarray]:
         plan.append((reader, idx))
     for reader, idx in plan:
         reader.check(idx)
-    parts = {k: [] for k in FIELDS}
+    fields = FIELDS + tuple(k for k in extra if k not in FIELDS)
+    if self_hidden_visible and "corner_state" not in fields:
+        fields += ("corner_state",)
+    parts = {k: [] for k in fields}
     n = 0
     for reader, idx in plan:
         for i in idx:
             a = reader.load_shard(i)
-            for k in FIELDS:
+            for k in fields:
                 parts[k].append(a[k])
             n += len(a["image"])
     if not n:
@@ -73,6 +85,10 @@ def load_arrays(dirs, limit: int | None = None) -> dict[str, np.ndarray]:
     if limit is not None:
         out = {k: v[:limit] for k, v in out.items()}
     out["corners"] = np.nan_to_num(out["corners"].astype(np.float32), nan=0.0)
+    if self_hidden_visible:
+        out["visible"] = out["visible"] | (out["corner_state"] == STATE_SELF_HIDDEN)
+        if "corner_state" not in extra:
+            del out["corner_state"]
     return out
 
 

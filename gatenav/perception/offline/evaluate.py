@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .counting import count, receptive_field
+from .datasets.format import STATE_SELF_HIDDEN
 from .eval_stats import error_by_visible, error_stats, negatives, visibility_pr
 from .robustness import PERTURBATIONS, perturb
 from gatenav.perception.models.decode import VIS_THRESHOLD
@@ -79,6 +80,10 @@ def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float
         "errors": error_by_visible(pred, corners, visible, seed),
         "negatives": negatives(vis_prob, present_prob, labels, present_threshold, visible_threshold),
         "visibility_pr": visibility_pr(vis_prob, present_prob, labels, present_threshold, visible_threshold),
+        # the same with self-hidden corners (corner_state 5: only the gate's own bar over the mid-plane corner,
+        # seen obliquely) counted as visible: what a four-corner controller can use (datasets/labels.py)
+        **({"in_view": in_view_rates(vis_prob, present_prob, labels, present_threshold, visible_threshold)}
+           if "corner_state" in labels else {}),
     }
     for k in range(5):
         sel = nvis == k
@@ -135,7 +140,7 @@ def build_table(splits: dict[str, str | list[str]], models=None, weights_dir: st
 
     wd = Path(weights_dir) if weights_dir else WEIGHTS_DIR
     splits = {s: [d] if isinstance(d, (str, Path)) else list(d) for s, d in splits.items()}
-    data = {s: [(str(d), load_arrays(d, limit)) for d in dirs] for s, dirs in splits.items()}
+    data = {s: [(str(d), load_arrays(d, limit, extra=("corner_state",))) for d in dirs] for s, dirs in splits.items()}
     table = {"splits": {s: [str(d) for d in dirs] for s, dirs in splits.items()}, "seed": seed, "models": {}}
     if robustness:
         table["robustness"] = {"split": "lab", "perturbations": list(PERTURBATIONS), "seed": seed}
@@ -251,22 +256,42 @@ def errors_markdown(table: dict, split: str) -> list[str]:
             ""] + _md(head, rows)
 
 
+def in_view_rates(vis_prob, present_prob, labels: dict, present_threshold: float, visible_threshold: float) -> dict:
+    """``negatives`` and ``visibility_pr`` with the self-hidden corners (``corner_state`` 5) counted as visible,
+    and how many there are: a bars-only frame is then one where no corner is visible *or* self-hidden."""
+    sh = labels["corner_state"] == STATE_SELF_HIDDEN
+    lab = {**labels, "visible": labels["visible"].astype(bool) | sh}
+    return {"self_hidden_corners": int(sh.sum()),
+            "negatives": negatives(vis_prob, present_prob, lab, present_threshold, visible_threshold),
+            "visibility_pr": visibility_pr(vis_prob, present_prob, lab, present_threshold, visible_threshold)}
+
+
+def _in_view(r: dict) -> str:
+    v = r.get("in_view")
+    if v is None:
+        return "-"
+    pr = v["visibility_pr"]
+    return (f"{_rate(v['negatives']['bars_only']['phantom_corner'])}; {_f(pr['recall'], 3)} / {_f(pr['precision'], 3)} "
+            f"({v['self_hidden_corners']} self-hidden)")
+
+
 def negatives_markdown(table: dict, split: str) -> list[str]:
     """False-present and phantom-corner rates (Wilson 95 % intervals), visibility precision / recall."""
     head = ["model", "precision", "thresholds present / visible", "gate-free: called present",
             "gate-free: phantom corner", "bars only: phantom corner", "invisible recall", "invisible precision",
-            "visibility acc.", "gate-present acc."]
+            "self-hidden as seen: bars only phantom; invisible recall / precision", "visibility acc.", "gate-present acc."]
     rows = []
     for name, p, r in _rows(table, split):
         n, v, t = r["negatives"], r["visibility_pr"], r["thresholds"]
         rows.append([name, p, f"{t['present']:.2f} / {t['visible']:.2f}", _rate(n["gate_free"]["false_present"]),
                      _rate(n["gate_free"]["phantom_corner"]), _rate(n["bars_only"]["phantom_corner"]),
                      f"{_f(v['recall'], 3)} ({v['both']}/{v['invisible']})",
-                     f"{_f(v['precision'], 3)} ({v['both']}/{v['called_invisible']})",
+                     f"{_f(v['precision'], 3)} ({v['both']}/{v['called_invisible']})", _in_view(r),
                      f"{r['visibility_accuracy']:.3f}", f"{r['gate_present_accuracy']:.3f}"])
     return [f"Negatives and visibility, {split}: frames with no visible corner (gate-free: gate_present False; "
             "bars only: gate in view, no corner visible) and \"invisible\" as the positive class on frames with "
-            "a gate (rates: k/n, 95 % Wilson interval):", ""] + _md(head, rows)
+            "a gate (rates: k/n, 95 % Wilson interval); \"self-hidden as seen\": the same with the corners that only "
+            "the gate's own bar hides (seen obliquely) counted as visible:", ""] + _md(head, rows)
 
 
 def robustness_markdown(table: dict) -> list[str]:

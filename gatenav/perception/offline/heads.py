@@ -48,6 +48,10 @@ class HeadsConfig:
     # regressor's corner within this many px (Euclidean) of the truth on that very input, so that a corner the
     # network cannot place is reported unseen (docs/models.md, the heads refit: the mission relies on that)
     usable_px: float | None = None
+    # True: self-hidden corners (corner_state 5, datasets/labels.py) count as visible in the target, train and
+    # validation alike: at 35-65 deg off a gate's axis the label hides one or two corners behind the gate's own
+    # bar; a head taught that reports two corners there and the mission backs off (docs/models.md)
+    self_hidden_visible: bool = False
 
 
 @torch.no_grad()
@@ -107,8 +111,8 @@ def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
 
     torch.manual_seed(cfg.seed)
     g = torch.Generator().manual_seed(cfg.seed)
-    tr = to_tensors(load_arrays(list(cfg.train)))
-    va = to_tensors(load_arrays(list(cfg.val)))
+    tr = to_tensors(load_arrays(list(cfg.train), self_hidden_visible=cfg.self_hidden_visible))
+    va = to_tensors(load_arrays(list(cfg.val), self_hidden_visible=cfg.self_hidden_visible))
     f, v, e = backbone_features(model, tr)
     fs, vs, n_visible = [f], [_target_visible(v, e, cfg.usable_px)], int(v.sum())
     aug = TorchAugmenter()

@@ -18,8 +18,11 @@ corners             f4 (N,4,2)    target gate's inner corners (u, v) in input pi
                                   where a corner is behind the camera
 visible             ?  (N,4)      the corner is in the image and not hidden (state == 0)
 corner_state        u1 (N,4)      0 visible, 1 behind the camera, 2 outside the image, 3 hidden (the line
-                                  of sight hits a body: the gate's own bars or anything else), 4 not
-                                  confirmed by the segmentation mask (no gate pixel within 1 px)
+                                  of sight hits another body, or the gate's own bar where the camera-side
+                                  ray is blocked too), 4 not confirmed by the segmentation mask (no gate
+                                  pixel within 1 px), 5 self-hidden: seen obliquely, only the gate's own
+                                  bar covers the mid-plane corner (datasets made before 2026-12-24 have
+                                  no 5: such corners are 3 there)
 gate_present        ?  (N,)       at least ``GATE_PRESENT_MIN_PX`` pixels of the target gate in view
 gate_pixels         i4 (N,)       target-gate pixels in the segmentation mask
 distance            f4 (N,)       camera to gate centre, m
@@ -99,7 +102,8 @@ FIELDS: dict[str, tuple[str, tuple]] = {
     "shadows": ("?", ()),
 }
 
-STATE_VISIBLE, STATE_BEHIND, STATE_OUTSIDE, STATE_HIDDEN, STATE_UNCONFIRMED = 0, 1, 2, 3, 4
+STATE_VISIBLE, STATE_BEHIND, STATE_OUTSIDE, STATE_HIDDEN, STATE_UNCONFIRMED, STATE_SELF_HIDDEN = 0, 1, 2, 3, 4, 5
+N_STATES = 6
 
 
 def shard_name(index: int) -> str:

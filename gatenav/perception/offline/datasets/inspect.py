@@ -20,6 +20,7 @@ import numpy as np
 
 from gatenav.hal.camera_model import CORNER_ORDER
 
+from . import format as fmt
 from .format import DatasetReader, verify, visibility_histogram
 from .spec import DatasetError
 
@@ -36,7 +37,7 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
     bad = {p.split(":", 1)[0] for p in problems}
     n = 0
     vis_hist = np.zeros(5, dtype=int)
-    states = np.zeros(5, dtype=int)
+    states = np.zeros(fmt.N_STATES, dtype=int)
     present = 0
     dist = []
     shadows = 0
@@ -48,7 +49,7 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
         a = reader.load_shard(i)
         n += len(a["image"])
         vis_hist += visibility_histogram(a["visible"])
-        states += np.bincount(a["corner_state"].ravel(), minlength=5)[:5]
+        states += np.bincount(a["corner_state"].ravel(), minlength=fmt.N_STATES)[:fmt.N_STATES]
         present += int(a["gate_present"].sum())
         dist.append(a["distance"])
         shadows += int(a["shadows"].sum())
@@ -91,7 +92,7 @@ def format_statistics(s: dict) -> str:
         f"  achieved      {pct(s['visibility_mix'])}",
         f"  requested     {pct(s['requested_mix'])}",
         f"corner states: visible {s['corner_states'][0]}, behind {s['corner_states'][1]}, outside {s['corner_states'][2]}, "
-        f"hidden {s['corner_states'][3]}, unconfirmed {s['corner_states'][4]}",
+        f"hidden {s['corner_states'][3]}, unconfirmed {s['corner_states'][4]}, self-hidden {s['corner_states'][5]}",
         f"visible per corner (TL BL BR TR): {s['visible_per_corner']}",
         f"gate present: {s['gate_present']}; seen from the front: {s['from_front']}; with shadows: {s['shadows']}",
     ]

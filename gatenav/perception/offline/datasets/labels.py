@@ -16,10 +16,16 @@ Visibility, per corner (``format.STATE_*``):
    frame's camera-side face (``bar_m / 2`` towards the camera), each aimed
    3 mm into the opening and stopped 1 mm short, so that a ray grazing the
    bars' inner faces does not hit them. Any hit on the camera-side ray hides
-   the corner (another body is in the way). A hit on the mid-plane ray only
-   (the gate's own bar covers its mid-plane point, seen obliquely) hides it
-   when the two points project more than ``SELF_OCCLUSION_PX`` apart: the
-   visible edge of the opening is then too far from the label to be "the corner".
+   the corner (another body is in the way).
+5. self-hidden: a hit on the mid-plane ray only, by the gate itself (its own
+   bar covers the mid-plane point, seen obliquely), when the two points
+   project more than ``SELF_OCCLUSION_PX`` apart: the visible edge of the
+   opening is then too far from the label to be "the corner", so it is not
+   ``visible``; but nothing else is in the way, the rest of the gate says where
+   the corner is, and a controller servoing on four corners needs it (at
+   35-65 deg off the gate's axis one or two corners of a lab view are
+   self-hidden; docs/models.md, "Self-hidden corners"). Before this state
+   existed (datasets made before 2026-12-24) these corners were state 3.
 4. not confirmed: none of the target gate's pixels in the segmentation mask
    lies within 1 px (the 3 x 3 pixels around the rounded label). Rare; it
    catches a thin occluder's edge passing between the rays and the pixel.
@@ -45,6 +51,7 @@ from .format import (
     STATE_BEHIND,
     STATE_HIDDEN,
     STATE_OUTSIDE,
+    STATE_SELF_HIDDEN,
     STATE_UNCONFIRMED,
     STATE_VISIBLE,
 )
@@ -135,8 +142,11 @@ def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos
         hit_face, hit_mid = hit[: len(todo)], hit[len(todo):]
         face_uv, _ = project_points(intr, cam_pos, R, seen + 0.5 * gate.bar_m * towards_cam)
         apart = _row_norms(face_uv - uv[todo])
-        hidden = (hit_face >= 0) | ((hit_mid >= 0) & (apart > SELF_OCCLUSION_PX))
+        own = np.isin(hit_mid, list(gate.body_ids))
+        hidden = (hit_face >= 0) | ((hit_mid >= 0) & ~own & (apart > SELF_OCCLUSION_PX))
+        self_hidden = ~hidden & own & (apart > SELF_OCCLUSION_PX)
         state[todo[hidden]] = STATE_HIDDEN
+        state[todo[self_hidden]] = STATE_SELF_HIDDEN
     d = gate.centre - cam_pos
     return ViewLabel(
         corners=uv,

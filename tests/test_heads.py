@@ -184,3 +184,23 @@ def test_self_hidden_corners_are_taught_visible_when_asked(tmp_path):
         val = fit_heads(build_model("frontnet"), cfg)["val"]
         want = (state == fmt.STATE_VISIBLE) | (flag & (state == fmt.STATE_SELF_HIDDEN))
         np.testing.assert_array_equal(val["visible"].numpy(), want)
+
+
+def test_the_self_hidden_flag_refuses_a_dataset_made_before_the_state(tmp_path, tiny_lab, capsys):
+    import json
+    import shutil
+
+    from gatenav.cli import main
+
+    old = tmp_path / "old"
+    shutil.copytree(tiny_lab, old)
+    m = json.loads((old / "manifest.json").read_text())
+    m["labels"]["corner_state"].pop("5")
+    (old / "manifest.json").write_text(json.dumps(m))
+    save_weights(build_model("frontnet"), tmp_path / "f.pt")
+    for cmd in (["heads", "frontnet", "--train", str(tiny_lab)], ["thresholds", "frontnet"]):
+        assert main(cmd + ["--weights", str(tmp_path / "f.pt"), "--val", str(old), "--self-hidden-visible",
+                           "--out", str(tmp_path / "o.pt")]) == 2
+        err = capsys.readouterr().err
+        assert f"{old} was made before self-hidden corners" in err and "run the command that made it again" in err
+    assert not (tmp_path / "o.pt").exists()

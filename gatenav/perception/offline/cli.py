@@ -93,7 +93,7 @@ def cmd_thresholds(args) -> int:
     w = _file(args.weights, "weights")
     if w.suffix != ".pt":
         raise ConfigError(f"thresholds error: --weights must be float torch weights (.pt), got {w.name}")
-    data = to_tensors(load_arrays([_dataset_dir(d) for d in args.val]))
+    data = to_tensors(load_arrays([_dataset_dir(d) for d in args.val], self_hidden_visible=args.self_hidden_visible))
     model = build_model(args.model)
     try:
         t = pick_best_thresholds(model, w, data, pick_device(None), out=Path(args.out))
@@ -270,6 +270,9 @@ def register(subparsers) -> None:
     th.add_argument("--val", nargs="+", required=True, metavar="DIR",
                     help="validation datasets (with gate-free frames: `dataset generate --no-gate`)")
     th.add_argument("--out", required=True, metavar="PT", help="the weights with the thresholds")
+    th.add_argument("--self-hidden-visible", action="store_true",
+                    help="self-hidden corners (corner_state 5) count as visible: for a head taught so "
+                         "(`gatenav heads --self-hidden-visible`)")
     th.set_defaults(func=cmd_thresholds)
 
     hd = subparsers.add_parser("heads", help="refit the visibility / gate-present head on the frozen backbone",

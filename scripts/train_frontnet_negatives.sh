@@ -7,8 +7,9 @@
 # Everything is resumable: rerun the same command after an interruption. It starts from the Frontnet of
 # scripts/train_models.sh (INIT, default its frontnet_ft3 run: the weights shipped on 2026-12-15); the
 # shipped frontnet of 2026-12-22 is this script's PROFILE=cpu run (its model card has the figures).
-# HEADS=1 [HEAD=pooled|spatial]: the head refit on the frozen backbone with 8,000 more synthetic 0-visible views
-# (`gatenav heads`): measured on 2026-12-24, not shipped (docs/models.md, "Issue 13: the heads refit").
+# Then the visibility / gate-present head is refit on the frozen backbone (`gatenav heads --self-hidden-visible`,
+# HEAD=pooled|spatial, default pooled) with 8,000 more synthetic 0-visible views, self-hidden corners taught as
+# visible: the shipped head since 2026-12-24 (docs/models.md, "Issue 13: self-hidden corners"); HEADS=0 skips it.
 # LAB_TAIL=1 adds a measured alternative, not shipped: 4 more epochs on the lab data alone at lr 1e-4
 # (lab 2.55 px against 2.65 and fewer phantom corners, but unseen 14.1 px against 13.5; no flights yet).
 # SYN=synthetic_wide INIT=<shipped frontnet.pt> EP=4 LR=3e-4: measured, not shipped (docs/models.md): unseen
@@ -34,7 +35,7 @@ SYN=${SYN:-synthetic}; SYN_DIR="$DATA/synth_neg"; [ "$SYN" = synthetic ] || SYN_
 g --domain "$SYN" --n "$N_SYN" --mix $MIX --no-gate 0.5 --seed 30 --out "$SYN_DIR"
 # more 0-visible views of the synthetic rooms (half gate-free, half bars only) for the heads' refit only: they
 # halved the unseen hall's false "present" (99 -> 49 %) and its phantom corners (docs/models.md, the heads refit)
-[ "${HEADS:-0}" = 1 ] && g --domain "$SYN" --n "$N_SYN" --mix 0,0,0,0,1 --no-gate 0.5 --seed 33 --out "${SYN_DIR%_neg}_zero"
+[ "${HEADS:-1}" = 1 ] && g --domain "$SYN" --n "$N_SYN" --mix 0,0,0,0,1 --no-gate 0.5 --seed 33 --out "${SYN_DIR%_neg}_zero"
 # fresh test seeds: the paper's mix (Table II), the unseen hall, and sets of 0-visible views only
 for s in 41 42 43 44; do g --domain lab --n 1000 --seed $s --out "$DATA/lab_test_$s"; done
 for s in 45 46; do g --domain unseen --n 1000 --seed $s --out "$DATA/unseen_test_$s"; done
@@ -50,12 +51,12 @@ if [ "${LAB_TAIL:-0}" = 1 ]; then
   R="$R-lab"
 fi
 BEST="$R/best.pt"
-# HEADS=1: the visibility / gate-present head refit on the frozen backbone with more 0-visible views
-# (docs/models.md; HEAD=spatial: the better classifier that flew worse): the corners stay bit for bit, the
-# thresholds are picked again on lab_val_neg. Off by default: neither head flew as well as the trained one
-if [ "${HEADS:-0}" = 1 ]; then
+# the visibility / gate-present head refit on the frozen backbone with more 0-visible views, self-hidden corners
+# (corner_state 5) taught as visible (docs/models.md): the corners stay bit for bit, the thresholds are picked
+# again on lab_val_neg
+if [ "${HEADS:-1}" = 1 ]; then
   gatenav heads frontnet --weights "$BEST" --train "$DATA/lab_neg" "$SYN_DIR" "${SYN_DIR%_neg}_zero" --val "$DATA/lab_val_neg" \
-      --head "${HEAD:-pooled}" --augment-passes 1 --out "$R/heads.pt"
+      --head "${HEAD:-pooled}" --augment-passes 1 --self-hidden-visible --out "$R/heads.pt"
   BEST="$R/heads.pt"
 fi
 S="$R/ship"; mkdir -p "$S"

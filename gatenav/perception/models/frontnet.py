@@ -22,10 +22,12 @@ It comes in two shapes (``AUX_HEADS``):
   network). It sees *where* the features are, which a corner's visibility is
   about, and it is the better visibility classifier (invisible corners 0.84 /
   0.84 recall / precision against 0.74 / 0.72 for a pooled head refit on the
-  same data) on the test sets, but it flew worse: from 45 deg off axis it
-  calls two of the four visible corners unseen, the mission sees a gate cut
-  by the crop and backs off again and again (docs/models.md, "the heads
-  refit"). Not shipped.
+  same data) on the test sets. Taught the label's visibility it failed the
+  45-deg approaches (it learnt to drop the corners the gate's own bar hides,
+  and the mission backs off from a gate it sees cut); taught those as
+  visible it flies them, but its phantom corners in the unseen hall are twice
+  the pooled head's (docs/models.md, "Issue 13: self-hidden corners"). Not
+  shipped.
 
 Loading weights picks the shape the file holds (``load_state_dict``), so
 every earlier file loads as it was.

@@ -287,7 +287,7 @@ def register(subparsers) -> None:
     hd.add_argument("--val", nargs="+", required=True, metavar="DIR", help="validation datasets (thresholds)")
     hd.add_argument("--out", required=True, metavar="PT", help="the weights with the new head")
     hd.add_argument("--head", choices=("pooled", "spatial"), default="pooled",
-                    help="head shape: pooled (the shipped one) or spatial (better at visibility, flew worse; pooled)")
+                    help="head shape: pooled (the shipped one) or spatial (better at visibility in the lab, more phantom corners in the unseen hall; pooled)")
     hd.add_argument("--epochs", type=_positive_int, default=40, help="epochs over the features (40)")
     hd.add_argument("--augment-passes", type=int, default=0, metavar="K",
                     help="K more passes of the training images through the flight augmentation (0)")

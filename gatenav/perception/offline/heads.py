@@ -37,7 +37,7 @@ from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
 class HeadsConfig:
     train: tuple[str, ...]
     val: tuple[str, ...]
-    aux_head: str = "pooled"  # the shipped shape; "spatial" classifies better and flew worse (models/frontnet.py)
+    aux_head: str = "pooled"  # the shipped shape; "spatial" classifies better in the lab, worse in the hall (models/frontnet.py)
     epochs: int = 40
     lr: float = 1e-3
     weight_decay: float = 1e-3  # AdamW; our choice, 1e-4..1e-2 measured alike on frozen features

@@ -24,7 +24,7 @@ Visibility, per corner (``format.STATE_*``):
    ``visible``; but nothing else is in the way, the rest of the gate says where
    the corner is, and a controller servoing on four corners needs it (at
    35-65 deg off the gate's axis one or two corners of a lab view are
-   self-hidden; docs/models.md, "Self-hidden corners"). Before this state
+   self-hidden; docs/models.md, "Issue 13: self-hidden corners"). Before this state
    existed (datasets made before 2026-12-24) these corners were state 3.
 4. not confirmed: none of the target gate's pixels in the segmentation mask
    lies within 1 px (the 3 x 3 pixels around the rounded label). Rare; it

@@ -513,13 +513,13 @@ def test_oblique_views_mark_corners_the_gates_own_bar_hides_as_self_hidden():
         gen.close()
 
 
-def test_self_hidden_corners_load_as_visible_only_when_asked_and_only_from_datasets_that_have_them(tmp_path):
+def test_self_hidden_corners_load_as_visible_only_when_asked_and_only_from_datasets_that_have_them(tmp_path, oblique_lab):
+    import shutil
+
     from gatenav.perception.offline.data import load_arrays
 
     d = tmp_path / "oblique"
-    # far off the axis and close: views with corners behind the gate's own bar
-    generate_dataset(DatasetConfig(domain="lab", n=48, shard_size=48, seed=3, bearing_deg=60.0, distance_m=(0.8, 2.0),
-                                   pose_source="random", visibility_mix=(0.2, 0.4, 0.4, 0.0, 0.0)), d, workers=1)
+    shutil.copytree(oblique_lab, d)  # its manifest is edited below
     m = json.loads((d / "manifest.json").read_text())
     assert "self-hidden" in m["labels"]["corner_state"]["5"]
     strict = load_arrays(d, extra=("corner_state",))

@@ -164,18 +164,14 @@ def test_the_usable_target_is_visible_and_placed_within_the_distance(tiny_lab):
     assert torch.equal(usable, vis & (err < cut))
 
 
-def test_self_hidden_corners_are_taught_visible_when_asked(tmp_path):
+def test_self_hidden_corners_are_taught_visible_when_asked(oblique_lab):
     """``self_hidden_visible``: the head's target, train and validation, is visible or self-hidden
-    (corner_state 5); without it the label's visible. The thresholds are picked for that target."""
+    (corner_state 5); without it the label's visible."""
     from gatenav.perception.offline.data import load_arrays
     from gatenav.perception.offline.datasets import format as fmt
-    from gatenav.perception.offline.datasets.generate import generate_dataset
-    from gatenav.perception.offline.datasets.spec import DatasetConfig
     from gatenav.perception.offline.heads import fit_heads
 
-    d = tmp_path / "oblique"
-    generate_dataset(DatasetConfig(domain="lab", n=48, shard_size=48, seed=3, bearing_deg=60.0, distance_m=(0.8, 2.0),
-                                   pose_source="random", visibility_mix=(0.2, 0.4, 0.4, 0.0, 0.0)), d, workers=1)
+    d = oblique_lab
     state = load_arrays(d, extra=("corner_state",))["corner_state"]
     assert (state == fmt.STATE_SELF_HIDDEN).any()
     torch.manual_seed(0)

@@ -16,7 +16,12 @@ Visibility, per corner (``format.STATE_*``):
    frame's camera-side face (``bar_m / 2`` towards the camera), each aimed
    3 mm into the opening and stopped 1 mm short, so that a ray grazing the
    bars' inner faces does not hit them. Any hit on the camera-side ray hides
-   the corner (another body is in the way).
+   the corner (another body is in the way), and so does a hit of another body
+   on the mid-plane ray alone when the two points project more than
+   ``SELF_OCCLUSION_PX`` apart.
+4. not confirmed: none of the target gate's pixels in the segmentation mask
+   lies within 1 px (the 3 x 3 pixels around the rounded label). Rare; it
+   catches a thin occluder's edge passing between the rays and the pixel.
 5. self-hidden: a hit on the mid-plane ray only, by the gate itself (its own
    bar covers the mid-plane point, seen obliquely), when the two points
    project more than ``SELF_OCCLUSION_PX`` apart: the visible edge of the
@@ -26,9 +31,6 @@ Visibility, per corner (``format.STATE_*``):
    35-65 deg off the gate's axis one or two corners of a lab view are
    self-hidden; docs/models.md, "Issue 13: self-hidden corners"). Before this state
    existed (datasets made before 2026-12-24) these corners were state 3.
-4. not confirmed: none of the target gate's pixels in the segmentation mask
-   lies within 1 px (the 3 x 3 pixels around the rounded label). Rare; it
-   catches a thin occluder's edge passing between the rays and the pixel.
 
 ``visible`` is state 0. ``gate_present``: at least ``GATE_PRESENT_MIN_PX``
 pixels of the target gate in the mask.

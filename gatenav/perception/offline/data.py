@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from .augment import FLIP_ORDER, vignette_gain
-from .datasets.format import STATE_SELF_HIDDEN, DatasetReader
+from .datasets.format import STATE_SELF_HIDDEN, DatasetReader, visible_or_self_hidden
 from .datasets.spec import DatasetError
 
 FIELDS = ("image", "corners", "visible", "gate_present")
@@ -86,7 +86,7 @@ def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
         out = {k: v[:limit] for k, v in out.items()}
     out["corners"] = np.nan_to_num(out["corners"].astype(np.float32), nan=0.0)
     if self_hidden_visible:
-        out["visible"] = out["visible"] | (out["corner_state"] == STATE_SELF_HIDDEN)
+        out["visible"] = visible_or_self_hidden(out["visible"], out["corner_state"])
         if "corner_state" not in extra:
             del out["corner_state"]
     return out

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .counting import count, receptive_field
-from .datasets.format import STATE_SELF_HIDDEN
+from .datasets.format import STATE_SELF_HIDDEN, visible_or_self_hidden
 from .eval_stats import error_by_visible, error_stats, negatives, visibility_pr
 from .robustness import PERTURBATIONS, perturb
 from gatenav.perception.models.decode import VIS_THRESHOLD
@@ -259,9 +259,8 @@ def errors_markdown(table: dict, split: str) -> list[str]:
 def in_view_rates(vis_prob, present_prob, labels: dict, present_threshold: float, visible_threshold: float) -> dict:
     """``negatives`` and ``visibility_pr`` with the self-hidden corners (``corner_state`` 5) counted as visible,
     and how many there are: a bars-only frame is then one where no corner is visible *or* self-hidden."""
-    sh = labels["corner_state"] == STATE_SELF_HIDDEN
-    lab = {**labels, "visible": labels["visible"].astype(bool) | sh}
-    return {"self_hidden_corners": int(sh.sum()),
+    lab = {**labels, "visible": visible_or_self_hidden(labels["visible"], labels["corner_state"])}
+    return {"self_hidden_corners": int((labels["corner_state"] == STATE_SELF_HIDDEN).sum()),
             "negatives": negatives(vis_prob, present_prob, lab, present_threshold, visible_threshold),
             "visibility_pr": visibility_pr(vis_prob, present_prob, lab, present_threshold, visible_threshold)}
 

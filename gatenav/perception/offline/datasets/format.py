@@ -106,6 +106,12 @@ STATE_VISIBLE, STATE_BEHIND, STATE_OUTSIDE, STATE_HIDDEN, STATE_UNCONFIRMED, STA
 N_STATES = 6
 
 
+def visible_or_self_hidden(visible: np.ndarray, corner_state: np.ndarray) -> np.ndarray:
+    """``visible`` with the self-hidden corners (state 5) added: what a four-corner controller can use
+    (``gatenav heads --self-hidden-visible``, ``gatenav eval``'s "self-hidden as seen")."""
+    return np.asarray(visible, dtype=bool) | (np.asarray(corner_state) == STATE_SELF_HIDDEN)
+
+
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.npz"
 

@@ -194,9 +194,10 @@ def test_the_self_hidden_flag_refuses_a_dataset_made_before_the_state(tmp_path, 
     m["labels"]["corner_state"].pop("5")
     (old / "manifest.json").write_text(json.dumps(m))
     save_weights(build_model("frontnet"), tmp_path / "f.pt")
-    for cmd in (["heads", "frontnet", "--train", str(tiny_lab)], ["thresholds", "frontnet"]):
-        assert main(cmd + ["--weights", str(tmp_path / "f.pt"), "--val", str(old), "--self-hidden-visible",
-                           "--out", str(tmp_path / "o.pt")]) == 2
+    w = ["--weights", str(tmp_path / "f.pt")]
+    for cmd in (["heads", "frontnet", "--train", str(tiny_lab)] + w, ["thresholds", "frontnet"] + w,
+                ["train", "frontnet", "--train", str(tiny_lab), "--init", str(tmp_path / "f.pt")]):
+        assert main(cmd + ["--val", str(old), "--self-hidden-visible", "--out", str(tmp_path / "o.pt")]) == 2
         err = capsys.readouterr().err
         assert f"{old} was made before self-hidden corners" in err and "run the command that made it again" in err
     assert not (tmp_path / "o.pt").exists()

@@ -114,3 +114,25 @@ def test_cli_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["train", "resnet", "--train", "x", "--out", "y"])
     assert e.value.code == 2
+
+
+def test_self_hidden_corners_count_as_visible_in_training_when_asked(oblique_lab, tmp_path):
+    """``self_hidden_visible``: the corner loss, the visibility target and the validation RMSE see corner_state 5
+    as visible, train and validation alike; the run's history says so."""
+    from gatenav.perception.offline.data import load_arrays
+    from gatenav.perception.offline.datasets import format as fmt
+    from gatenav.perception.offline.train import _split
+
+    state = load_arrays(oblique_lab, extra=("corner_state",))["corner_state"]
+    assert (state == fmt.STATE_SELF_HIDDEN).any()
+    for flag in (False, True):
+        tr, va = _split(TrainConfig(train=[str(oblique_lab)], val=[str(oblique_lab)], self_hidden_visible=flag))
+        want = (state == fmt.STATE_VISIBLE) | (flag & (state == fmt.STATE_SELF_HIDDEN))
+        np.testing.assert_array_equal(tr["visible"], want)
+        np.testing.assert_array_equal(va["visible"], want)
+    out = tmp_path / "run"
+    r = train(TrainConfig(model="frontnet", train=[str(oblique_lab)], val=[str(oblique_lab)], out=str(out), epochs=1,
+                          batch_size=16, threads=2, self_hidden_visible=True), log=None)
+    assert json.loads((out / "history.json").read_text())["config"]["self_hidden_visible"] is True
+    # the validation RMSE counts the self-hidden corners: it differs from the label's on the same weights
+    assert r["history"][0]["val_rmse_px"] > 0

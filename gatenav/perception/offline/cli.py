@@ -43,7 +43,7 @@ def cmd_train(args) -> int:
                       patience=args.patience, lr=args.lr, lr_schedule=args.lr_schedule, batch_size=args.batch_size, augment=not args.no_augment,
                       augment_preset=args.augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
-                      limit=args.limit)
+                      limit=args.limit, self_hidden_visible=args.self_hidden_visible)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
         import torch
 
@@ -221,6 +221,9 @@ def register(subparsers) -> None:
     tr.add_argument("--augment", choices=("flight", "basic"), default="flight",
                     help="flight: with the camera's motion blur, gain drift and sensor noise (default); "
                          "basic: the augmentation of the runs before them")
+    tr.add_argument("--self-hidden-visible", action="store_true",
+                    help="self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over them) "
+                         "count as visible: in the corner loss, the visibility target and the validation RMSE")
     tr.set_defaults(func=cmd_train)
 
     ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",

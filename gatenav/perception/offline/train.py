@@ -79,6 +79,9 @@ class TrainConfig:
     threads: int | None = None
     device: str | None = None  # None: cuda if available
     limit: int | None = None  # use at most this many training images
+    # self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over them) as visible in
+    # the corner loss, the visibility target and the validation RMSE, as `gatenav heads --self-hidden-visible`
+    self_hidden_visible: bool = False
 
 
 # what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
@@ -112,9 +115,9 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
 
 
 def _split(cfg: TrainConfig):
-    train = load_arrays(cfg.train, cfg.limit)
+    train = load_arrays(cfg.train, cfg.limit, self_hidden_visible=cfg.self_hidden_visible)
     if cfg.val:
-        val = load_arrays(cfg.val)
+        val = load_arrays(cfg.val, self_hidden_visible=cfg.self_hidden_visible)
     else:
         n = len(train["image"])
         k = max(1, int(round(n * cfg.val_fraction)))
@@ -177,8 +180,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
     if cfg.augment_preset not in PRESETS:
         raise ConfigError(f"train error: augment_preset must be one of {', '.join(PRESETS)}, "
                           f"got {cfg.augment_preset!r}")
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(cfg.out)  # made once the data has loaded: a refused dataset leaves no empty run behind
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = pick_device(cfg.device)
@@ -203,6 +205,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
                                   f"(another --out, or delete it to start over)")
     t_load = time.time()
     train_np, val_np = _split(cfg)
+    out.mkdir(parents=True, exist_ok=True)
     print(f"[train] {name} on {device}: {len(train_np['image'])} train / {len(val_np['image'])} val images "
           f"(loaded in {time.time() - t_load:.1f} s)", file=log, flush=True)
     if name == "dummy":

@@ -127,7 +127,7 @@ def test_fuzzed_crtp_datagrams_leave_the_server_running(tmp_path):
 
 def test_gate_mission_over_crazyflie_passes_gates():
     with ServeProcess(CONFIG, FREE_PORTS) as sitl:
-        cfg = _backend_config(sitl.ready, **{"mission.gates.duration_s": 20.0})
+        cfg = _backend_config(sitl.ready, **{"mission.gates.duration_s": 14.0})
         s = run_mission(cfg, out=None)
         report = sitl.stop()
     assert s["backend"] == "crazyflie"

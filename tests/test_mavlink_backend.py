@@ -29,7 +29,7 @@ def _backend_config(ready: dict, **extra):
 
 def test_gate_mission_over_mavlink_passes_gates():
     with ServeProcess(CONFIG, FREE_PORTS) as sitl:
-        s = run_mission(_backend_config(sitl.ready, **{"mission.gates.duration_s": 20.0}), out=None)
+        s = run_mission(_backend_config(sitl.ready, **{"mission.gates.duration_s": 14.0}), out=None)
         report = sitl.stop()
     assert s["backend"] == "mavlink"
     assert s["outcome"] == "landed" and s["land_reason"] == "mission time", s["phases"]

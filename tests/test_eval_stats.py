@@ -153,6 +153,31 @@ def test_self_hidden_corners_counted_as_seen():
     assert (pr["invisible"], pr["called_invisible"], pr["both"]) == (8, 7, 7)
 
 
+def test_self_hidden_corners_have_their_own_error_column():
+    """``metrics``' ``self_hidden_errors``: the error over the self-hidden corners alone (hand-computed), none
+    of which enters the label's RMSE; the Markdown shows it beside the visible-count columns."""
+    from gatenav.perception.offline.datasets.format import STATE_OUTSIDE, STATE_SELF_HIDDEN, STATE_VISIBLE
+    from gatenav.perception.offline.evaluate import errors_markdown, metrics
+
+    O, S, V = STATE_OUTSIDE, STATE_SELF_HIDDEN, STATE_VISIBLE
+    state = np.array([[V, V, V, S], [V, V, S, O]])
+    corners = np.full((2, 4, 2), 80.0)
+    pred = corners.copy()
+    pred[0, 3] += (3.0, 4.0)  # a self-hidden corner 5 px off
+    pred[1, 2] += (0.0, 1.0)  # the other 1 px off
+    pred[0, 0] += (6.0, 8.0)  # a visible corner 10 px off
+    labels = {"corners": corners, "visible": state == V, "gate_present": np.array([True, True]),
+              "corner_state": state}
+    m = metrics(pred, np.full((2, 4), 0.9), np.full(2, 0.9), labels)
+    e = m["self_hidden_errors"]
+    assert e["n_corners"] == 2 and e["median_px"] == pytest.approx(3.0)
+    assert e["rmse_px"] == pytest.approx(np.sqrt((25 + 1) / 2 / 2))  # per coordinate, as every RMSE here
+    assert m["rmse_px"] == pytest.approx(np.sqrt(100 / 5 / 2))  # the label's five visible corners only
+    table = {"splits": {"lab": ["a"]}, "models": {"frontnet": {"results": {"lab": {"float": {**m, "rmse_per_set": [1.0]}}}}}}
+    md = "\n".join(errors_markdown(table, "lab"))
+    assert "self-hidden corners (n=2)" in md and "/ 3.00 /" in md
+
+
 # --------------------------------------------------------------------------- detectors, perturbations, CLI
 
 

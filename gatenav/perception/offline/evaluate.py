@@ -82,7 +82,9 @@ def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float
         "visibility_pr": visibility_pr(vis_prob, present_prob, labels, present_threshold, visible_threshold),
         # the same with self-hidden corners (corner_state 5: only the gate's own bar over the mid-plane corner,
         # seen obliquely) counted as visible: what a four-corner controller can use (datasets/labels.py)
-        **({"in_view": in_view_rates(vis_prob, present_prob, labels, present_threshold, visible_threshold)}
+        **({"in_view": in_view_rates(vis_prob, present_prob, labels, present_threshold, visible_threshold),
+            # where the regressor puts them (the label's corner on the gate's mid-plane): the IBVS uses them
+            "self_hidden_errors": error_stats(pred, corners, labels["corner_state"] == STATE_SELF_HIDDEN, seed)}
            if "corner_state" in labels else {}),
     }
     for k in range(5):
@@ -247,13 +249,22 @@ def errors_markdown(table: dict, split: str) -> list[str]:
     first = next(iter(table["models"].values()))["results"][split]["float"]["errors"]
     head = ["model", "precision"] + [f"{'all' if k == 'all' else k + ' visible'} (n={first[k]['n_images']})"
                                      for k in ("all", "4", "3", "2", "1")] + ["RMSE per set"]
-    rows = [[name, p] + [f"{_ci(r['errors'][k])} / {_f(r['errors'][k]['median_px'])} / {_f(r['errors'][k]['p99_px'])}"
-                         for k in ("all", "4", "3", "2", "1")] + [", ".join(_f(x) for x in r["rmse_per_set"])]
+    first_sh = next(iter(table["models"].values()))["results"][split]["float"].get("self_hidden_errors")
+    if first_sh is not None:
+        head.insert(-1, f"self-hidden corners (n={first_sh['n_corners']})")
+
+    def cell(e: dict) -> str:
+        return f"{_ci(e)} / {_f(e['median_px'])} / {_f(e['p99_px'])}"
+
+    rows = [[name, p] + [cell(r["errors"][k]) for k in ("all", "4", "3", "2", "1")]
+            + ([cell(r["self_hidden_errors"])] if first_sh is not None else [])
+            + [", ".join(_f(x) for x in r["rmse_per_set"])]
             for name, p, r in _rows(table, split)]
     n_sets = len(table["splits"][split])
     return [f"Corner error (px), {split} ({n_sets} set{'s' * (n_sets > 1)}): RMSE [95 % bootstrap interval over "
-            "images] / median / 99th percentile of the Euclidean corner error, by visible corners in the label:",
-            ""] + _md(head, rows)
+            "images] / median / 99th percentile of the Euclidean corner error, by visible corners in the label"
+            + ("; and over the self-hidden corners (corner_state 5, not in the other columns)" if first_sh is not None
+               else "") + ":", ""] + _md(head, rows)
 
 
 def in_view_rates(vis_prob, present_prob, labels: dict, present_threshold: float, visible_threshold: float) -> dict:

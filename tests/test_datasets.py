@@ -40,6 +40,8 @@ def _check_view(client, world, tidx, cam_pos, R, label, intr, shadows, lighting)
     _, seg = render_raw(client, intr, cam_pos, R, shadows=shadows, segmentation=True, lighting=lighting)
     on_gate = np.isin(seg, gate.body_ids)
     assert label.gate_pixels == on_gate.sum()
+    others = [b for g in world.gates if g is not gate for b in g.body_ids]
+    assert label.other_gate_pixels == np.isin(seg, others).sum()
     uv = label.corners
     for k in np.flatnonzero(label.visible):
         iu, iv = int(round(uv[k, 0])), int(round(uv[k, 1]))
@@ -62,7 +64,7 @@ def test_visible_corners_lie_on_the_gate(domain):
     try:
         rng = np.random.default_rng(11)
         plan = class_plan(PAPER_LAB_MIX, 0, 24)
-        checked = 0
+        checked = two_gate_views = 0
         geometric_visible = 0
         scene = None
         for j in range(24):
@@ -75,12 +77,15 @@ def test_visible_corners_lie_on_the_gate(domain):
             assert grey.shape == (160, 160) and grey.std() > 3
             _check_view(gen.client, world, tidx, cam_pos, R, label, gen.intr, shadows, scene.lighting)
             checked += label.n_visible
+            two_gate_views += label.other_gate_pixels >= fmt.GATE_PRESENT_MIN_PX
             geometric_visible += int(np.isin(label.state, (fmt.STATE_VISIBLE, fmt.STATE_UNCONFIRMED)).sum())
             if label.n_visible:
                 assert label.gate_present
         assert checked > 60
         # the mask almost always agrees with projection + rays: a wrong axis, a flip or a half-pixel shift would not
         assert checked >= 0.97 * geometric_visible
+        if domain == "lab":  # the lab's two gates: some views hold both (each view's count checked above)
+            assert 0 < two_gate_views < 24, two_gate_views
     finally:
         gen.close()
 

@@ -178,6 +178,22 @@ def test_self_hidden_corners_have_their_own_error_column():
     assert "self-hidden corners (n=2)" in md and "/ 3.00 /" in md
 
 
+def test_views_with_a_second_gate_have_their_own_error_columns():
+    """``two_gate_errors``: the views whose frame also holds another gate (>= GATE_PRESENT_MIN_PX of its
+    pixels) apart from the rest; together they are the whole set."""
+    from gatenav.perception.offline.datasets.format import GATE_PRESENT_MIN_PX
+    from gatenav.perception.offline.evaluate import two_gate_errors
+
+    corners = np.full((3, 4, 2), 80.0)
+    pred = corners.copy()
+    pred[1] += 4.0  # the two-gate view: 4 px off in u and v
+    visible = np.ones((3, 4), bool)
+    other = np.array([0, GATE_PRESENT_MIN_PX, GATE_PRESENT_MIN_PX - 1])  # a 9 px sliver is not a second gate
+    e = two_gate_errors(pred, corners, visible, other)
+    assert (e["1"]["n_images"], e["2+"]["n_images"]) == (2, 1)
+    assert e["1"]["rmse_px"] == 0.0 and e["2+"]["rmse_px"] == pytest.approx(4.0)
+
+
 # --------------------------------------------------------------------------- detectors, perturbations, CLI
 
 

@@ -39,14 +39,16 @@ FIELDS = ("image", "corners", "visible", "gate_present")
 
 
 def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
-                self_hidden_visible: bool = False) -> dict[str, np.ndarray]:
+                self_hidden_visible: bool = False, optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Concatenate image, corners, visible, gate_present (and the ``extra`` arrays) of one or more dataset
     directories.
 
     The shards that hold the first ``limit`` samples (all without one) are verified first.
     ``self_hidden_visible``: ``visible`` also holds the self-hidden corners (``corner_state`` 5,
     ``datasets/labels.py``), the target of a head that reports what a four-corner controller can use; a
-    dataset made before that state existed is refused (it has them as hidden)."""
+    dataset made before that state existed is refused (it has them as hidden). ``optional``: label arrays
+    loaded only when every directory's manifest lists them (``other_gate_pixels``: datasets made since
+    2026-12-24), else left out of the result."""
     if isinstance(dirs, (str, os.PathLike)):
         dirs = [dirs]
     plan: list[tuple[DatasetReader, list[int]]] = []  # (reader, its shards to read), by the manifests' counts
@@ -68,7 +70,8 @@ def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
         plan.append((reader, idx))
     for reader, idx in plan:
         reader.check(idx)
-    fields = FIELDS + tuple(k for k in extra if k not in FIELDS)
+    have = [k for k in optional if all(k in r.manifest.get("labels", {}) for r, _ in plan)]
+    fields = FIELDS + tuple(dict.fromkeys(k for k in (*extra, *have) if k not in FIELDS))
     if self_hidden_visible and "corner_state" not in fields:
         fields += ("corner_state",)
     parts = {k: [] for k in fields}

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .counting import count, receptive_field
-from .datasets.format import STATE_SELF_HIDDEN, visible_or_self_hidden
+from .datasets.format import GATE_PRESENT_MIN_PX, STATE_SELF_HIDDEN, visible_or_self_hidden
 from .eval_stats import error_by_visible, error_stats, negatives, visibility_pr
 from .robustness import PERTURBATIONS, perturb
 from gatenav.perception.models.decode import VIS_THRESHOLD
@@ -86,12 +86,25 @@ def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float
             # where the regressor puts them (the label's corner on the gate's mid-plane): the IBVS uses them
             "self_hidden_errors": error_stats(pred, corners, labels["corner_state"] == STATE_SELF_HIDDEN, seed)}
            if "corner_state" in labels else {}),
+        # views with another gate in the frame as well (>= GATE_PRESENT_MIN_PX of its pixels), and the others
+        **({"gates_in_view": two_gate_errors(pred, corners, visible, labels["other_gate_pixels"], seed)}
+           if "other_gate_pixels" in labels else {}),
     }
     for k in range(5):
         sel = nvis == k
         out["rmse_by_visible"][str(k)] = {"n": int(sel.sum()),
                                          "rmse_px": rmse_px(pred[sel], corners[sel], visible[sel]) if k else None}
     return out
+
+
+def two_gate_errors(pred, corners, visible, other_gate_pixels, seed: int = 0) -> dict:
+    """``error_stats`` over the views with one gate in the frame (``"1"``) and with another gate in it too
+    (``"2+"``: at least ``GATE_PRESENT_MIN_PX`` of its pixels; the label is still the nearest gate with a
+    corner in the image, ``datasets/generate.labelled_gate``)."""
+    two = np.asarray(other_gate_pixels) >= GATE_PRESENT_MIN_PX
+    pred, corners, visible = np.asarray(pred), np.asarray(corners), np.asarray(visible, dtype=bool)
+    return {"1": error_stats(pred[~two], corners[~two], visible[~two], seed),
+            "2+": error_stats(pred[two], corners[two], visible[two], seed)}
 
 
 def thresholds(det) -> tuple[float, float]:
@@ -142,7 +155,12 @@ def build_table(splits: dict[str, str | list[str]], models=None, weights_dir: st
 
     wd = Path(weights_dir) if weights_dir else WEIGHTS_DIR
     splits = {s: [d] if isinstance(d, (str, Path)) else list(d) for s, d in splits.items()}
-    data = {s: [(str(d), load_arrays(d, limit, extra=("corner_state",))) for d in dirs] for s, dirs in splits.items()}
+    data = {s: [(str(d), load_arrays(d, limit, extra=("corner_state",), optional=("other_gate_pixels",)))
+                for d in dirs] for s, dirs in splits.items()}
+    for s, sets in data.items():  # the two-gate split only where every set of the split has the label
+        if not all("other_gate_pixels" in lab for _, lab in sets):
+            for _, lab in sets:
+                lab.pop("other_gate_pixels", None)
     table = {"splits": {s: [str(d) for d in dirs] for s, dirs in splits.items()}, "seed": seed, "models": {}}
     if robustness:
         table["robustness"] = {"split": "lab", "perturbations": list(PERTURBATIONS), "seed": seed}
@@ -249,7 +267,11 @@ def errors_markdown(table: dict, split: str) -> list[str]:
     first = next(iter(table["models"].values()))["results"][split]["float"]["errors"]
     head = ["model", "precision"] + [f"{'all' if k == 'all' else k + ' visible'} (n={first[k]['n_images']})"
                                      for k in ("all", "4", "3", "2", "1")] + ["RMSE per set"]
-    first_sh = next(iter(table["models"].values()))["results"][split]["float"].get("self_hidden_errors")
+    first_r = next(iter(table["models"].values()))["results"][split]["float"]
+    first_sh, first_2g = first_r.get("self_hidden_errors"), first_r.get("gates_in_view")
+    if first_2g is not None:
+        head[-1:-1] = [f"one gate in view (n={first_2g['1']['n_images']})",
+                       f"another gate in view too (n={first_2g['2+']['n_images']})"]
     if first_sh is not None:
         head.insert(-1, f"self-hidden corners (n={first_sh['n_corners']})")
 
@@ -257,12 +279,15 @@ def errors_markdown(table: dict, split: str) -> list[str]:
         return f"{_ci(e)} / {_f(e['median_px'])} / {_f(e['p99_px'])}"
 
     rows = [[name, p] + [cell(r["errors"][k]) for k in ("all", "4", "3", "2", "1")]
+            + ([cell(r["gates_in_view"]["1"]), cell(r["gates_in_view"]["2+"])] if first_2g is not None else [])
             + ([cell(r["self_hidden_errors"])] if first_sh is not None else [])
             + [", ".join(_f(x) for x in r["rmse_per_set"])]
             for name, p, r in _rows(table, split)]
     n_sets = len(table["splits"][split])
     return [f"Corner error (px), {split} ({n_sets} set{'s' * (n_sets > 1)}): RMSE [95 % bootstrap interval over "
             "images] / median / 99th percentile of the Euclidean corner error, by visible corners in the label"
+            + ("; by the gates in the frame (another gate: >= "
+               f"{GATE_PRESENT_MIN_PX} of its pixels)" if first_2g is not None else "")
             + ("; and over the self-hidden corners (corner_state 5, not in the other columns)" if first_sh is not None
                else "") + ":", ""] + _md(head, rows)
 

@@ -68,6 +68,7 @@ class ViewLabel:
     corners: np.ndarray  # (4, 2) float, NaN where behind the camera
     state: np.ndarray  # (4,) uint8
     gate_pixels: int = 0
+    other_gate_pixels: int = 0  # of every other gate (confirm_with_mask): a second gate in view
     distance: float = 0.0
     gate_in_cam: np.ndarray | None = None
     gate_normal_in_cam: np.ndarray | None = None
@@ -160,13 +161,15 @@ def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos
     )
 
 
-def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo) -> ViewLabel:
-    """Add the segmentation mask's verdict (state 4) and the gate's pixel count."""
+def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo, others: tuple[GateInfo, ...] = ()) -> ViewLabel:
+    """Add the segmentation mask's verdict (state 4), the gate's pixel count and the ``others``' (every
+    other gate of the world)."""
     # a gate is a handful of bodies: one comparison each beats np.isin's sort on a 160 x 160 mask
     on_gate = np.zeros(seg.shape, dtype=bool)
     for body in gate.body_ids:
         on_gate |= seg == body
     label.gate_pixels = int(on_gate.sum())
+    label.other_gate_pixels = sum(int((seg == body).sum()) for g in others for body in g.body_ids)
     h, w = seg.shape
     for k in np.flatnonzero(label.state == STATE_VISIBLE):
         iu, iv = int(round(label.corners[k, 0])), int(round(label.corners[k, 1]))

@@ -130,6 +130,17 @@ def test_self_hidden_corners_count_as_visible_in_training_when_asked(oblique_lab
         want = (state == fmt.STATE_VISIBLE) | (flag & (state == fmt.STATE_SELF_HIDDEN))
         np.testing.assert_array_equal(tr["visible"], want)
         np.testing.assert_array_equal(va["visible"], want)
+    # only on views with >= 2 visible corners: a self-hidden corner of a view with fewer stays hidden
+    nvis = (state == fmt.STATE_VISIBLE).sum(1, keepdims=True)
+    _, va = _split(TrainConfig(train=[str(oblique_lab)], val=[str(oblique_lab)], self_hidden_visible=True,
+                               self_hidden_min_visible=3))
+    want = (state == fmt.STATE_VISIBLE) | ((state == fmt.STATE_SELF_HIDDEN) & (nvis >= 3))
+    np.testing.assert_array_equal(va["visible"], want)
+    few = (state == fmt.STATE_SELF_HIDDEN) & (nvis < 3)
+    assert few.any() and (want & (state == fmt.STATE_SELF_HIDDEN)).any()  # the fixture holds both kinds
+    with pytest.raises(Exception, match="self_hidden_min_visible needs self_hidden_visible"):
+        train(TrainConfig(model="frontnet", train=[str(oblique_lab)], out=str(tmp_path / "x"),
+                          self_hidden_min_visible=2), log=None)
     out = tmp_path / "run"
     r = train(TrainConfig(model="frontnet", train=[str(oblique_lab)], val=[str(oblique_lab)], out=str(out), epochs=1,
                           batch_size=16, threads=2, self_hidden_visible=True), log=None)

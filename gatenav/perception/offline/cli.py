@@ -43,7 +43,8 @@ def cmd_train(args) -> int:
                       patience=args.patience, lr=args.lr, lr_schedule=args.lr_schedule, batch_size=args.batch_size, augment=not args.no_augment,
                       augment_preset=args.augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
-                      limit=args.limit, self_hidden_visible=args.self_hidden_visible)
+                      limit=args.limit, self_hidden_visible=args.self_hidden_visible,
+                      self_hidden_min_visible=args.self_hidden_min_visible)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
         import torch
 
@@ -224,6 +225,9 @@ def register(subparsers) -> None:
     tr.add_argument("--self-hidden-visible", action="store_true",
                     help="self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over them) "
                          "count as visible: in the corner loss, the visibility target and the validation RMSE")
+    tr.add_argument("--self-hidden-min-visible", type=int, choices=(0, 1, 2, 3), default=0, metavar="N",
+                    help="with --self-hidden-visible: only on views with at least N visible corners (0: every "
+                         "view; 2: a view of one bar and its self-hidden corner stays a view with no corner)")
     tr.set_defaults(func=cmd_train)
 
     ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",

@@ -39,14 +39,16 @@ FIELDS = ("image", "corners", "visible", "gate_present")
 
 
 def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
-                self_hidden_visible: bool = False, optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+                self_hidden_visible: bool = False, optional: tuple[str, ...] = (),
+                self_hidden_min_visible: int = 0) -> dict[str, np.ndarray]:
     """Concatenate image, corners, visible, gate_present (and the ``extra`` arrays) of one or more dataset
     directories.
 
     The shards that hold the first ``limit`` samples (all without one) are verified first.
     ``self_hidden_visible``: ``visible`` also holds the self-hidden corners (``corner_state`` 5,
     ``datasets/labels.py``), the target of a head that reports what a four-corner controller can use; a
-    dataset made before that state existed is refused (it has them as hidden). ``optional``: label arrays
+    dataset made before that state existed is refused (it has them as hidden); ``self_hidden_min_visible``:
+    only on views with at least that many visible corners (``format.visible_or_self_hidden``). ``optional``: label arrays
     loaded only when every directory's manifest lists them (``other_gate_pixels``: datasets made since
     2026-12-24), else left out of the result."""
     if isinstance(dirs, (str, os.PathLike)):
@@ -89,7 +91,7 @@ def load_arrays(dirs, limit: int | None = None, extra: tuple[str, ...] = (),
         out = {k: v[:limit] for k, v in out.items()}
     out["corners"] = np.nan_to_num(out["corners"].astype(np.float32), nan=0.0)
     if self_hidden_visible:
-        out["visible"] = visible_or_self_hidden(out["visible"], out["corner_state"])
+        out["visible"] = visible_or_self_hidden(out["visible"], out["corner_state"], self_hidden_min_visible)
         if "corner_state" not in extra:
             del out["corner_state"]
     return out

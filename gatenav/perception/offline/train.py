@@ -82,6 +82,8 @@ class TrainConfig:
     # self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over them) as visible in
     # the corner loss, the visibility target and the validation RMSE, as `gatenav heads --self-hidden-visible`
     self_hidden_visible: bool = False
+    # ... only on views with at least this many visible corners (0: on every view)
+    self_hidden_min_visible: int = 0
 
 
 # what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
@@ -115,9 +117,10 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
 
 
 def _split(cfg: TrainConfig):
-    train = load_arrays(cfg.train, cfg.limit, self_hidden_visible=cfg.self_hidden_visible)
+    shv = {"self_hidden_visible": cfg.self_hidden_visible, "self_hidden_min_visible": cfg.self_hidden_min_visible}
+    train = load_arrays(cfg.train, cfg.limit, **shv)
     if cfg.val:
-        val = load_arrays(cfg.val, self_hidden_visible=cfg.self_hidden_visible)
+        val = load_arrays(cfg.val, **shv)
     else:
         n = len(train["image"])
         k = max(1, int(round(n * cfg.val_fraction)))
@@ -177,6 +180,10 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
     if log is _STDOUT:
         log = sys.stdout
     name = canonical_name(cfg.model)
+    if cfg.self_hidden_min_visible and not cfg.self_hidden_visible:
+        raise ConfigError("train error: self_hidden_min_visible needs self_hidden_visible")
+    if not 0 <= cfg.self_hidden_min_visible <= 3:
+        raise ConfigError(f"train error: self_hidden_min_visible must be 0..3, got {cfg.self_hidden_min_visible}")
     if cfg.augment_preset not in PRESETS:
         raise ConfigError(f"train error: augment_preset must be one of {', '.join(PRESETS)}, "
                           f"got {cfg.augment_preset!r}")

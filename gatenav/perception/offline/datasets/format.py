@@ -107,10 +107,16 @@ STATE_VISIBLE, STATE_BEHIND, STATE_OUTSIDE, STATE_HIDDEN, STATE_UNCONFIRMED, STA
 N_STATES = 6
 
 
-def visible_or_self_hidden(visible: np.ndarray, corner_state: np.ndarray) -> np.ndarray:
+def visible_or_self_hidden(visible: np.ndarray, corner_state: np.ndarray, min_visible: int = 0) -> np.ndarray:
     """``visible`` with the self-hidden corners (state 5) added: what a four-corner controller can use
-    (``gatenav heads --self-hidden-visible``, ``gatenav eval``'s "self-hidden as seen")."""
-    return np.asarray(visible, dtype=bool) | (np.asarray(corner_state) == STATE_SELF_HIDDEN)
+    (``gatenav heads --self-hidden-visible``, ``gatenav eval``'s "self-hidden as seen"). ``min_visible``:
+    only on views with at least that many visible corners (``gatenav train --self-hidden-min-visible``: a
+    view of one bar and its self-hidden corner stays a view with no corner)."""
+    visible = np.asarray(visible, dtype=bool)
+    add = np.asarray(corner_state) == STATE_SELF_HIDDEN
+    if min_visible:
+        add &= (visible.sum(-1) >= min_visible)[..., None]
+    return visible | add
 
 
 def shard_name(index: int) -> str:

@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch import nn
 
+from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_torch, save_torch, save_weights
 from gatenav.perception.models.frontnet import Frontnet
 from gatenav.perception.offline.counting import count
@@ -180,6 +181,14 @@ def test_self_hidden_corners_are_taught_visible_when_asked(oblique_lab):
         val = fit_heads(build_model("frontnet"), cfg)["val"]
         want = (state == fmt.STATE_VISIBLE) | (flag & (state == fmt.STATE_SELF_HIDDEN))
         np.testing.assert_array_equal(val["visible"].numpy(), want)
+    # only on views with >= 3 visible corners: a self-hidden corner of a view with fewer stays hidden
+    cfg = HeadsConfig(train=(str(d),), val=(str(d),), epochs=1, self_hidden_visible=True, self_hidden_min_visible=3)
+    val = fit_heads(build_model("frontnet"), cfg)["val"]
+    nvis = (state == fmt.STATE_VISIBLE).sum(1, keepdims=True)
+    want = (state == fmt.STATE_VISIBLE) | ((state == fmt.STATE_SELF_HIDDEN) & (nvis >= 3))
+    np.testing.assert_array_equal(val["visible"].numpy(), want)
+    with pytest.raises(ConfigError, match="needs self_hidden_visible"):
+        fit_heads(build_model("frontnet"), HeadsConfig(train=(str(d),), val=(str(d),), self_hidden_min_visible=2))
 
 
 def test_the_self_hidden_flag_refuses_a_dataset_made_before_the_state(tmp_path, tiny_lab, capsys):

@@ -116,7 +116,8 @@ def cmd_heads(args) -> int:
     cfg = HeadsConfig(train=tuple(str(_dataset_dir(d)) for d in args.train),
                       val=tuple(str(_dataset_dir(d)) for d in args.val), aux_head=args.head, epochs=args.epochs,
                       augment_passes=args.augment_passes, seed=args.seed, usable_px=args.usable_px,
-                      self_hidden_visible=args.self_hidden_visible)
+                      self_hidden_visible=args.self_hidden_visible,
+                      self_hidden_min_visible=args.self_hidden_min_visible)
     if args.threads:
         import torch
 
@@ -301,6 +302,8 @@ def register(subparsers) -> None:
     hd.add_argument("--usable-px", type=_pos_float, metavar="PX",
                     help="teach 'visible and placed by the regressor within PX of the truth' in place of 'visible' "
                          "(a corner the network cannot place is then reported unseen)")
+    hd.add_argument("--self-hidden-min-visible", type=int, choices=(0, 1, 2, 3), default=0, metavar="N",
+                    help="with --self-hidden-visible: only on views with at least N visible corners (0: every view)")
     hd.add_argument("--self-hidden-visible", action="store_true",
                     help="teach self-hidden corners (corner_state 5: seen obliquely, only the gate's own bar over "
                          "the mid-plane corner) as visible: what a four-corner controller can use "

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_weights, save_weights
 
 from .data import TorchAugmenter, images_to_input, load_arrays, to_tensors
@@ -52,6 +53,8 @@ class HeadsConfig:
     # validation alike: at 35-65 deg off a gate's axis the label hides one or two corners behind the gate's own
     # bar; a head taught that reports two corners there and the mission backs off (docs/models.md)
     self_hidden_visible: bool = False
+    # ... only on views with at least this many visible corners (0: every view; as `gatenav train`'s)
+    self_hidden_min_visible: int = 0
 
 
 @torch.no_grad()
@@ -111,8 +114,11 @@ def fit_heads(model, cfg: HeadsConfig, log=None) -> dict:
 
     torch.manual_seed(cfg.seed)
     g = torch.Generator().manual_seed(cfg.seed)
-    tr = to_tensors(load_arrays(list(cfg.train), self_hidden_visible=cfg.self_hidden_visible))
-    va = to_tensors(load_arrays(list(cfg.val), self_hidden_visible=cfg.self_hidden_visible))
+    if cfg.self_hidden_min_visible and not cfg.self_hidden_visible:
+        raise ConfigError("heads error: self_hidden_min_visible needs self_hidden_visible")
+    shv = {"self_hidden_visible": cfg.self_hidden_visible, "self_hidden_min_visible": cfg.self_hidden_min_visible}
+    tr = to_tensors(load_arrays(list(cfg.train), **shv))
+    va = to_tensors(load_arrays(list(cfg.val), **shv))
     f, v, e = backbone_features(model, tr)
     fs, vs, n_visible = [f], [_target_visible(v, e, cfg.usable_px)], int(v.sum())
     aug = TorchAugmenter()

@@ -264,10 +264,10 @@ def table_ii(table: dict) -> list[str]:
 
 def errors_markdown(table: dict, split: str) -> list[str]:
     """RMSE [95 % bootstrap interval] / median / p99 by visible-corner count, and the RMSE of each set."""
-    first = next(iter(table["models"].values()))["results"][split]["float"]["errors"]
+    first_r = next(iter(table["models"].values()))["results"][split]["float"]
+    first = first_r["errors"]
     head = ["model", "precision"] + [f"{'all' if k == 'all' else k + ' visible'} (n={first[k]['n_images']})"
                                      for k in ("all", "4", "3", "2", "1")] + ["RMSE per set"]
-    first_r = next(iter(table["models"].values()))["results"][split]["float"]
     first_sh, first_2g = first_r.get("self_hidden_errors"), first_r.get("gates_in_view")
     if first_2g is not None:
         head[-1:-1] = [f"one gate in view (n={first_2g['1']['n_images']})",

@@ -72,6 +72,34 @@ def test_flow_blind_in_flight_invalidates_the_estimate_and_lands(tmp_path):
     assert math.hypot(x, y) < 0.5, (x, y)
 
 
+def test_a_fault_after_takeoff_counts_from_the_first_rise_and_waits_on_a_grounded_vehicle(tmp_path):
+    """``after: takeoff``: at_s counts from the first tick the vehicle is TAKEOFF_RISE_M above its start
+    (a client in another process takes off when it is ready, so only this clock says "mid-flight"); on a
+    vehicle that never rises the fault never starts."""
+    from gatenav.sitl.faults import TAKEOFF_RISE_M
+    from gatenav.sitl.session import SitlSession
+
+    run = tmp_path / "run"
+    fault = {"at_s": 2.0, "kind": "flow_blind", "after": "takeoff"}
+    s = run_mission(load_config(None, {**FAST, "sitl.faults.inject": [fault]}), out=None, run_dir=run)
+    rep = s["backend_report"]["faults"]
+    rows = list(csv.DictReader(open(run / "flightlog.csv")))
+    z0 = float(rows[0]["true_z"])
+    risen = next(float(r["t"]) for r in rows if float(r["true_z"]) - z0 >= TAKEOFF_RISE_M)
+    assert 1.0 < rep["takeoff_t"] <= risen + 1e-6 and risen - rep["takeoff_t"] < 0.05, (rep["takeoff_t"], risen)
+    starts = [e["t"] for e in rep["log"] if e["event"] == "starts"]
+    assert starts == pytest.approx([rep["takeoff_t"] + 2.0], abs=0.003)
+    assert s["land_reason"].startswith("estimate lost: flow lost"), s["land_reason"]
+
+    session = SitlSession(load_config(None, {"sitl.faults.inject": [{**fault, "at_s": 0.5}]}))
+    try:
+        session.sim.run_until(3.0)  # nobody flies it: it stays on the floor
+        rep = session.sim.faults.report()
+        assert rep["takeoff_t"] is None and rep["log"] == [] and not session.sim.faults.flow_blind
+    finally:
+        session.close()
+
+
 def test_a_textureless_floor_is_seen_once_airborne_and_the_drone_lands(tmp_path):
     """No fault injected: the world's floor has no texture. On the ground the flow is not asked for
     (the PMW3901 cannot focus at 1.5 cm), so the drone takes off; in the air it lands within ~1 s."""
@@ -268,7 +296,8 @@ def test_faults_are_checked_when_the_config_is_loaded():
         ({"at_s": float("nan"), "kind": "flow_blind"}, r"sitl\.faults\.inject\.0\.at_s: Input should be a finite"),
         ({"at_s": 1, "kind": "flow_blind", "for_s": 0}, r"inject\.0\.for_s: Input should be greater than 0"),
         ({"at_s": 1, "kind": "flow_blnd"}, r"inject\.0\.kind: Input should be 'uart_drop'"),
-        ({"at_s": 1, "kind": "flow_blind", "when": 2}, r"inject\.0\.when: unknown key \(allowed: at_s, delay_s"),
+        ({"at_s": 1, "kind": "flow_blind", "when": 2}, r"inject\.0\.when: unknown key \(allowed: after, at_s, delay_s"),
+        ({"at_s": 1, "kind": "flow_blind", "after": "launch"}, r"inject\.0\.after: Input should be 'start' or 'takeoff'"),
         ({"at_s": 1, "kind": "link_stop"}, r"sitl\.faults: inject\[0\] \(link_stop\) needs sitl\.crtp\.enabled or "
                                            r"sitl\.mavlink\.enabled"),
     ]

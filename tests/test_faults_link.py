@@ -348,16 +348,21 @@ def test_sniff_on_sigterm_prints_the_counters():
 # ---------------------------------------------------------------- the CRTP link goes silent
 
 
-def _scripted_flight_over_a_link_that_goes_silent(config_name: str, link: str, silent_at_s: float, flight_side):
+def _scripted_flight_over_a_link_that_goes_silent(config_name: str, link: str, silent_at_s: float, flight_side,
+                                                  after: str = "start"):
     """The scripted mission flown by a hardware backend against ``serve``, whose ``link`` server goes silent
-    at ``silent_at_s``; ``flight_side(ready)`` gives the backend's overrides from serve's ready line."""
+    at ``silent_at_s`` (with ``after="takeoff"``: that long after the vehicle rose, whenever the client got it
+    there); ``flight_side(ready)`` gives the backend's overrides from serve's ready line."""
     from gatenav.config import REPO_ROOT, load_config
     from gatenav.mission.runner import run_mission
     from gatenav.sitl.serve import ServeProcess
 
     config = REPO_ROOT / "configs" / config_name
-    served = {f"sitl.{link}.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
-              f"sitl.{link}.silence_after_s": silent_at_s}
+    served = {f"sitl.{link}.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False}
+    if after == "start":
+        served[f"sitl.{link}.silence_after_s"] = silent_at_s
+    else:
+        served["sitl.faults.inject"] = [{"at_s": silent_at_s, "kind": "link_stop", "link": link, "after": after}]
     with ServeProcess(config, served) as sitl:
         s = run_mission(load_config(config, {**flight_side(sitl.ready), "mission.kind": "scripted"}), out=None)
         sitl.stop()
@@ -408,15 +413,18 @@ def test_a_landing_ends_as_link_lost_only_when_the_estimate_went_stale(valid, he
 
 
 def test_silent_mavlink_link_is_reported_as_link_lost_not_landed():
-    """The same on the MAVLink side: the SITL's endpoint goes silent at t = 6 s; the backend's estimate keeps
-    the time it was last measured, so the blind landing ends as link lost, not as landed."""
-    s = _scripted_flight_over_a_link_that_goes_silent("mavlink_sitl.yaml", "mavlink", 6.0,
+    """The same on the MAVLink side: the SITL's endpoint goes silent 2 s after the vehicle rose (counted from
+    the take-off, not the SITL's start: on a busy machine pymavlink's connect and arming can eat most of a
+    6 s budget, and then the link went silent at 7 cm); the backend's estimate keeps the time it was last
+    measured, so the blind landing ends as link lost, not as landed."""
+    s = _scripted_flight_over_a_link_that_goes_silent("mavlink_sitl.yaml", "mavlink", 2.0,
                                                      lambda ready: {"mavlink.connection": ready["mavlink"],
-                                                                    "mavlink.aideck_uart_url": None})
+                                                                    "mavlink.aideck_uart_url": None},
+                                                     after="takeoff")
     out = s["outcome"]
     assert out.startswith("link lost: landing not seen"), (out, s["phases"])
     assert s["backend_report"]["link_losses"] >= 1
     z = float(out.split(" z ")[1].split(" m")[0])
     assert z > 0.2  # it was last heard in the air
     heard = float(out.split("last heard at ")[1].split(" s")[0])
-    assert 3.0 < heard < 8.0 and s["sim_time_s"] - heard > 5.0
+    assert heard > 2.0 and s["sim_time_s"] - heard > 5.0

@@ -193,9 +193,13 @@ class FaultSpec(_Section):
     the GAP8 hangs (no detections, no status); flow_blind: the flow sensor reports squal 0 and no
     motion (a textureless floor); tof_cap: ranges beyond ``max_range_m`` come back out of range (a
     VL53L1x in short mode or bright light); link_stop: the CRTP server, MAVLink endpoint and/or AI-deck Wi-Fi
-    (``link``) neither answer nor listen."""
+    (``link``) neither answer nor listen. ``after: takeoff`` counts ``at_s`` from the first tick the
+    vehicle is ``TAKEOFF_RISE_M`` above where it started, not from the simulation's start: a client in
+    another process (cflib, pymavlink, a ground station) connects and takes off after a delay of its own,
+    so "mid-flight" is only sure on that clock."""
 
-    at_s: float = Field(ge=0, allow_inf_nan=False)  # simulated time it starts
+    at_s: float = Field(ge=0, allow_inf_nan=False)  # simulated time it starts (counted from ``after``)
+    after: Literal["start", "takeoff"] = "start"
     kind: Literal["uart_drop", "uart_delay", "gap8_kill", "flow_blind", "tof_cap", "link_stop"]
     for_s: float | None = Field(None, gt=0, allow_inf_nan=False)
     delay_s: float | None = Field(None, gt=0, allow_inf_nan=False)  # uart_delay

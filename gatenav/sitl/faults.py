@@ -3,7 +3,8 @@
 One device on the simulation's schedule (``faults``, the first entry of the ``imu`` stage, so a fault
 that starts at T acts on every device of the tick at T; only registered when a fault is configured).
 Each tick it works out which faults are active (``at_s <= t < at_s + for_s``; no ``for_s``: to the
-end), posts a ``fault`` event when one starts or ends, and holds the state the devices read:
+end; with ``after: takeoff``, t counts from the first tick the vehicle is ``TAKEOFF_RISE_M`` above its
+start, and the fault waits for ever on a vehicle that never takes off), posts a ``fault`` event when one starts or ends, and holds the state the devices read:
 
 =============  =====================================================  ==============================
 kind           what it does                                           where it acts
@@ -38,15 +39,21 @@ if TYPE_CHECKING:
     from .config import FaultsConfig, FaultSpec
 
 UART_KINDS = ("uart_drop", "uart_delay")
+# a rise no resting vehicle makes (the rest height is fixed; the landing gear does not bounce 10 cm) and every
+# take-off does early (the missions climb to 0.5-1.5 m)
+TAKEOFF_RISE_M = 0.1
 
 
 class FaultInjector:
     """Which of the configured faults are active now, and the state the simulated devices read."""
 
     def __init__(self, cfg: FaultsConfig, now: Callable[[], float], post: Callable[[VehicleEvent], None],
-                 link_servers: Callable[[], list]) -> None:
+                 link_servers: Callable[[], list], rise: Callable[[], float] = lambda: 0.0) -> None:
         self.faults: tuple[FaultSpec, ...] = tuple(cfg.inject)
         self._now = now
+        self._rise = rise  # height above where the vehicle started, for ``after: takeoff``
+        self.takeoff_t: float | None = None  # when it first rose TAKEOFF_RISE_M (only watched if a fault asks)
+        self._watch_takeoff = any(f.after == "takeoff" for f in self.faults)
         self._post = post
         self._link_servers = link_servers
         self._active = [False] * len(self.faults)
@@ -69,9 +76,18 @@ class FaultInjector:
 
     def tick(self) -> None:
         t = self._now()
+        if self._watch_takeoff and self.takeoff_t is None and self._rise() >= TAKEOFF_RISE_M:
+            self.takeoff_t = t
+            self._post(VehicleEvent(t, "fault", f"takeoff seen: faults after takeoff count from {t:.2f} s",
+                                    {"takeoff_t": t}))
         changed = False
         for i, f in enumerate(self.faults):
-            on = f.at_s <= t + 1e-9 and (f.for_s is None or t + 1e-9 < f.at_s + f.for_s)
+            t0 = 0.0 if f.after == "start" else self.takeoff_t
+            if t0 is None:
+                on = False
+            else:
+                at = t0 + f.at_s
+                on = at <= t + 1e-9 and (f.for_s is None or t + 1e-9 < at + f.for_s)
             if on != self._active[i]:
                 self._active[i] = on
                 changed = True
@@ -105,6 +121,8 @@ class FaultInjector:
     def report(self) -> dict[str, Any]:
         rep: dict[str, Any] = {"configured": [f.model_dump(exclude_defaults=True) for f in self.faults],
                                "log": list(self.log)}
+        if self._watch_takeoff:
+            rep["takeoff_t"] = None if self.takeoff_t is None else round(self.takeoff_t, 4)
         if self.uart is not None:
             rep["uart"] = self.uart.report()
         return rep

@@ -149,7 +149,9 @@ class Simulation:
         )
 
         # the faults of sitl.faults (none by default); the devices read its state every tick
-        self.faults = FaultInjector(sc.faults, lambda: self.t, self.events.post, lambda: self.link_servers)
+        z_start = self.vehicle.rest_height()
+        self.faults = FaultInjector(sc.faults, lambda: self.t, self.events.post, lambda: self.link_servers,
+                                    rise=lambda: self._state[0][2] - z_start)
         if self.faults.has_uart_faults and gap8_uart is not None:
             gap8_uart = self.faults.uart = FaultyUart(gap8_uart, self.faults, lambda: self.t)
 

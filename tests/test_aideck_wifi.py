@@ -295,11 +295,13 @@ def test_the_wifi_backend_hands_the_gap8s_detections_to_the_hal():
 
 def test_gate_mission_over_crazyflie_and_wifi_passes_a_gate_and_lands_when_the_wifi_goes():
     """One flight: the oracle's detections over the Wi-Fi CPX path through gate_a, then the deck's Wi-Fi
-    goes silent (sitl.aideck_wifi.silence_after_s): no more bytes, so the mission lands on "link lost"."""
+    goes silent 12 s after the take-off (a link_stop fault ``after: takeoff``, so a slow client still gets its
+    passage first): no more bytes, so the mission lands on "link lost"."""
     from gatenav.mission.runner import run_mission
     from gatenav.sitl.serve import ServeProcess
 
-    with ServeProcess(WIFI_CONFIG, {**FREE_PORTS, **ORACLE, "sitl.aideck_wifi.silence_after_s": 14.0}) as sitl:
+    silence = [{"at_s": 12.0, "kind": "link_stop", "link": "aideck_wifi", "after": "takeoff"}]
+    with ServeProcess(WIFI_CONFIG, {**FREE_PORTS, **ORACLE, "sitl.faults.inject": silence}) as sitl:
         cfg = _wifi_backend_config(sitl.ready, **{"mission.gates.duration_s": 30.0})
         s = run_mission(cfg, out=None)
         report = sitl.stop()
@@ -308,7 +310,7 @@ def test_gate_mission_over_crazyflie_and_wifi_passes_a_gate_and_lands_when_the_w
     assert report["n_collisions"] == 0 and not report["crashed"]
     assert s["outcome"] == "landed" and s["land_reason"] == "link lost", (s["land_reason"], s["phases"])
     wifi = report["aideck_wifi"]
-    assert wifi["detections_sent"] > 200 and wifi["unheard"].get("detection", 0) > 0  # silent after 14 s
+    assert wifi["detections_sent"] > 200 and wifi["unheard"].get("detection", 0) > 0  # silent after the fault
     assert s["backend_report"]["link_losses"] == 0  # the CRTP link stayed up: only the deck went
 
 

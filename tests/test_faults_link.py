@@ -370,12 +370,13 @@ def _scripted_flight_over_a_link_that_goes_silent(config_name: str, link: str, s
 
 
 def test_silent_crtp_link_is_reported_as_link_lost_not_landed():
-    """The SITL's CRTP server stops answering at t = 4 s, mid-flight. The flight side lands blind (the
-    estimate is invalid) and its landing ends on the timeout: the outcome says the link was lost, with
-    the height and time last heard, and the flight does not count as landed."""
-    s = _scripted_flight_over_a_link_that_goes_silent("crazyflie_sitl.yaml", "crtp", 4.0,
+    """The SITL's CRTP server stops answering 2 s after the vehicle rose, mid-flight. The flight side lands
+    blind (the estimate is invalid) and its landing ends on the timeout: the outcome says the link was lost,
+    with the height and time last heard, and the flight does not count as landed."""
+    s = _scripted_flight_over_a_link_that_goes_silent("crazyflie_sitl.yaml", "crtp", 2.0,
                                                      lambda ready: {"crazyflie.uri": ready["crtp"],
-                                                                    "crazyflie.aideck_uart_url": None})
+                                                                    "crazyflie.aideck_uart_url": None},
+                                                     after="takeoff")
     out = s["outcome"]
     assert out.startswith("link lost: landing not seen"), (out, s["phases"])
     br = s["backend_report"]

@@ -124,9 +124,11 @@ def test_backend_arms_takes_off_and_lands_through_the_usual_commands():
 
 
 def test_heartbeat_loss_makes_the_mission_land():
-    # the vehicle's radio goes silent at t = 7 s: no heartbeat (and nothing else) either way; its data-link
+    # the vehicle's radio goes silent 3 s after it rose (the take-off's clock, not the SITL's: a slow client
+    # would otherwise meet the silence on the floor): no heartbeat (and nothing else) either way; its data-link
     # loss (COM_DL_LOSS_T, shortened here from PX4's 10 s) makes it land itself (NAV_DLL_ACT land)
-    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.mavlink.silence_after_s": 7.0,
+    silence = [{"at_s": 3.0, "kind": "link_stop", "link": "mavlink", "after": "takeoff"}]
+    with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.faults.inject": silence,
                                "sitl.mavlink.datalink_timeout_s": 2.0}) as sitl:
         out = io.StringIO()
         s = run_mission(_backend_config(sitl.ready), out=out)

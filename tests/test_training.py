@@ -147,3 +147,35 @@ def test_self_hidden_corners_count_as_visible_in_training_when_asked(oblique_lab
     assert json.loads((out / "history.json").read_text())["config"]["self_hidden_visible"] is True
     # the validation RMSE counts the self-hidden corners: it differs from the label's on the same weights
     assert r["history"][0]["val_rmse_px"] > 0
+
+
+def test_two_gate_views_come_k_times_per_epoch_and_an_old_dataset_is_refused(oblique_lab, tmp_path):
+    """``two_gate_repeat`` K: a view with >= 10 pixels of another gate is drawn K times per epoch, every other
+    view once; a dataset made before the other_gate_pixels label is refused by name, leaving no run folder."""
+    import shutil
+
+    from gatenav.perception.offline.data import load_arrays
+    from gatenav.perception.offline.datasets.spec import DatasetError
+    from gatenav.perception.offline.train import epoch_views
+
+    a = load_arrays(oblique_lab, extra=("other_gate_pixels",))
+    two = a["other_gate_pixels"] >= 10
+    assert 0 < two.sum() < len(two)  # the fixture holds both kinds
+    counts = np.bincount(epoch_views(a, 3).numpy(), minlength=len(two))
+    np.testing.assert_array_equal(counts, np.where(two, 3, 1))
+    np.testing.assert_array_equal(epoch_views(a, 1).numpy(), np.arange(len(two)))
+    out = tmp_path / "run"
+    r = train(TrainConfig(model="frontnet", train=[str(oblique_lab)], val=[str(oblique_lab)], out=str(out), epochs=1,
+                          batch_size=16, threads=2, two_gate_repeat=3), log=None)
+    assert r["history"][0]["views"] == len(two) + 2 * int(two.sum())
+    old = tmp_path / "old"
+    shutil.copytree(oblique_lab, old)
+    m = json.loads((old / "manifest.json").read_text())
+    del m["labels"]["other_gate_pixels"]
+    (old / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(DatasetError, match=r"two_gate_repeat needs the other_gate_pixels label, which .*old was made"):
+        train(TrainConfig(model="frontnet", train=[str(old)], out=str(tmp_path / "x"), two_gate_repeat=2), log=None)
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(Exception, match="two_gate_repeat must be a whole number >= 1"):
+        train(TrainConfig(model="frontnet", train=[str(oblique_lab)], out=str(tmp_path / "y"), two_gate_repeat=0),
+              log=None)

@@ -44,7 +44,7 @@ def cmd_train(args) -> int:
                       augment_preset=args.augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
                       limit=args.limit, self_hidden_visible=args.self_hidden_visible,
-                      self_hidden_min_visible=args.self_hidden_min_visible)
+                      self_hidden_min_visible=args.self_hidden_min_visible, two_gate_repeat=args.two_gate_repeat)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
         import torch
 
@@ -229,6 +229,9 @@ def register(subparsers) -> None:
     tr.add_argument("--self-hidden-min-visible", type=int, choices=(0, 1, 2, 3), default=0, metavar="N",
                     help="with --self-hidden-visible: only on views with at least N visible corners (0: every "
                          "view; 2: a view of one bar and its self-hidden corner stays a view with no corner)")
+    tr.add_argument("--two-gate-repeat", type=_positive_int, default=1, metavar="K",
+                    help="views with another gate in view too (the other_gate_pixels label, >= 10 px) come K "
+                         "times per epoch (default 1: once, like every view)")
     tr.set_defaults(func=cmd_train)
 
     ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",

@@ -50,6 +50,7 @@ import torch
 import torch.nn.functional as F
 
 from .data import PRESETS, TorchAugmentConfig, TorchAugmenter, images_to_input, load_arrays, to_tensors
+from .datasets.format import GATE_PRESENT_MIN_PX
 from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
 from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_torch, load_weights, save_torch, save_weights  # noqa: F401 (re-exported)
@@ -84,6 +85,9 @@ class TrainConfig:
     self_hidden_visible: bool = False
     # ... only on views with at least this many visible corners (0: on every view)
     self_hidden_min_visible: int = 0
+    # views with another gate in view too (>= GATE_PRESENT_MIN_PX of its pixels, ``other_gate_pixels``) come
+    # this many times per epoch: 6 % of the lab's views and a third of its squared error (docs/models.md)
+    two_gate_repeat: int = 1
 
 
 # what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
@@ -116,9 +120,30 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
     raise ValueError(model_kind)
 
 
+def epoch_views(train_np: dict, two_gate_repeat: int = 1) -> torch.Tensor:
+    """The indices one epoch draws (before its shuffle): every view once, those with another gate in view
+    (``other_gate_pixels`` >= GATE_PRESENT_MIN_PX) ``two_gate_repeat`` times."""
+    order = torch.arange(len(train_np["image"]))
+    if two_gate_repeat > 1:
+        two = torch.from_numpy(np.flatnonzero(train_np["other_gate_pixels"] >= GATE_PRESENT_MIN_PX))
+        order = torch.cat([order, two.repeat(two_gate_repeat - 1)])
+    return order
+
+
 def _split(cfg: TrainConfig):
     shv = {"self_hidden_visible": cfg.self_hidden_visible, "self_hidden_min_visible": cfg.self_hidden_min_visible}
-    train = load_arrays(cfg.train, cfg.limit, **shv)
+    if cfg.two_gate_repeat > 1:
+        from .datasets.spec import DatasetError
+
+        lacking = [str(d) for d in cfg.train if "other_gate_pixels" not in
+                   json.loads((Path(d) / "manifest.json").read_text()).get("labels", {})]
+        if lacking:
+            raise DatasetError(f"dataset error: two_gate_repeat needs the other_gate_pixels label, which "
+                               f"{', '.join(lacking)} was made without (before 2026-12-24); run the command that "
+                               "made it again (same seed, same images) to add it")
+        train = load_arrays(cfg.train, cfg.limit, extra=("other_gate_pixels",), **shv)
+    else:
+        train = load_arrays(cfg.train, cfg.limit, **shv)
     if cfg.val:
         val = load_arrays(cfg.val, **shv)
     else:
@@ -184,6 +209,8 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         raise ConfigError("train error: self_hidden_min_visible needs self_hidden_visible")
     if not 0 <= cfg.self_hidden_min_visible <= 3:
         raise ConfigError(f"train error: self_hidden_min_visible must be 0..3, got {cfg.self_hidden_min_visible}")
+    if not isinstance(cfg.two_gate_repeat, int) or cfg.two_gate_repeat < 1:
+        raise ConfigError(f"train error: two_gate_repeat must be a whole number >= 1, got {cfg.two_gate_repeat!r}")
     if cfg.augment_preset not in PRESETS:
         raise ConfigError(f"train error: augment_preset must be one of {', '.join(PRESETS)}, "
                           f"got {cfg.augment_preset!r}")
@@ -243,7 +270,12 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         print(f"[train] resumed from {ck_path} at epoch {start_epoch} (best val loss {best_loss:.4g})", file=log,
               flush=True)
     aug = TorchAugmenter(TorchAugmentConfig.preset(cfg.augment_preset)) if cfg.augment else None
-    n = len(tr["image"])
+    order = epoch_views(train_np, cfg.two_gate_repeat)
+    if cfg.two_gate_repeat > 1:
+        n_two = len(order) - len(tr["image"])
+        print(f"[train] {n_two // (cfg.two_gate_repeat - 1)} views with another gate in view, {cfg.two_gate_repeat} "
+              f"times each: {len(order)} views per epoch", file=log, flush=True)
+    n = len(order)
     stopped = "max epochs"
     t0 = time.time() - elapsed0
     if history and history[-1].get("stop", "").startswith("early stopping"):
@@ -260,7 +292,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
             raise ValueError(f"lr_schedule must be constant or cosine, got {cfg.lr_schedule!r}")
         model.train()
         g = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
-        perm = torch.randperm(n, generator=g)  # on the CPU: the same order on every device, and on resume
+        perm = order[torch.randperm(n, generator=g)]  # on the CPU: the same order on every device, and on resume
         # the augmentation's draws on the device, where it runs (a GPU is not left waiting on the CPU);
         # seeded apart from the permutation's stream
         g_aug = torch.Generator(device=device).manual_seed(cfg.seed * 100003 + epoch + (1 << 40))
@@ -285,7 +317,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         val = evaluate_loss(model, kind, va, device, aux_weight=cfg.aux_weight)
         rec = {"epoch": epoch + 1, "train_loss": run_loss / seen, "val_loss": val["loss"],
                "val_corner_loss": val["corner_loss"], "val_rmse_px": val["rmse_px"],
-               "images_per_s": seen / (time.time() - te), "time_s": time.time() - t0,
+               "views": seen, "images_per_s": seen / (time.time() - te), "time_s": time.time() - t0,
                "lr": opt.param_groups[0]["lr"]}
         improved = val["loss"] < best_loss
         if improved:

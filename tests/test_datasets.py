@@ -42,6 +42,10 @@ def _check_view(client, world, tidx, cam_pos, R, label, intr, shadows, lighting)
     assert label.gate_pixels == on_gate.sum()
     others = [b for g in world.gates if g is not gate for b in g.body_ids]
     assert label.other_gate_pixels == np.isin(seg, others).sum()
+    # the nearest other gate in view (>= 10 of its pixels), by its centre, or none
+    seen = [float(np.linalg.norm(g.centre - np.asarray(cam_pos, float))) for g in world.gates
+            if g is not gate and np.isin(seg, g.body_ids).sum() >= fmt.GATE_PRESENT_MIN_PX]
+    assert label.other_gate_distance == pytest.approx(min(seen, default=math.inf))
     uv = label.corners
     for k in np.flatnonzero(label.visible):
         iu, iv = int(round(uv[k, 0])), int(round(uv[k, 1]))

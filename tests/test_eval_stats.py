@@ -192,6 +192,18 @@ def test_views_with_a_second_gate_have_their_own_error_columns():
     e = two_gate_errors(pred, corners, visible, other)
     assert (e["1"]["n_images"], e["2+"]["n_images"]) == (2, 1)
     assert e["1"]["rmse_px"] == 0.0 and e["2+"]["rmse_px"] == pytest.approx(4.0)
+    assert "nearer" not in e  # a set made before the distance label
+    # with the distances: a two-gate view whose other gate is nearer than the labelled one (seen through it)
+    corners, visible = np.full((4, 4, 2), 80.0), np.ones((4, 4), bool)
+    pred = corners.copy()
+    pred[0] += 6.0
+    pred[1] += 2.0
+    other = np.array([50, 50, 0, 50])
+    e = two_gate_errors(pred, corners, visible, other, 0, np.array([0.7, 5.0, np.inf, 3.0]),
+                        np.array([4.6, 1.7, 2.0, 3.0]))
+    assert (e["nearer"]["n_images"], e["farther"]["n_images"], e["2+"]["n_images"]) == (1, 2, 3)
+    assert e["nearer"]["rmse_px"] == pytest.approx(6.0)
+    assert e["farther"]["rmse_px"] == pytest.approx(np.sqrt(2.0 ** 2 / 2))  # one view 2 px off, one exact
 
 
 # --------------------------------------------------------------------------- detectors, perturbations, CLI

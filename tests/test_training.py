@@ -173,9 +173,20 @@ def test_two_gate_views_come_k_times_per_epoch_and_an_old_dataset_is_refused(obl
     m = json.loads((old / "manifest.json").read_text())
     del m["labels"]["other_gate_pixels"]
     (old / "manifest.json").write_text(json.dumps(m))
+    # the views seen through a nearer gate: at least K times, whatever the two-gate repeat
+    a = load_arrays(oblique_lab, extra=("other_gate_pixels", "other_gate_distance", "distance"))
+    nearer = two & (a["other_gate_distance"] < a["distance"])
+    assert nearer.any() and (two & ~nearer).any()
+    counts = np.bincount(epoch_views(a, 2, 5).numpy(), minlength=len(two))
+    np.testing.assert_array_equal(counts, np.where(nearer, 5, np.where(two, 2, 1)))
     with pytest.raises(DatasetError, match=r"two_gate_repeat needs the other_gate_pixels label, which .*old was made"):
         train(TrainConfig(model="frontnet", train=[str(old)], out=str(tmp_path / "x"), two_gate_repeat=2), log=None)
     assert not (tmp_path / "x").exists()
+    m = json.loads((oblique_lab / "manifest.json").read_text())
+    del m["labels"]["other_gate_distance"]
+    (old / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(DatasetError, match=r"nearer_gate_repeat needs the other_gate_distance label"):
+        train(TrainConfig(model="frontnet", train=[str(old)], out=str(tmp_path / "x"), nearer_gate_repeat=3), log=None)
     with pytest.raises(Exception, match="two_gate_repeat must be a whole number >= 1"):
         train(TrainConfig(model="frontnet", train=[str(oblique_lab)], out=str(tmp_path / "y"), two_gate_repeat=0),
               log=None)

@@ -44,7 +44,8 @@ def cmd_train(args) -> int:
                       augment_preset=args.augment,
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
                       limit=args.limit, self_hidden_visible=args.self_hidden_visible,
-                      self_hidden_min_visible=args.self_hidden_min_visible, two_gate_repeat=args.two_gate_repeat)
+                      self_hidden_min_visible=args.self_hidden_min_visible, two_gate_repeat=args.two_gate_repeat,
+                      nearer_gate_repeat=args.nearer_gate_repeat)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
         import torch
 
@@ -232,6 +233,9 @@ def register(subparsers) -> None:
     tr.add_argument("--two-gate-repeat", type=_positive_int, default=1, metavar="K",
                     help="views with another gate in view too (the other_gate_pixels label, >= 10 px) come K "
                          "times per epoch (default 1: once, like every view)")
+    tr.add_argument("--nearer-gate-repeat", type=_positive_int, default=1, metavar="K",
+                    help="views whose other gate is nearer than the labelled one (seen past or through it; the "
+                         "other_gate_distance label) come at least K times per epoch")
     tr.set_defaults(func=cmd_train)
 
     ev = subparsers.add_parser("eval", help="Table II: params, MMAC, memory, RMSE float32/int8, with intervals",

@@ -87,7 +87,9 @@ def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float
             "self_hidden_errors": error_stats(pred, corners, labels["corner_state"] == STATE_SELF_HIDDEN, seed)}
            if "corner_state" in labels else {}),
         # views with another gate in the frame as well (>= GATE_PRESENT_MIN_PX of its pixels), and the others
-        **({"gates_in_view": two_gate_errors(pred, corners, visible, labels["other_gate_pixels"], seed)}
+        **({"gates_in_view": two_gate_errors(pred, corners, visible, labels["other_gate_pixels"], seed,
+                                             *((labels["other_gate_distance"], labels["distance"])
+                                               if "other_gate_distance" in labels else ()))}
            if "other_gate_pixels" in labels else {}),
     }
     for k in range(5):
@@ -97,14 +99,24 @@ def metrics(pred, vis_prob, present_prob, labels: dict, present_threshold: float
     return out
 
 
-def two_gate_errors(pred, corners, visible, other_gate_pixels, seed: int = 0) -> dict:
+def two_gate_errors(pred, corners, visible, other_gate_pixels, seed: int = 0, other_gate_distance=None,
+                    distance=None) -> dict:
     """``error_stats`` over the views with one gate in the frame (``"1"``) and with another gate in it too
     (``"2+"``: at least ``GATE_PRESENT_MIN_PX`` of its pixels; the label is still the nearest gate with a
-    corner in the image, ``datasets/generate.labelled_gate``)."""
+    corner in the image, ``datasets/generate.labelled_gate``). With the distances (datasets made since
+    2026-12-24, second version), ``"2+"`` is split too: ``"nearer"``, the other gate is nearer than the
+    labelled one (the target seen past or through a gate whose corners are out of the image), and
+    ``"farther"``."""
     two = np.asarray(other_gate_pixels) >= GATE_PRESENT_MIN_PX
     pred, corners, visible = np.asarray(pred), np.asarray(corners), np.asarray(visible, dtype=bool)
-    return {"1": error_stats(pred[~two], corners[~two], visible[~two], seed),
-            "2+": error_stats(pred[two], corners[two], visible[two], seed)}
+    out = {"1": error_stats(pred[~two], corners[~two], visible[~two], seed),
+           "2+": error_stats(pred[two], corners[two], visible[two], seed)}
+    if other_gate_distance is not None:
+        nearer = two & (np.asarray(other_gate_distance) < np.asarray(distance))
+        farther = two & ~nearer
+        out["nearer"] = error_stats(pred[nearer], corners[nearer], visible[nearer], seed)
+        out["farther"] = error_stats(pred[farther], corners[farther], visible[farther], seed)
+    return out
 
 
 def thresholds(det) -> tuple[float, float]:
@@ -155,12 +167,14 @@ def build_table(splits: dict[str, str | list[str]], models=None, weights_dir: st
 
     wd = Path(weights_dir) if weights_dir else WEIGHTS_DIR
     splits = {s: [d] if isinstance(d, (str, Path)) else list(d) for s, d in splits.items()}
-    data = {s: [(str(d), load_arrays(d, limit, extra=("corner_state",), optional=("other_gate_pixels",)))
+    data = {s: [(str(d), load_arrays(d, limit, extra=("corner_state", "distance"),
+                                     optional=("other_gate_pixels", "other_gate_distance")))
                 for d in dirs] for s, dirs in splits.items()}
-    for s, sets in data.items():  # the two-gate split only where every set of the split has the label
-        if not all("other_gate_pixels" in lab for _, lab in sets):
-            for _, lab in sets:
-                lab.pop("other_gate_pixels", None)
+    for s, sets in data.items():  # the two-gate splits only where every set of the split has the label
+        for key in ("other_gate_pixels", "other_gate_distance"):
+            if not all(key in lab for _, lab in sets):
+                for _, lab in sets:
+                    lab.pop(key, None)
     table = {"splits": {s: [str(d) for d in dirs] for s, dirs in splits.items()}, "seed": seed, "models": {}}
     if robustness:
         table["robustness"] = {"split": "lab", "perturbations": list(PERTURBATIONS), "seed": seed}
@@ -269,9 +283,13 @@ def errors_markdown(table: dict, split: str) -> list[str]:
     head = ["model", "precision"] + [f"{'all' if k == 'all' else k + ' visible'} (n={first[k]['n_images']})"
                                      for k in ("all", "4", "3", "2", "1")] + ["RMSE per set"]
     first_sh, first_2g = first_r.get("self_hidden_errors"), first_r.get("gates_in_view")
+    near = first_2g is not None and "nearer" in first_2g
     if first_2g is not None:
         head[-1:-1] = [f"one gate in view (n={first_2g['1']['n_images']})",
                        f"another gate in view too (n={first_2g['2+']['n_images']})"]
+    if near:
+        head[-1:-1] = [f"... the other gate nearer (n={first_2g['nearer']['n_images']})",
+                       f"... farther (n={first_2g['farther']['n_images']})"]
     if first_sh is not None:
         head.insert(-1, f"self-hidden corners (n={first_sh['n_corners']})")
 
@@ -280,6 +298,7 @@ def errors_markdown(table: dict, split: str) -> list[str]:
 
     rows = [[name, p] + [cell(r["errors"][k]) for k in ("all", "4", "3", "2", "1")]
             + ([cell(r["gates_in_view"]["1"]), cell(r["gates_in_view"]["2+"])] if first_2g is not None else [])
+            + ([cell(r["gates_in_view"]["nearer"]), cell(r["gates_in_view"]["farther"])] if near else [])
             + ([cell(r["self_hidden_errors"])] if first_sh is not None else [])
             + [", ".join(_f(x) for x in r["rmse_per_set"])]
             for name, p, r in _rows(table, split)]
@@ -287,7 +306,9 @@ def errors_markdown(table: dict, split: str) -> list[str]:
     return [f"Corner error (px), {split} ({n_sets} set{'s' * (n_sets > 1)}): RMSE [95 % bootstrap interval over "
             "images] / median / 99th percentile of the Euclidean corner error, by visible corners in the label"
             + ("; by the gates in the frame (another gate: >= "
-               f"{GATE_PRESENT_MIN_PX} of its pixels)" if first_2g is not None else "")
+               f"{GATE_PRESENT_MIN_PX} of its pixels" + ("; nearer: nearer than the labelled gate, seen past or "
+                                                         "through it" if near else "") + ")"
+               if first_2g is not None else "")
             + ("; and over the self-hidden corners (corner_state 5, not in the other columns)" if first_sh is not None
                else "") + ":", ""] + _md(head, rows)
 

@@ -88,6 +88,9 @@ class TrainConfig:
     # views with another gate in view too (>= GATE_PRESENT_MIN_PX of its pixels, ``other_gate_pixels``) come
     # this many times per epoch: 6 % of the lab's views and a third of its squared error (docs/models.md)
     two_gate_repeat: int = 1
+    # ... and those whose other gate is nearer than the labelled one (the target seen past or through a near gate
+    # whose corners are out of the image; ``other_gate_distance``): 1.5 % of the lab's views, its worst kind
+    nearer_gate_repeat: int = 1
 
 
 # what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
@@ -120,30 +123,38 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
     raise ValueError(model_kind)
 
 
-def epoch_views(train_np: dict, two_gate_repeat: int = 1) -> torch.Tensor:
+def epoch_views(train_np: dict, two_gate_repeat: int = 1, nearer_gate_repeat: int = 1) -> torch.Tensor:
     """The indices one epoch draws (before its shuffle): every view once, those with another gate in view
-    (``other_gate_pixels`` >= GATE_PRESENT_MIN_PX) ``two_gate_repeat`` times."""
-    order = torch.arange(len(train_np["image"]))
-    if two_gate_repeat > 1:
-        two = torch.from_numpy(np.flatnonzero(train_np["other_gate_pixels"] >= GATE_PRESENT_MIN_PX))
-        order = torch.cat([order, two.repeat(two_gate_repeat - 1)])
-    return order
+    (``other_gate_pixels`` >= GATE_PRESENT_MIN_PX) ``two_gate_repeat`` times, and those whose other gate is
+    nearer than the labelled one (``other_gate_distance`` < ``distance``) at least ``nearer_gate_repeat`` times."""
+    n = len(train_np["image"])
+    if two_gate_repeat == 1 and nearer_gate_repeat == 1:
+        return torch.arange(n)
+    two = train_np["other_gate_pixels"] >= GATE_PRESENT_MIN_PX
+    times = np.where(two, two_gate_repeat, 1)
+    if nearer_gate_repeat > 1:
+        nearer = two & (train_np["other_gate_distance"] < train_np["distance"])
+        times = np.where(nearer, np.maximum(times, nearer_gate_repeat), times)
+    return torch.from_numpy(np.repeat(np.arange(n), times))
 
 
 def _split(cfg: TrainConfig):
     shv = {"self_hidden_visible": cfg.self_hidden_visible, "self_hidden_min_visible": cfg.self_hidden_min_visible}
-    if cfg.two_gate_repeat > 1:
+    need = (("two_gate_repeat", ("other_gate_pixels",)),) if cfg.two_gate_repeat > 1 else ()
+    if cfg.nearer_gate_repeat > 1:
+        need += (("nearer_gate_repeat", ("other_gate_pixels", "other_gate_distance")),)
+    keys = tuple(dict.fromkeys(k for _, ks in need for k in ks)) + (("distance",) if cfg.nearer_gate_repeat > 1 else ())
+    for what, ks in need:
         from .datasets.spec import DatasetError
 
-        lacking = [str(d) for d in cfg.train if "other_gate_pixels" not in
-                   json.loads((Path(d) / "manifest.json").read_text()).get("labels", {})]
-        if lacking:
-            raise DatasetError(f"dataset error: two_gate_repeat needs the other_gate_pixels label, which "
-                               f"{', '.join(lacking)} was made without (before 2026-12-24); run the command that "
-                               "made it again (same seed, same images) to add it")
-        train = load_arrays(cfg.train, cfg.limit, extra=("other_gate_pixels",), **shv)
-    else:
-        train = load_arrays(cfg.train, cfg.limit, **shv)
+        for key in ks:
+            lacking = [str(d) for d in cfg.train if key not in
+                       json.loads((Path(d) / "manifest.json").read_text()).get("labels", {})]
+            if lacking:
+                raise DatasetError(f"dataset error: {what} needs the {key} label, which {', '.join(lacking)} was "
+                                   "made without (an older set); run the command that made it again (same seed, "
+                                   "same images) to add it")
+    train = load_arrays(cfg.train, cfg.limit, extra=keys, **shv)
     if cfg.val:
         val = load_arrays(cfg.val, **shv)
     else:
@@ -209,8 +220,9 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         raise ConfigError("train error: self_hidden_min_visible needs self_hidden_visible")
     if not 0 <= cfg.self_hidden_min_visible <= 3:
         raise ConfigError(f"train error: self_hidden_min_visible must be 0..3, got {cfg.self_hidden_min_visible}")
-    if not isinstance(cfg.two_gate_repeat, int) or cfg.two_gate_repeat < 1:
-        raise ConfigError(f"train error: two_gate_repeat must be a whole number >= 1, got {cfg.two_gate_repeat!r}")
+    for key in ("two_gate_repeat", "nearer_gate_repeat"):
+        if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
+            raise ConfigError(f"train error: {key} must be a whole number >= 1, got {getattr(cfg, key)!r}")
     if cfg.augment_preset not in PRESETS:
         raise ConfigError(f"train error: augment_preset must be one of {', '.join(PRESETS)}, "
                           f"got {cfg.augment_preset!r}")
@@ -270,11 +282,10 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
         print(f"[train] resumed from {ck_path} at epoch {start_epoch} (best val loss {best_loss:.4g})", file=log,
               flush=True)
     aug = TorchAugmenter(TorchAugmentConfig.preset(cfg.augment_preset)) if cfg.augment else None
-    order = epoch_views(train_np, cfg.two_gate_repeat)
-    if cfg.two_gate_repeat > 1:
-        n_two = len(order) - len(tr["image"])
-        print(f"[train] {n_two // (cfg.two_gate_repeat - 1)} views with another gate in view, {cfg.two_gate_repeat} "
-              f"times each: {len(order)} views per epoch", file=log, flush=True)
+    order = epoch_views(train_np, cfg.two_gate_repeat, cfg.nearer_gate_repeat)
+    if len(order) > len(tr["image"]):
+        print(f"[train] two-gate views x{cfg.two_gate_repeat}, other gate nearer x{cfg.nearer_gate_repeat}: "
+              f"{len(order)} views per epoch ({len(tr['image'])} distinct)", file=log, flush=True)
     n = len(order)
     stopped = "max epochs"
     t0 = time.time() - elapsed0

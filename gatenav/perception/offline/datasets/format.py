@@ -90,6 +90,7 @@ FIELDS: dict[str, tuple[str, tuple]] = {
     "gate_present": ("?", ()),
     "gate_pixels": ("i4", ()),
     "other_gate_pixels": ("i4", ()),
+    "other_gate_distance": ("f4", ()),
     "distance": ("f4", ()),
     "gate_in_cam": ("f4", (3,)),
     "gate_normal_in_cam": ("f4", (3,)),

@@ -78,6 +78,8 @@ LABEL_CONVENTIONS = {
     "gate_present": f">= {fmt.GATE_PRESENT_MIN_PX} target-gate pixels in view",
     "other_gate_pixels": "pixels of every other gate in view (the segmentation mask): a second gate in the frame "
     f"from {fmt.GATE_PRESENT_MIN_PX}",
+    "other_gate_distance": f"m, camera to the centre of the nearest other gate with >= {fmt.GATE_PRESENT_MIN_PX} pixels "
+    "in view (inf: none); below distance: the target is seen past or through a nearer gate",
     "camera_frame": "x right, y down, z forward (optical)",
     "histogram_order": "samples with 4, 3, 2, 1, 0 visible corners",
 }
@@ -228,7 +230,7 @@ class ShardGenerator:
             if label.n_visible != want:
                 self.stats["given_up"] += 1
             grey, seg = self._renderer.render(self.intr, cam_pos, R, segmentation=True)
-            label = confirm_with_mask(label, seg, gate, tuple(g for g in world.gates if g is not gate))
+            label = confirm_with_mask(label, seg, gate, tuple(g for g in world.gates if g is not gate), cam_pos)
             view = (grey, label, cam_pos, R, gate)
             if label.n_visible != want:
                 self.stats["mask_rejects"] += 1
@@ -270,6 +272,7 @@ class ShardGenerator:
             out["gate_present"][j] = lab.gate_present
             out["gate_pixels"][j] = lab.gate_pixels
             out["other_gate_pixels"][j] = lab.other_gate_pixels
+            out["other_gate_distance"][j] = lab.other_gate_distance
             out["distance"][j] = lab.distance
             out["gate_in_cam"][j] = lab.gate_in_cam
             out["gate_normal_in_cam"][j] = lab.gate_normal_in_cam

@@ -69,6 +69,9 @@ class ViewLabel:
     state: np.ndarray  # (4,) uint8
     gate_pixels: int = 0
     other_gate_pixels: int = 0  # of every other gate (confirm_with_mask): a second gate in view
+    # camera to the centre of the nearest other gate with >= GATE_PRESENT_MIN_PX pixels in view (inf: none); nearer
+    # than ``distance``: the labelled gate is seen past or through a near gate whose corners are out of the image
+    other_gate_distance: float = math.inf
     distance: float = 0.0
     gate_in_cam: np.ndarray | None = None
     gate_normal_in_cam: np.ndarray | None = None
@@ -161,15 +164,22 @@ def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos
     )
 
 
-def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo, others: tuple[GateInfo, ...] = ()) -> ViewLabel:
+def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo, others: tuple[GateInfo, ...] = (),
+                      cam_pos=None) -> ViewLabel:
     """Add the segmentation mask's verdict (state 4), the gate's pixel count and the ``others``' (every
-    other gate of the world)."""
+    other gate of the world), and with ``cam_pos`` the distance to the nearest of them in view."""
     # a gate is a handful of bodies: one comparison each beats np.isin's sort on a 160 x 160 mask
     on_gate = np.zeros(seg.shape, dtype=bool)
     for body in gate.body_ids:
         on_gate |= seg == body
     label.gate_pixels = int(on_gate.sum())
-    label.other_gate_pixels = sum(int((seg == body).sum()) for g in others for body in g.body_ids)
+    per_gate = [sum(int((seg == body).sum()) for body in g.body_ids) for g in others]
+    label.other_gate_pixels = sum(per_gate)
+    if cam_pos is not None:
+        cp = np.asarray(cam_pos, dtype=float)
+        seen = [math.sqrt((g.centre - cp).dot(g.centre - cp)) for g, n in zip(others, per_gate)
+                if n >= GATE_PRESENT_MIN_PX]
+        label.other_gate_distance = min(seen, default=math.inf)
     h, w = seg.shape
     for k in np.flatnonzero(label.state == STATE_VISIBLE):
         iu, iv = int(round(label.corners[k, 0])), int(round(label.corners[k, 1]))

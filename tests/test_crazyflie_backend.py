@@ -143,8 +143,10 @@ def test_gate_mission_over_crazyflie_passes_gates():
 def test_silent_link_posts_link_lost_and_invalidates_the_estimate():
     from gatenav.hal.backends.registry import build_hal
 
+    # 3 s after cflib's first packet, not the SITL's start: on a busy machine the connect alone can take that
+    silence = [{"at_s": 3.0, "kind": "link_stop", "link": "crtp", "after": "connect"}]
     with ServeProcess(CONFIG, {**FREE_PORTS, "sitl.sensors.camera.enabled": False,
-                               "sitl.crtp.silence_after_s": 3.0}) as sitl:
+                               "sitl.faults.inject": silence}) as sitl:
         cfg = _backend_config(sitl.ready, **{"mission.kind": "scripted", "crazyflie.aideck_uart_url": None})
         with build_hal(cfg) as hal:
             t0 = hal.clock.now()

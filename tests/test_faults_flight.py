@@ -186,8 +186,10 @@ def test_link_stop_on_the_crtp_server_lands_the_hardware_side():
     from gatenav.sitl.serve import ServeProcess
 
     config = REPO_ROOT / "configs" / "crazyflie_sitl.yaml"
-    t_stop = 14.0  # simulated (= wall) time of the serve process: well after cflib connected and took off
-    fault = {"sitl.faults.inject": [{"at_s": t_stop, "kind": "link_stop", "link": "crtp", "for_s": 1.0}]}
+    # 4 s after the take-off (in the hover, whenever cflib got the vehicle up): the SITL's own clock would race
+    # the client's connect on a busy machine
+    fault = {"sitl.faults.inject": [{"at_s": 4.0, "kind": "link_stop", "link": "crtp", "for_s": 1.0,
+                                     "after": "takeoff"}]}
     with ServeProcess(config, {"sitl.crtp.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
                                **fault}) as sitl:
         cfg = load_config(config, {"crazyflie.uri": sitl.ready["crtp"], "crazyflie.aideck_uart_url": None,
@@ -297,7 +299,8 @@ def test_faults_are_checked_when_the_config_is_loaded():
         ({"at_s": 1, "kind": "flow_blind", "for_s": 0}, r"inject\.0\.for_s: Input should be greater than 0"),
         ({"at_s": 1, "kind": "flow_blnd"}, r"inject\.0\.kind: Input should be 'uart_drop'"),
         ({"at_s": 1, "kind": "flow_blind", "when": 2}, r"inject\.0\.when: unknown key \(allowed: after, at_s, delay_s"),
-        ({"at_s": 1, "kind": "flow_blind", "after": "launch"}, r"inject\.0\.after: Input should be 'start' or 'takeoff'"),
+        ({"at_s": 1, "kind": "flow_blind", "after": "launch"}, r"inject\.0\.after: Input should be 'start', 'takeoff' or "),
+        ({"at_s": 1, "kind": "flow_blind", "after": "connect"}, r"inject\[0\] \(after: connect\) needs a link"),
         ({"at_s": 1, "kind": "link_stop"}, r"sitl\.faults: inject\[0\] \(link_stop\) needs sitl\.crtp\.enabled or "
                                            r"sitl\.mavlink\.enabled"),
     ]

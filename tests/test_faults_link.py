@@ -429,3 +429,38 @@ def test_silent_mavlink_link_is_reported_as_link_lost_not_landed():
     assert z > 0.2  # it was last heard in the air
     heard = float(out.split("last heard at ")[1].split(" s")[0])
     assert heard > 2.0 and s["sim_time_s"] - heard > 5.0
+
+
+def test_a_fault_after_connect_counts_from_the_first_datagram_a_client_sent():
+    """``after: connect``: at_s counts from the first datagram the link server heard (the client's own clock
+    of "connected"), and a vehicle nobody talks to never gets the fault."""
+    from gatenav.config import REPO_ROOT, load_config
+    from gatenav.sitl.session import SitlSession
+
+    fault = [{"at_s": 0.5, "kind": "link_stop", "link": "crtp", "after": "connect"}]
+    session = SitlSession(load_config(REPO_ROOT / "configs" / "crazyflie_sitl.yaml",
+                                      {"sitl.crtp.port": 0, "sitl.uart.port": 0, "sitl.sensors.camera.enabled": False,
+                                       "sitl.realtime": False, "sitl.faults.inject": fault}))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sim = session.sim
+        crtp = next(srv for srv in sim.link_servers if srv.name == "crtp")
+        host, port = crtp.uri.removeprefix("udp://").split(":")
+        sim.run_until(1.0)
+        assert crtp.first_heard_t is None and not crtp.silenced  # nobody yet: no fault, whatever the time
+        sock.sendto(bytes([0xFF]), (host, int(port)))  # a CRTP null packet (port 15, channel 3)
+        for _ in range(200):
+            sim.run_until(sim.t + 0.01)
+            if crtp.first_heard_t is not None:
+                break
+        t_heard = crtp.first_heard_t
+        assert t_heard is not None and t_heard >= 1.0
+        sim.run_until(t_heard + 0.4)
+        assert not crtp.silenced
+        sim.run_until(t_heard + 0.6)
+        assert crtp.silenced
+        starts = [e["t"] for e in sim.faults.report()["log"] if e["event"] == "starts"]
+        assert starts == pytest.approx([t_heard + 0.5], abs=0.003)
+    finally:
+        sock.close()
+        session.close()

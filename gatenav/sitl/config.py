@@ -196,10 +196,11 @@ class FaultSpec(_Section):
     (``link``) neither answer nor listen. ``after: takeoff`` counts ``at_s`` from the first tick the
     vehicle is ``TAKEOFF_RISE_M`` above where it started, not from the simulation's start: a client in
     another process (cflib, pymavlink, a ground station) connects and takes off after a delay of its own,
-    so "mid-flight" is only sure on that clock."""
+    so "mid-flight" is only sure on that clock. ``after: connect`` counts from the first thing a link
+    server heard from a client (the fault's own link for link_stop, else any link)."""
 
     at_s: float = Field(ge=0, allow_inf_nan=False)  # simulated time it starts (counted from ``after``)
-    after: Literal["start", "takeoff"] = "start"
+    after: Literal["start", "takeoff", "connect"] = "start"
     kind: Literal["uart_drop", "uart_delay", "gap8_kill", "flow_blind", "tof_cap", "link_stop"]
     for_s: float | None = Field(None, gt=0, allow_inf_nan=False)
     delay_s: float | None = Field(None, gt=0, allow_inf_nan=False)  # uart_delay
@@ -261,6 +262,9 @@ class SitlConfig(_Section):
             wanted = list(links) if f.link == "all" else [f.link]
             if f.kind == "link_stop" and not any(links[k] for k in wanted):
                 raise ValueError(f"inject[{i}] (link_stop) needs {' or '.join(f'sitl.{k}.enabled' for k in wanted)}")
+            if f.after == "connect" and not any(links.values()):
+                raise ValueError(f"inject[{i}] (after: connect) needs a link a client connects to: "
+                                 "sitl.crtp.enabled, sitl.mavlink.enabled or sitl.aideck_wifi.enabled")
         return faults
 
     @model_validator(mode="after")

@@ -4,7 +4,8 @@ One device on the simulation's schedule (``faults``, the first entry of the ``im
 that starts at T acts on every device of the tick at T; only registered when a fault is configured).
 Each tick it works out which faults are active (``at_s <= t < at_s + for_s``; no ``for_s``: to the
 end; with ``after: takeoff``, t counts from the first tick the vehicle is ``TAKEOFF_RISE_M`` above its
-start, and the fault waits for ever on a vehicle that never takes off), posts a ``fault`` event when one starts or ends, and holds the state the devices read:
+start, and the fault waits for ever on a vehicle that never takes off; with ``after: connect``, from the
+first datagram or connection a link server heard from a client), posts a ``fault`` event when one starts or ends, and holds the state the devices read:
 
 =============  =====================================================  ==============================
 kind           what it does                                           where it acts
@@ -54,6 +55,7 @@ class FaultInjector:
         self._rise = rise  # height above where the vehicle started, for ``after: takeoff``
         self.takeoff_t: float | None = None  # when it first rose TAKEOFF_RISE_M (only watched if a fault asks)
         self._watch_takeoff = any(f.after == "takeoff" for f in self.faults)
+        self._watch_connect = any(f.after == "connect" for f in self.faults)
         self._post = post
         self._link_servers = link_servers
         self._active = [False] * len(self.faults)
@@ -81,8 +83,9 @@ class FaultInjector:
             self._post(VehicleEvent(t, "fault", f"takeoff seen: faults after takeoff count from {t:.2f} s",
                                     {"takeoff_t": t}))
         changed = False
+        servers = self._link_servers() if self._watch_connect else ()
         for i, f in enumerate(self.faults):
-            t0 = 0.0 if f.after == "start" else self.takeoff_t
+            t0 = 0.0 if f.after == "start" else self.takeoff_t if f.after == "takeoff" else self._connect_t(f, servers)
             if t0 is None:
                 on = False
             else:
@@ -99,6 +102,13 @@ class FaultInjector:
             self._apply()
         if self.uart is not None:
             self.uart.flush()
+
+    @staticmethod
+    def _connect_t(f: FaultSpec, servers) -> float | None:
+        """When a client was first heard: on the fault's own link for link_stop (naming one), else on any."""
+        named = f.link if f.kind == "link_stop" and f.link != "all" else None
+        heard = [s.first_heard_t for s in servers if s.first_heard_t is not None and named in (None, s.name)]
+        return min(heard, default=None)
 
     def _apply(self) -> None:
         active = [f for f, on in zip(self.faults, self._active) if on]

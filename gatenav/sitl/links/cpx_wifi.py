@@ -180,6 +180,7 @@ class CpxWifiServer(LinkServer):
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # a detection must not wait for Nagle
         self.client = conn
+        self._heard()
         self._rx = WifiPacketDecoder()
         self._tx.clear()
         self._uart.reset()  # a packet half-received before nobody was listening is not sent half

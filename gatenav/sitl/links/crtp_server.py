@@ -191,6 +191,7 @@ class CrtpServer(LinkServer):
             return
         for data, addr in datagrams(self.sock, 2048, lambda: self._drop("recv_error")):
             self.c.rx += 1
+            self._heard()
             if self._silenced():
                 self._drop("silenced")
                 continue

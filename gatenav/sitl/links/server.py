@@ -26,8 +26,15 @@ class LinkServer:
         self.silence_after_s = silence_after_s
         # set by the simulation while a link_stop fault names this link: it neither answers nor listens
         self.silenced = False
+        # simulated time of the first datagram or connection from a client (a fault's ``after: connect``)
+        self.first_heard_t: float | None = None
         self._closed = False
         self.sock: socket.socket | None = None
+
+    def _heard(self) -> None:
+        """A client's datagram or connection arrived (silenced or not): the clock of ``after: connect``."""
+        if self.first_heard_t is None:
+            self.first_heard_t = self.vehicle.t
 
     def _silenced(self) -> bool:
         """Deaf and mute now: a fault is on, or ``silence_after_s`` has passed."""

@@ -296,6 +296,7 @@ class MavlinkEndpoint(CommandsMixin, TelemetryMixin, LinkServer):
                     continue
                 parsed += 1
                 self.counts["rx_datagrams"] += 1
+                self._heard()
                 if self._silenced():
                     self.counts["silenced"] += 1
                     continue

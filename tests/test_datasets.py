@@ -449,6 +449,12 @@ def test_cli_generate_and_inspect(tmp_path, capsys):
     assert _run(["dataset", "inspect", str(out)]) == 0
     text = capsys.readouterr().out
     assert "domain lab, seed 3, 12 images" in text and "checksums: ok" in text
+    from gatenav.perception.offline.data import load_arrays
+
+    a = load_arrays(out, extra=("other_gate_pixels", "other_gate_distance", "distance"))
+    two = a["other_gate_pixels"] >= 10
+    assert (f"another gate in view: {two.sum()} (nearer than the labelled one: "
+            f"{(two & (a['other_gate_distance'] < a['distance'])).sum()})") in text
     from PIL import Image
 
     sheet = Image.open(out / "contact_sheet.png")

@@ -43,6 +43,7 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
     shadows = 0
     front = 0
     per_corner = np.zeros(4, dtype=int)
+    two_gate = nearer = None  # views with another gate in view, and those whose other gate is nearer (newer sets)
     for i, sh in enumerate(reader.shards):
         if sh["file"] in bad:
             continue
@@ -55,6 +56,11 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
         shadows += int(a["shadows"].sum())
         front += int(a["from_front"].sum())
         per_corner += a["visible"].sum(axis=0)
+        if "other_gate_pixels" in a:
+            two = a["other_gate_pixels"] >= fmt.GATE_PRESENT_MIN_PX
+            two_gate = (two_gate or 0) + int(two.sum())
+            if "other_gate_distance" in a:
+                nearer = (nearer or 0) + int((two & (a["other_gate_distance"] < a["distance"])).sum())
     d = np.concatenate(dist) if dist else np.zeros(0)
     stats = {
         "directory": str(directory),
@@ -72,6 +78,8 @@ def statistics(directory: str | os.PathLike, check: bool = True) -> dict:
         "gate_present": present,
         "from_front": front,
         "shadows": shadows,
+        "two_gate_views": two_gate,
+        "other_gate_nearer_views": nearer,
         "distance_m": [float(d.min()), float(np.median(d)), float(d.max())] if len(d) else [],
         "intrinsics": m["intrinsics"],
     }
@@ -96,6 +104,10 @@ def format_statistics(s: dict) -> str:
         f"visible per corner (TL BL BR TR): {s['visible_per_corner']}",
         f"gate present: {s['gate_present']}; seen from the front: {s['from_front']}; with shadows: {s['shadows']}",
     ]
+    if s.get("two_gate_views") is not None:
+        lines.append(f"another gate in view: {s['two_gate_views']}"
+                     + (f" (nearer than the labelled one: {s['other_gate_nearer_views']})"
+                        if s.get("other_gate_nearer_views") is not None else ""))
     if s["distance_m"]:
         lines.append(f"distance to gate (m): min {s['distance_m'][0]:.2f}, median {s['distance_m'][1]:.2f}, max {s['distance_m'][2]:.2f}")
     i = s["intrinsics"]

@@ -5,7 +5,8 @@ that starts at T acts on every device of the tick at T; only registered when a f
 Each tick it works out which faults are active (``at_s <= t < at_s + for_s``; no ``for_s``: to the
 end; with ``after: takeoff``, t counts from the first tick the vehicle is ``TAKEOFF_RISE_M`` above its
 start, and the fault waits for ever on a vehicle that never takes off; with ``after: connect``, from the
-first datagram or connection a link server heard from a client), posts a ``fault`` event when one starts or ends, and holds the state the devices read:
+first datagram or connection a link server heard from a client), posts a ``fault`` event when one
+starts or ends, and holds the state the devices read:
 
 =============  =====================================================  ==============================
 kind           what it does                                           where it acts

@@ -50,7 +50,8 @@ import torch
 import torch.nn.functional as F
 
 from .data import PRESETS, TorchAugmentConfig, TorchAugmenter, images_to_input, load_arrays, to_tensors
-from .datasets.format import GATE_PRESENT_MIN_PX
+from .datasets.format import GATE_PRESENT_MIN_PX, DatasetReader
+from .datasets.spec import DatasetError
 from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
 from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_torch, load_weights, save_torch, save_weights  # noqa: F401 (re-exported)
@@ -140,20 +141,19 @@ def epoch_views(train_np: dict, two_gate_repeat: int = 1, nearer_gate_repeat: in
 
 def _split(cfg: TrainConfig):
     shv = {"self_hidden_visible": cfg.self_hidden_visible, "self_hidden_min_visible": cfg.self_hidden_min_visible}
-    need = (("two_gate_repeat", ("other_gate_pixels",)),) if cfg.two_gate_repeat > 1 else ()
-    if cfg.nearer_gate_repeat > 1:
-        need += (("nearer_gate_repeat", ("other_gate_pixels", "other_gate_distance")),)
-    keys = tuple(dict.fromkeys(k for _, ks in need for k in ks)) + (("distance",) if cfg.nearer_gate_repeat > 1 else ())
-    for what, ks in need:
-        from .datasets.spec import DatasetError
-
-        for key in ks:
-            lacking = [str(d) for d in cfg.train if key not in
-                       json.loads((Path(d) / "manifest.json").read_text()).get("labels", {})]
+    # the labels the epoch's repeats are drawn by, checked per set first: an older set is refused by name
+    needs = {"two_gate_repeat": ("other_gate_pixels",) if cfg.two_gate_repeat > 1 else (),
+             "nearer_gate_repeat": ("other_gate_pixels", "other_gate_distance") if cfg.nearer_gate_repeat > 1 else ()}
+    for what, keys in needs.items():
+        for key in keys:
+            lacking = [str(d) for d in cfg.train if key not in DatasetReader(d).manifest.get("labels", {})]
             if lacking:
                 raise DatasetError(f"dataset error: {what} needs the {key} label, which {', '.join(lacking)} was "
                                    "made without (an older set); run the command that made it again (same seed, "
                                    "same images) to add it")
+    keys = tuple(dict.fromkeys(k for ks in needs.values() for k in ks))
+    if needs["nearer_gate_repeat"]:
+        keys += ("distance",)
     train = load_arrays(cfg.train, cfg.limit, extra=keys, **shv)
     if cfg.val:
         val = load_arrays(cfg.val, **shv)

@@ -27,7 +27,8 @@ are the world position and 3..5 the velocity in every filter; any further ones a
 fills in the hooks below (``_propagate``, the Jacobians, ``_stop_at_floor``, the velocity frame); it
 sets up its own constants before calling ``super().__init__``, which ends with :meth:`reset`.
 
-Per-IMU-sample math is plain Python floats; numpy only inside the predictions and updates. A NaN
+Per-IMU-sample math is plain Python floats; numpy (or, for the kalman filter, its compiled kernel) only
+inside the predictions and updates. A NaN
 or inf in any input is ignored and counted in :attr:`OnboardEstimator.dropped`; invalid,
 too-tilted and gated samples are counted in :attr:`OnboardEstimator.rejected`.
 """
@@ -195,6 +196,12 @@ class OnboardEstimator:
 
     def _finalize(self) -> None:
         """After a measurement update: move an error state into the nominal one; nothing by default."""
+
+    def _measure(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray) -> None:
+        """One measurement into the filter: the EKF update, :meth:`_finalize`, :meth:`_condition`."""
+        ekf_step.update(self._ekf, z, H, hx, R)
+        self._finalize()
+        self._condition()
 
     def _stop_at_floor(self, x: np.ndarray) -> None:
         """The position was just clamped to z = 0: remove the velocity into the floor from ``x``."""
@@ -507,9 +514,7 @@ class OnboardEstimator:
             self._gate_outcome(True)
             return
         self._gate_outcome(False)
-        ekf_step.update(ekf, self._z1, H, np.array([[h]]), self._R1)
-        self._finalize()
-        self._condition()
+        self._measure(self._z1, H, np.array([[h]]), self._R1)
         self.updates["range"] += 1
         self._t_range_ok = s.timestamp
 
@@ -566,10 +571,8 @@ class OnboardEstimator:
         zm = self._z2
         zm[0, 0] = dpx * FLOW_RESOLUTION
         zm[1, 0] = dpy * FLOW_RESOLUTION
-        ekf_step.update(ekf, zm, H, hx, self._R2)
-        self._finalize()
+        self._measure(zm, H, hx, self._R2)
         self._t_flow = s.timestamp
-        self._condition()
         self.updates["flow"] += 1
         self._t_flow_ok = s.timestamp
 

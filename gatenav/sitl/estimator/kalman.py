@@ -1,7 +1,6 @@
 """The firmware's error-state EKF (``estimator_kalman.c`` / ``kalman_core.c``; Mueller, Hamer and D'Andrea 2015).
 
-``EstimatorConfig.attitude = "kalman"`` (the default). One filterpy :class:`ExtendedKalmanFilter`
-over the 9 error states of ``kalman_core``: position x, y, z (world), velocity px, py, pz in the
+``EstimatorConfig.attitude = "kalman"`` (the default). An EKF over the 9 error states of ``kalman_core``: position x, y, z (world), velocity px, py, pz in the
 *body* frame and the attitude error D0, D1, D2 (a small rotation in the body frame,
 R_true = R exp([D]x)). The attitude itself is the quaternion beside the filter (integrated from the
 gyro at the IMU rate by the base class, so :meth:`attitude_rpy` is current at 500 Hz); after every
@@ -22,6 +21,12 @@ accelerometer, no zero-velocity update.
 Updates (the base class's ``mm_tof.c`` / ``mm_flow.c`` models) with analytic Jacobians including the
 attitude terms; the ToF behind an innovation gate (:class:`InnovationGate`, ``TOF_GATE_*``), and
 without flow for ``FLOW_LOSS_S`` a weak prior on the body x/y velocity.
+
+The arithmetic of the prediction and of every update (update, finalize, conditioning) is compiled
+(:mod:`kalman_kernel`, one call each, in place on ``x`` and ``P``); a filterpy
+:class:`ExtendedKalmanFilter` still holds the arrays, and the tests check the kernel against filterpy's
+update and predict. What stays here is the model: when to predict and with what, the Jacobians of
+the measurements, the innovation gate, the ground and flow-loss updates.
 """
 
 from __future__ import annotations
@@ -32,11 +37,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, skew, to_world
+from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_world
 from gatenav.hal.types import Vec3
 
-from . import ekf_step
-from .base import OnboardEstimator
+from . import kalman_kernel
+from .base import MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS, OnboardEstimator
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
@@ -80,13 +85,6 @@ TOF_GATE_MAX_REJECTS = 10
 ROTOR_DRAG_PER_S = 0.0
 # kalman_core.c state indices
 KC_X, KC_Y, KC_Z, KC_PX, KC_PY, KC_PZ, KC_D0, KC_D1, KC_D2 = range(9)
-_I3 = np.eye(3)
-
-
-def _small_rotation(x: float, y: float, z: float) -> np.ndarray:
-    """exp(-[v]x) to second order, I - [v]x + [v]x^2 / 2 (kalman_core.c's finalize matrix)."""
-    S = skew((x, y, z))
-    return _I3 - S + 0.5 * (S @ S)
 
 
 class _ErrorStateEKF(ExtendedKalmanFilter):
@@ -139,7 +137,10 @@ class KalmanEstimator(OnboardEstimator):
         self._z3 = np.zeros((3, 1))
         self._R3 = np.eye(3) * ZUPT_STD_MPS**2
         self._R_noflow = np.eye(2) * FLOW_LOSS_STD_MPS**2
+        self._z_zero2 = np.zeros((2, 1))
+        self._q4 = np.zeros(4)  # the quaternion handed to the kernel (x, y, z, w)
         self._tof_gate = InnovationGate(TOF_GATE_SIGMA, TOF_GATE_MAX_REJECTS)
+        kalman_kernel.warm_up()
         super().__init__(cfg, flow_cfg, imu_rate_hz)
 
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
@@ -162,11 +163,13 @@ class KalmanEstimator(OnboardEstimator):
         vz = (az * dt + PROC_NOISE_VEL) ** 2
         drp = (MEAS_NOISE_GYRO_ROLLPITCH * dt + PROC_NOISE_ATT) ** 2
         dyaw = (MEAS_NOISE_GYRO_YAW * dt + PROC_NOISE_ATT) ** 2
-        self._ekf.Q = np.diag([pxy, pxy, pz, vxy, vxy, vz, drp, drp, dyaw])
+        self._qdiag = np.array([pxy, pxy, pz, vxy, vxy, vz, drp, drp, dyaw])
+        self._ekf.Q = np.diag(self._qdiag)
         self._dt = dt
 
     def _propagate(self, t: float, dt: float, fresh: bool) -> None:
-        """kalman_core.c kalmanCorePredict: nonlinear state propagation, analytic Jacobian F."""
+        """kalman_core.c kalmanCorePredict: nonlinear state propagation, analytic Jacobian F, P <- F P F^T + Q
+        (the arithmetic in :func:`kalman_kernel.propagate`)."""
         if abs(dt - self._dt) > 1e-9:
             self._build_q(dt)
         ax, ay, az = self._acc_last
@@ -175,64 +178,9 @@ class KalmanEstimator(OnboardEstimator):
         if flying:  # quadIsFlying: thrust is along body z only (rotor drag neglected)
             ax = ay = 0.0
         kd = ROTOR_DRAG_PER_S if flying else 0.0
-        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
-        if fresh:
-            # The quaternion already holds the gyro integrated to t (on_imu); the translation is
-            # propagated with the attitude at the middle of the interval: q (x) (1, -omega dt / 4).
-            h = -0.25 * dt
-            hx, hy, hz = wx * h, wy * h, wz * h
-            mw = qw - qx * hx - qy * hy - qz * hz
-            mx = qx + qw * hx + qy * hz - qz * hy
-            my = qy + qw * hy - qx * hz + qz * hx
-            mz = qz + qw * hz + qx * hy - qy * hx
-            rn = 1.0 / math.sqrt(mw * mw + mx * mx + my * my + mz * mz)
-            qx, qy, qz, qw = mx * rn, my * rn, mz * rn, mw * rn
-        else:  # no IMU sample since the last prediction: nothing rotated, and nothing to integrate
-            wx = wy = wz = 0.0
-        R = rowmajor_from_quat(qx, qy, qz, qw)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-
         ekf = self._ekf
-        X, Y, Z, px, py, pz = ekf.x[0:6, 0].tolist()
-        if kd:
-            ax = -kd * px
-            ay = -kd * py
-        # body velocity: dv/dt = a - omega x v - g R^T e_z
-        g = GRAVITY
-        dvx = ax - (wy * pz - wz * py) - g * r20
-        dvy = ay - (wz * px - wx * pz) - g * r21
-        dvz = az - (wx * py - wy * px) - g * r22
-        # position: R (v + dv dt / 2) dt
-        hdt = 0.5 * dt
-        mx, my, mz = px + hdt * dvx, py + hdt * dvy, pz + hdt * dvz
-        xn = np.empty((9, 1))
-        xn[:, 0] = (
-            X + dt * (r00 * mx + r01 * my + r02 * mz),
-            Y + dt * (r10 * mx + r11 * my + r12 * mz),
-            Z + dt * (r20 * mx + r21 * my + r22 * mz),
-            px + dt * dvx,
-            py + dt * dvy,
-            pz + dt * dvz,
-            0.0,
-            0.0,
-            0.0,
-        )
-
-        # Jacobian (kalman_core.c's A), with the attitude error as R_true = R exp([D]x)
-        F = self._F
-        Rm = np.array(R).reshape(3, 3)
-        F[0:3, 3:6] = Rm * dt  # position from body velocity
-        F[0:3, 6:9] = (Rm @ skew((px, py, pz))) * -dt  # position from attitude error: -R [v]x dt
-        F[3:6, 3:6] = _I3 - skew((wx, wy, wz)) * dt  # body velocity from body velocity: I - [omega]x dt
-        if kd:
-            F[3, 3] -= kd * dt
-            F[4, 4] -= kd * dt
-        F[3:6, 6:9] = skew((r20, r21, r22)) * (-g * dt)  # body velocity from attitude error: -g [R^T e_z]x dt
-        # attitude error from attitude error: exp(-[omega dt]x) (the firmware uses omega dt / 2 here)
-        F[6:9, 6:9] = _small_rotation(wx * dt, wy * dt, wz * dt)
-        ekf.x = xn
-        ekf.F = F
-        ekf_step.predict_covariance(ekf)
+        kalman_kernel.propagate(ekf.x, ekf.P, self._F, self._qdiag, self._qx, self._qy, self._qz, self._qw,
+                                ax, ay, az, wx, wy, wz, dt, kd, fresh)
 
         if self._flying is False:
             ax, ay, az = self._acc_last
@@ -254,52 +202,37 @@ class KalmanEstimator(OnboardEstimator):
     def _no_flow_update(self) -> None:
         """No flow for a while: the weak prior body x/y velocity = 0 +- FLOW_LOSS_STD_MPS."""
         ekf = self._ekf
-        # NB: self._z2 is the flow update's buffer, so it holds the last flow measurement rather than 0
-        # (as before the package split; changing it changes the flights)
-        ekf_step.update(ekf, self._z2, self._H_zupt[0:2], ekf.x[3:5].copy(), self._R_noflow)
-        self._finalize()
-        self._condition()
+        self._measure(self._z_zero2, self._H_zupt[0:2], ekf.x[3:5].copy(), self._R_noflow)
         self.updates["no_flow"] += 1
 
     def _zupt(self) -> None:
         """At rest on the ground: body velocity = 0 (with the full accelerometer this levels the tilt)."""
         ekf = self._ekf
-        ekf_step.update(ekf, self._z3, self._H_zupt, ekf.x[3:6].copy(), self._R3)
-        self._finalize()
-        self._condition()
+        self._measure(self._z3, self._H_zupt, ekf.x[3:6].copy(), self._R3)
         self.updates["zupt"] += 1
 
     # ------------------------------------------------------------------ updates
 
-    def _finalize(self) -> None:
-        """kalman_core.c kalmanCoreFinalize: move the attitude error D into the quaternion, D = 0, and
-        rotate the covariance with the reference: P <- A P A^T, A_DD = exp(-[D/2]x) to second order
-        (first order in D this is the exact Jacobian of the reset, I - [D]x / 2)."""
+    def _measure(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray) -> None:
+        """Update, finalize (kalman_core.c kalmanCoreFinalize: the attitude error into the quaternion,
+        P rotated with it) and condition, in one :func:`kalman_kernel.measure` call."""
+        q = self._q4
+        q[0], q[1], q[2], q[3] = self._qx, self._qy, self._qz, self._qw
         ekf = self._ekf
-        x = ekf.x
-        v0, v1, v2 = x[6, 0], x[7, 0], x[8, 0]
-        if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
-            return
-        angle = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-        if not angle < 10.0:  # kalman_core.c: a diverged error is not applied
-            x[6:9, 0] = 0.0
-            return
-        ca = math.cos(0.5 * angle)
-        sa = math.sin(0.5 * angle) / angle
-        dx, dy, dz, dw = sa * v0, sa * v1, sa * v2, ca
-        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        rn = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self._qx, self._qy, self._qz, self._qw = nx * rn, ny * rn, nz * rn, nw * rn
+        status = kalman_kernel.measure(ekf.x, ekf.P, np.ascontiguousarray(H), hx, z, R, q, self._min_cov,
+                                       MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS)
+        self._qx, self._qy, self._qz, self._qw = q.tolist()
         self._rpy = None
-        x[6:9, 0] = 0.0
-        A = _small_rotation(0.5 * v0, 0.5 * v1, 0.5 * v2)
-        P = ekf.P
-        P[:, 6:9] = P[:, 6:9] @ A.T
-        P[6:9, :] = A @ P[6:9, :]
+        self._healthy = status == kalman_kernel.HEALTHY
+
+    def _condition(self) -> None:
+        """base.OnboardEstimator._condition, in :func:`kalman_kernel.condition`."""
+        q = self._q4
+        q[0], q[1], q[2], q[3] = self._qx, self._qy, self._qz, self._qw
+        ekf = self._ekf
+        status = kalman_kernel.condition(ekf.x, ekf.P, q, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
+                                         MAX_VELOCITY_MPS)
+        self._healthy = status == kalman_kernel.HEALTHY
 
     def _stop_at_floor(self, x: np.ndarray) -> None:
         """Remove the world-z component (into the floor) of the body velocity."""

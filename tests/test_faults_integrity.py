@@ -23,10 +23,10 @@ from gatenav.hal.config_base import ConfigError
 from gatenav.perception import model_files
 from gatenav.perception.model_files import (MANIFEST_NAME, WEIGHTS_DIR, read_sums, sha256_file, sidecar_path,
                                             verify, write_file, write_sidecar)
-from gatenav.perception.registry import build_detector, detector_names, detector_spec, shipped_weights
+from gatenav.perception.registry import build_detector, detector_spec, shipped_detector_names, shipped_weights
 
 ROOT = Path(__file__).resolve().parents[1]
-INT8 = [n for n in detector_names() if "int8" in detector_spec(n).precisions]
+INT8 = [n for n in shipped_detector_names() if "int8" in detector_spec(n).precisions]
 
 
 def _flip(path: Path, offset: int, n: int = 8) -> None:
@@ -58,12 +58,12 @@ def test_the_manifest_lists_every_shipped_weight_file_with_its_checksum():
     for name, digest in sums.items():
         assert sha256_file(WEIGHTS_DIR / name) == digest, f"{name}: SHA256SUMS is stale (scripts/model_cards.py --checksums)"
     # every file the registry may hand out is covered
-    for name in detector_names():
+    for name in shipped_detector_names():
         for precision in detector_spec(name).precisions:
             for runtime in ("torch", "onnxruntime"):
                 assert shipped_weights(name, precision, runtime).name in sums
     # the model cards carry the same checksums
-    for name in detector_names():
+    for name in shipped_detector_names():
         card = (WEIGHTS_DIR / f"{name}.md").read_text()
         for f in sums:
             if Path(f).stem in (name, f"{name}_int8"):
@@ -95,7 +95,7 @@ def test_each_card_says_how_its_int8_file_was_calibrated():
 
 
 def test_every_shipped_file_loads_verified():
-    for name in detector_names():
+    for name in shipped_detector_names():
         for precision in detector_spec(name).precisions:
             for runtime in ("torch", "onnxruntime"):
                 path = shipped_weights(name, precision, runtime)

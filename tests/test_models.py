@@ -9,6 +9,7 @@ from gatenav.perception.offline.evaluate import metrics, rmse_px
 from gatenav.perception.offline.export import fold_batchnorm
 from gatenav.perception import registry
 from gatenav.perception.registry import (DetectorSpec, build_model, canonical_name, detector_choices, detector_names,
+                                         shipped_detector_names,
                                          detector_spec, model_id, register_detector)
 from gatenav.perception.models.decode import decode, gaussian_heatmaps, heatmap_argmax
 
@@ -114,17 +115,19 @@ def test_folding_batchnorm_keeps_the_output(name):
 
 
 def test_the_registry_holds_names_aliases_ids_kinds_and_precisions():
-    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy")
-    assert detector_choices() == ("frontnet", "cnn", "fcnn", "crupi", "dummy")
-    assert detector_choices("int8") == ("frontnet", "cnn", "fcnn", "crupi")  # the dummy ships float only
-    assert [detector_spec(n).kind for n in detector_names()] == ["regression", "heatmap", "heatmap", "regression"]
+    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy", "frontnet_hm")
+    assert shipped_detector_names() == ("frontnet", "fcnn", "crupi", "dummy")  # frontnet_hm: train your own
+    assert detector_choices() == ("frontnet", "cnn", "fcnn", "crupi", "dummy", "frontnet_hm")
+    assert detector_choices("int8") == ("frontnet", "cnn", "fcnn", "crupi", "frontnet_hm")  # the dummy: float only
+    assert [detector_spec(n).kind for n in detector_names()] == ["regression", "heatmap", "heatmap", "regression",
+                                                                 "regression"]
     assert all(build_model(n).kind == detector_spec(n).kind for n in detector_names())
     assert model_id("cnn", "int8") == 0x101 and model_id("crupi") == 3
     with pytest.raises(ValueError, match="taken"):
         register_detector(DetectorSpec("cnn", 9, "gatenav.perception.models.dummy:DummyDetectorNet"))
     with pytest.raises(ValueError, match="model_id 2 must be new"):
         register_detector(DetectorSpec("other", 2, "gatenav.perception.models.dummy:DummyDetectorNet"))
-    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy")  # refused registrations leave no trace
+    assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy", "frontnet_hm")  # refused ones leave no trace
 
 
 def _subparser(parser, name):
@@ -151,7 +154,7 @@ def test_the_cli_offers_exactly_the_registry(monkeypatch):
 
     choices, eval_default, fly_help = _cli_offers()
     assert choices == {"train": detector_choices(), "export": detector_choices(), "quantize": detector_choices("int8")}
-    assert eval_default == ",".join(detector_names())
+    assert eval_default == ",".join(shipped_detector_names())
     assert fly_help.split(": ", 1)[1].startswith(", ".join(("oracle",) + detector_choices()) + " (")
     # a network registered at run time is offered everywhere, and a config may fly it
     monkeypatch.setattr(registry, "_DETECTORS", dict(registry._DETECTORS))
@@ -159,6 +162,6 @@ def test_the_cli_offers_exactly_the_registry(monkeypatch):
     register_detector(DetectorSpec("tiny", 9, "gatenav.perception.models.dummy:DummyDetectorNet", ("float",), ("t",)))
     choices, eval_default, fly_help = _cli_offers()
     assert choices["train"][-2:] == ("tiny", "t") and "tiny" not in choices["quantize"]
-    assert eval_default.endswith(",tiny") and "dummy, tiny, t (" in fly_help
+    assert eval_default.endswith(",tiny") and "frontnet_hm, tiny, t (" in fly_help
     assert load_config(None, {"sitl.gap8.detector": "t"}).sitl.gap8.detector == "t"
     assert canonical_name("t") == "tiny" and model_id("t", "int8") == 0x109

@@ -7,7 +7,11 @@ frontnet    regression  1         float, int8  PULP-Frontnet c=32 at 160x160 -> 
 fcnn        heatmap     2         float, int8  the paper's FCNN, 7 blocks, 5x5/7x7 in blocks 4/5, 4 maps 20x20
 crupi       heatmap     3         float, int8  Crupi et al.'s original all-3x3 FCNN (the weaker baseline)
 dummy       regression  4         float        always the mean training label
+frontnet_hm regression  5         float, int8  Frontnet's backbone, heatmap-plus-offset corners (no weights ship)
 ==========  ==========  ========  ===========  ============================================================
+
+``frontnet_hm`` ships no weights (``shipped=False``): train it (``gatenav train frontnet_hm --init`` a
+Frontnet file) and give its files by path; ``gatenav eval`` runs the shipped ones by default.
 
 ``cnn`` is an alias of ``frontnet`` (the paper calls Frontnet "the CNN"). The model id travels in
 every detection message, so a log says which model flew; an int8 version adds
@@ -59,6 +63,7 @@ class DetectorSpec:
     network: str  # "package.module:Class" of the torch network
     precisions: tuple[str, ...] = PRECISIONS  # what its shipped weights come in (see the module doc)
     aliases: tuple[str, ...] = ()
+    shipped: bool = True  # weights in perception/weights/ (False: train your own, give them by path)
 
     def network_class(self) -> type:
         module_name, attr = self.network.split(":")
@@ -94,6 +99,7 @@ for _spec in (
     DetectorSpec("fcnn", 2, "gatenav.perception.models.fcnn:FCNN"),
     DetectorSpec("crupi", 3, "gatenav.perception.models.crupi:Crupi"),
     DetectorSpec("dummy", 4, "gatenav.perception.models.dummy:DummyDetectorNet", precisions=("float",)),
+    DetectorSpec("frontnet_hm", 5, "gatenav.perception.models.frontnet_hm:FrontnetHM", shipped=False),
 ):
     register_detector(_spec)
 
@@ -101,6 +107,11 @@ for _spec in (
 def detector_names() -> tuple[str, ...]:
     """Every registered network by its own name, in registration order (no aliases)."""
     return tuple(_DETECTORS)
+
+
+def shipped_detector_names() -> tuple[str, ...]:
+    """The registered networks whose weights ship in ``perception/weights/`` (what eval runs by default)."""
+    return tuple(n for n, s in _DETECTORS.items() if s.shipped)
 
 
 def detector_choices(precision: str | None = None) -> tuple[str, ...]:

@@ -85,16 +85,20 @@ class Frontnet(nn.Module):
             self.aux = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten(1), nn.Linear(self._channels, 5))
         else:
             self.aux = SpatialAux(self._channels, self._side)
-        self.aux.to(self.fc.weight.device)  # where the rest of the network is (a head rebuilt on loading)
+        self.aux.to(self.stem[0][0].weight.device)  # where the rest of the network is (a head rebuilt on loading)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """The backbone's (B, 128, 5, 5) features, which both heads read."""
         return self.block3(self.block2(self.block1(self.stem(x))))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_with_features(x)[0]
+
+    def forward_with_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the (B, 13) output, the (B, 128, 5, 5) features the aux head read): one pass for both."""
         f = self.features(x)
         corners = self.fc(self.dropout(torch.flatten(f, 1)))
-        return torch.cat([corners, self.aux(f)], dim=1)
+        return torch.cat([corners, self.aux(f)], dim=1), f
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         """As nn.Module's, the aux head first rebuilt in the shape the weights hold: ``aux.weight``

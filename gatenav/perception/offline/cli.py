@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from gatenav.hal.config_base import ConfigError
-from gatenav.perception.registry import canonical_name, detector_choices, detector_names
+from gatenav.perception.registry import canonical_name, detector_choices, shipped_detector_names
 
 from .datasets.cli import _positive_int, _seed
 
@@ -256,7 +256,7 @@ def register(subparsers) -> None:
                     help="robustness on at most N lab images, evenly spaced over the sets (default all; each "
                          "perturbation costs a clean evaluation of them)")
     ev.add_argument("--seed", type=_seed, default=0, help="seed of the bootstrap and the perturbations (0)")
-    ev.add_argument("--models", default=",".join(detector_names()), help="comma-separated (default all: %(default)s)")
+    ev.add_argument("--models", default=",".join(shipped_detector_names()), help="comma-separated (default the shipped ones: %(default)s)")
     ev.add_argument("--weights-dir", metavar="DIR", help="where NAME.pt / NAME_int8.onnx are (default shipped)")
     ev.add_argument("--json", metavar="FILE", help="write the table as JSON")
     ev.add_argument("--limit", type=_positive_int, help="at most N images per set")

@@ -41,7 +41,7 @@ from .datasets.format import GATE_PRESENT_MIN_PX, STATE_SELF_HIDDEN, visible_or_
 from .eval_stats import error_by_visible, error_stats, negatives, visibility_pr
 from .robustness import PERTURBATIONS, perturb
 from gatenav.perception.models.decode import VIS_THRESHOLD
-from gatenav.perception.registry import build_detector, build_model, detector_names, detector_spec
+from gatenav.perception.registry import build_detector, build_model, detector_spec, shipped_detector_names
 
 PAPER = {  # the paper's Table II (real lab images), by registry name
     "frontnet": {"float": 1.40, "int8": 1.45},
@@ -183,7 +183,7 @@ def build_table(splits: dict[str, str | list[str]], models=None, weights_dir: st
         keep = np.arange(len(lab["image"])) if robustness_limit is None or robustness_limit >= len(lab["image"]) \
             else np.unique(np.linspace(0, len(lab["image"]) - 1, robustness_limit).round().astype(int))
         table["robustness"]["n_images"] = int(len(keep))
-    for name in (detector_names() if models is None else models):
+    for name in (shipped_detector_names() if models is None else models):
         m = build_model(name)
         row = {"counts": {**count(m), "params_with_aux": count(m, include_aux=True)["params"],
                           "receptive_field_px": receptive_field(m)}, "results": {}, "paper": PAPER.get(name)}

@@ -75,8 +75,8 @@ def backbone_features(model, data: dict, augment: TorchAugmenter | None = None, 
         if augment is not None:
             x, c, v = augment(x, c, v, g)
             x = x.clamp(0.0, 1.0)
-        f = model.features(x)
-        pred = model.fc(torch.flatten(f, 1)).view(-1, 4, 2) * SCALE + CENTRE
+        out, f = model.forward_with_features(x)
+        pred = out[:, :8].reshape(-1, 4, 2) * SCALE + CENTRE
         errs.append((pred - torch.nan_to_num(c)).norm(dim=-1))
         feats.append(f)
         vis.append(v)

@@ -52,7 +52,7 @@ import torch.nn.functional as F
 from .data import PRESETS, TorchAugmentConfig, TorchAugmenter, images_to_input, load_arrays, to_tensors
 from .datasets.format import GATE_PRESENT_MIN_PX, DatasetReader
 from .datasets.spec import DatasetError
-from gatenav.perception.models.decode import SCALE, CENTRE, gaussian_heatmaps
+from gatenav.perception.models.decode import IMAGE as IMAGE_PX, SCALE, CENTRE, gaussian_heatmaps
 from gatenav.hal.config_base import ConfigError
 from gatenav.perception.model_files import load_torch, load_weights, save_torch, save_weights  # noqa: F401 (re-exported)
 from gatenav.perception.registry import build_model, canonical_name
@@ -95,6 +95,9 @@ class TrainConfig:
 
 
 # what to do about a damaged checkpoint of a run (the run's other files are rewritten from it)
+# heatmap_offset (frontnet_hm): corner loss = cross-entropy of the cell + this x L1 of the offset in px (our
+# choice: the cross-entropy settles near 0.3-1, the L1 near 1-2 px, so both matter)
+OFFSET_L1_WEIGHT = 0.5
 CHECKPOINT_REMEDY = "the file is damaged; restore it, or delete it and its .sha256 to start the run over"
 
 
@@ -115,6 +118,26 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
         bce = F.binary_cross_entropy_with_logits(out[:, 8:12], vis) + \
             F.binary_cross_entropy_with_logits(out[:, 12], present.to(out.dtype))
         return l1 + aux_weight * bce, l1
+    if model_kind == "heatmap_offset":  # models/frontnet_hm.py: (cell logits, offsets, aux)
+        logits, offsets, aux = out
+        b, k, cells = logits.shape
+        side = int(round(math.sqrt(cells)))
+        cell_px = IMAGE_PX / side
+        vis = visible.to(logits.dtype)
+        n = vis.sum().clamp_min(1.0)
+        cu = torch.nan_to_num(corners) / cell_px  # (B, 4, 2) in cells
+        j = cu[..., 0].floor().clamp(0, side - 1)
+        i = cu[..., 1].floor().clamp(0, side - 1)
+        idx = (i * side + j).long()
+        ce = F.cross_entropy(logits.reshape(b * k, cells), idx.reshape(-1), reduction="none").view(b, k)
+        ce = (ce * vis).sum() / n
+        off = torch.gather(offsets, 3, idx[:, :, None, None].expand(b, k, 2, 1))[..., 0]
+        target = cu - torch.stack([j, i], dim=-1) - 0.5
+        l1 = ((off - target).abs().sum(-1) * cell_px * vis).sum() / (2 * n)  # px, as the regression's
+        corner = ce + OFFSET_L1_WEIGHT * l1
+        bce = F.binary_cross_entropy_with_logits(aux[:, :4], vis) + \
+            F.binary_cross_entropy_with_logits(aux[:, 4], present.to(logits.dtype))
+        return corner + aux_weight * bce, corner
     if model_kind == "heatmap":
         if targets is None:
             targets = torch.from_numpy(gaussian_heatmaps(corners.cpu().numpy(), visible.cpu().numpy(),
@@ -178,7 +201,8 @@ def evaluate_loss(model, kind, data: dict, device, batch_size: int = 256, aux_we
         x = images_to_input(data["image"][i:i + batch_size]).to(device)
         c, v, p = (data[k][i:i + batch_size].to(device) for k in ("corners", "visible", "gate_present"))
         out = model(x)
-        lt, lp = loss_fn(kind, out, c, v, p, aux_weight)
+        train_kind = getattr(model, "train_kind", kind)
+        lt, lp = loss_fn(train_kind, out if train_kind == kind else model.forward_train(x), c, v, p, aux_weight)
         tot += float(lt) * len(x)
         part += float(lp) * len(x)
         pc, _, _ = decode(out.cpu().numpy(), kind)
@@ -234,6 +258,7 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
     np.random.seed(cfg.seed)
     model = build_model(name)
     kind = model.kind
+    train_kind = getattr(model, "train_kind", kind)  # what forward_train gives, when it differs (frontnet_hm)
     ck_path = out / "checkpoint.pt"
     ck = None
     if name != "dummy":  # the files this run starts from, verified before any dataset is read
@@ -315,7 +340,8 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
             c, v, p = (tr[k][idx].to(device) for k in ("corners", "visible", "gate_present"))
             if aug is not None:
                 x, c, v = aug(x, c, v, g_aug)
-            loss, _ = loss_fn(kind, model(x), c, v, p, cfg.aux_weight)
+            loss, _ = loss_fn(train_kind, model(x) if train_kind == kind else model.forward_train(x), c, v, p,
+                              cfg.aux_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

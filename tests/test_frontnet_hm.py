@@ -1,5 +1,6 @@
-"""frontnet_hm (models/frontnet_hm.py): the read-out inverts the training targets, a Frontnet file initialises
-it, its loss trains it, and it exports to the regression layout every tool reads."""
+"""frontnet_hm (models/frontnet_hm.py): the read-out inverts the training targets and looks only near the
+regressed corner, a Frontnet file initialises it, its loss trains it, and it exports to the regression layout
+every tool reads."""
 
 from __future__ import annotations
 
@@ -36,11 +37,26 @@ def test_the_read_out_returns_the_corner_the_targets_encode():
     assert torch.allclose(out, corners, atol=1e-3)
     # and the loss is at its floor there: no offset error, a near-zero cross-entropy
     v = torch.ones(16, 4, dtype=torch.bool)
-    _, corner = loss_fn("heatmap_offset", (logits, offsets, torch.zeros(16, 5)), corners, v, torch.ones(16))
+    reg = ((corners - CENTRE) / SCALE).reshape(16, 8)
+    _, corner = loss_fn("heatmap_offset", (logits, offsets, torch.zeros(16, 5), reg), corners, v, torch.ones(16))
     assert float(corner) < 1e-3
 
 
-def test_a_frontnet_file_initialises_the_backbone_and_aux_only():
+def test_the_heatmap_picks_only_near_the_regressed_corner():
+    m = build_model("frontnet_hm").eval()
+    corners = torch.tensor([[[40.0, 40.0], [120.0, 40.0], [120.0, 120.0], [40.0, 120.0]]])
+    logits, offsets = _targets(corners)
+    logits[0, 0, 9 * 10 + 9] = 50.0  # a stronger peak far from corner 0 (cell (9, 9), 100 px away)
+    reg = ((corners + 10.0 - CENTRE) / SCALE).reshape(1, 8)  # the regression 14 px off: the right cell is a neighbour
+    m.window = 1
+    near = m._read_out(logits, offsets, reg).reshape(4, 2) * SCALE + CENTRE
+    assert torch.allclose(near, corners[0], atol=1e-3)
+    m.window = -1
+    anywhere = m._read_out(logits, offsets, reg).reshape(4, 2) * SCALE + CENTRE
+    assert anywhere[0].tolist() == pytest.approx([152.0, 152.0], abs=1e-3)  # cell (9, 9)'s centre
+
+
+def test_a_frontnet_file_initialises_all_but_the_heatmap_head():
     fn = build_model("frontnet")
     torch.manual_seed(3)
     for prm in fn.parameters():
@@ -50,6 +66,7 @@ def test_a_frontnet_file_initialises_the_backbone_and_aux_only():
     hm.load_state_dict(fn.state_dict())
     assert torch.equal(hm.block3[1][0].weight, fn.block3[1][0].weight)
     assert torch.equal(hm.aux[2].weight, fn.aux[2].weight)
+    assert torch.equal(hm.fc.weight, fn.fc.weight)  # the regression that proposes the corners
     assert torch.equal(hm.head[0].weight, head0)  # left as it was
     bad = dict(fn.state_dict())
     del bad["block2.0.0.weight"]
@@ -65,25 +82,30 @@ def test_its_cost_is_the_papers_budget_and_it_ships_no_weights():
 
 
 def test_the_loss_trains_the_corner_head():
-    """A few steps on one batch of random images with fixed corners bring the read-out to them."""
+    """A few steps on one batch of random images with fixed corners bring the heatmap's read-out to them."""
     torch.manual_seed(0)
     m = build_model("frontnet_hm")
+    m.window = -1  # the heatmap's own read-out (the regression, from scratch, learns slower)
     x = torch.rand(8, 1, 160, 160)
     corners = torch.from_numpy(np.random.default_rng(1).uniform(10, 150, size=(8, 4, 2))).float()
     v = torch.ones(8, 4, dtype=torch.bool)
+
+    def error() -> float:
+        m.eval()
+        with torch.no_grad():
+            e = (m(x)[:, :8].reshape(-1, 4, 2) * SCALE + CENTRE - corners).norm(dim=-1)
+        m.train()
+        return float(e.median())
+
+    before = error()
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
-    m.train()
-    first = None
     for _ in range(60):
-        loss, corner = loss_fn("heatmap_offset", m.forward_train(x), corners, v, torch.ones(8))
-        first = float(corner.detach()) if first is None else first
+        loss, _ = loss_fn("heatmap_offset", m.forward_train(x), corners, v, torch.ones(8))
         opt.zero_grad()
         loss.backward()
         opt.step()
-    m.eval()
-    err = (m(x)[:, :8].reshape(-1, 4, 2) * SCALE + CENTRE - corners).norm(dim=-1)
-    assert float(corner) < 0.2 * first
-    assert float(err.median()) < 8.0  # within half a cell
+    after = error()
+    assert after < 8.0 and after < 0.3 * before, (before, after)  # within half a cell
 
 
 def test_it_exports_to_the_regression_layout(tmp_path):
@@ -99,3 +121,20 @@ def test_it_exports_to_the_regression_layout(tmp_path):
     want = m(torch.from_numpy(x)).detach().numpy()
     assert got.shape == (2, 13)
     assert np.abs(got - want).max() < 1e-3
+
+
+def test_int8_keeps_the_read_out_in_float(tmp_path):
+    """quantize.read_out_nodes: Frontnet's is its output Concat alone (the shipped int8 files stay as they
+    were made); frontnet_hm's is its argmax and cell arithmetic, and no weighted layer."""
+    import onnx
+
+    from gatenav.perception.model_files import WEIGHTS_DIR
+    from gatenav.perception.offline.export import export_onnx
+    from gatenav.perception.offline.quantize import read_out_nodes
+
+    fm = onnx.load(str(WEIGHTS_DIR / "frontnet.onnx"))
+    assert [n.op_type for n in fm.graph.node if n.name in read_out_nodes(fm)] == ["Concat"]
+    export_onnx(build_model("frontnet_hm").eval(), tmp_path / "hm.onnx", "frontnet_hm")
+    hm = onnx.load(str(tmp_path / "hm.onnx"))
+    ops = {n.op_type for n in hm.graph.node if n.name in read_out_nodes(hm)}
+    assert {"ArgMax", "GatherElements", "Concat"} <= ops and not ops & {"Conv", "Gemm", "Resize"}

@@ -295,7 +295,7 @@ def register(subparsers) -> None:
                                            "(pooled: linear after a global pool, as shipped; spatial: 1x1 conv + "
                                            "MLP on the 5x5 features) on its features, pick its thresholds on "
                                            "--val, write a copy of the weights. Minutes on a CPU.")
-    hd.add_argument("model", choices=("frontnet", "cnn"))
+    hd.add_argument("model", choices=("frontnet", "cnn", "frontnet_hm"))  # the networks with an aux head to refit
     hd.add_argument("--weights", required=True, metavar="PT", help="float torch weights")
     hd.add_argument("--train", nargs="+", required=True, metavar="DIR",
                     help="training datasets (with gate-free and bars-only frames: `dataset generate --no-gate`)")

@@ -80,6 +80,32 @@ def calibration_images(images: np.ndarray, corners: np.ndarray, visible: np.ndar
     return np.concatenate([images, aug])
 
 
+WEIGHTED_OPS = ("Conv", "Gemm", "MatMul")
+
+
+def read_out_nodes(fm) -> list[str]:
+    """The nodes after the network's last weighted layer (no Conv / Gemm / MatMul downstream of them): the
+    read-out, kept in float as a host or the GAP8's MCU code does it. For Frontnet that is the output Concat
+    alone (joining the corners and the aux logits, whose ranges one int8 scale would serve badly); for
+    frontnet_hm also its argmax, gathers and cell arithmetic (quantized, each step rounds the corner to a
+    fraction of a pixel: lab int8 3.17 px against float 2.16)."""
+    consumers: dict[str, list] = {}
+    for n in fm.graph.node:
+        for t in n.input:
+            consumers.setdefault(t, []).append(n)
+    feeds_weighted: dict[str, bool] = {}
+
+    def weighted_downstream(node) -> bool:
+        if node.name in feeds_weighted:
+            return feeds_weighted[node.name]
+        feeds_weighted[node.name] = False  # a cycle cannot happen in ONNX; this only stops re-entry
+        out = any(c.op_type in WEIGHTED_OPS or weighted_downstream(c) for t in node.output for c in consumers.get(t, []))
+        feeds_weighted[node.name] = out
+        return out
+
+    return [n.name for n in fm.graph.node if n.op_type not in WEIGHTED_OPS and not weighted_downstream(n)]
+
+
 def quantize_onnx(float_path: str | Path, out_path: str | Path, calib_images: np.ndarray,
                   calib_augment: str = "none") -> Path:
     """Static int8 QDQ quantization of a float gatenav ONNX model, calibrated on uint8 (N, H, W) images
@@ -89,7 +115,7 @@ def quantize_onnx(float_path: str | Path, out_path: str | Path, calib_images: np
 
     fm = onnx.load(str(float_path))
     meta = read_metadata(fm)
-    exclude = [n.name for n in fm.graph.node if n.op_type == "Concat" and fm.graph.output[0].name in n.output]
+    exclude = read_out_nodes(fm)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as td:

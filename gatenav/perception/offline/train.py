@@ -118,8 +118,8 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
         bce = F.binary_cross_entropy_with_logits(out[:, 8:12], vis) + \
             F.binary_cross_entropy_with_logits(out[:, 12], present.to(out.dtype))
         return l1 + aux_weight * bce, l1
-    if model_kind == "heatmap_offset":  # models/frontnet_hm.py: (cell logits, offsets, aux)
-        logits, offsets, aux = out
+    if model_kind == "heatmap_offset":  # models/frontnet_hm.py: (cell logits, offsets, aux, regressed corners)
+        logits, offsets, aux, reg = out
         b, k, cells = logits.shape
         side = int(round(math.sqrt(cells)))
         cell_px = IMAGE_PX / side
@@ -134,7 +134,9 @@ def loss_fn(model_kind: str, out: torch.Tensor, corners: torch.Tensor, visible: 
         off = torch.gather(offsets, 3, idx[:, :, None, None].expand(b, k, 2, 1))[..., 0]
         target = cu - torch.stack([j, i], dim=-1) - 0.5
         l1 = ((off - target).abs().sum(-1) * cell_px * vis).sum() / (2 * n)  # px, as the regression's
-        corner = ce + OFFSET_L1_WEIGHT * l1
+        pred = reg.view(-1, 4, 2) * SCALE + CENTRE  # the regression that picks the heatmap's window
+        l1_reg = ((pred - torch.nan_to_num(corners)).abs().sum(-1) * vis).sum() / (2 * n)
+        corner = ce + OFFSET_L1_WEIGHT * l1 + l1_reg
         bce = F.binary_cross_entropy_with_logits(aux[:, :4], vis) + \
             F.binary_cross_entropy_with_logits(aux[:, 4], present.to(logits.dtype))
         return corner + aux_weight * bce, corner

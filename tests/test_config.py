@@ -28,7 +28,7 @@ def test_default_config_loads_and_picks_sitl():
         # checked against the mission and detector registries, not a list of the config's own
         ({"mission": {"kind": "nope"}}, "mission.kind", "unknown mission kind 'nope' (allowed: scripted, gates)"),
         ({"sitl": {"gap8": {"detector": "yolo"}}}, "sitl.gap8.detector",
-         "unknown detector 'yolo' (allowed: oracle, frontnet, cnn, fcnn, crupi, dummy)"),
+         "unknown detector 'yolo' (allowed: oracle, frontnet, cnn, fcnn, crupi, dummy, frontnet_hm)"),
     ],
 )
 def test_bad_config_is_one_line_naming_the_field(data, field, hint):

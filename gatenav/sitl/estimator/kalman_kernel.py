@@ -149,24 +149,32 @@ def propagate(x, P, F, qdiag, qx, qy, qz, qw, ax, ay, az, wx, wy, wz, dt, kd, fr
             F[6 + i, 6 + j] = A[i, j]
 
     # P <- F P F^T + Q
-    T = np.empty((N, N))
+    _sandwich(F, P, P)
     for i in range(N):
-        for j in range(N):
+        P[i, i] += qdiag[i]
+
+
+@njit(cache=True)
+def _sandwich(A, P, out):
+    """out <- A P A^T (``out`` may be ``P``), skipping A's zeros (a Jacobian is mostly zeros)."""
+    n = P.shape[0]
+    T = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
             s = 0.0
-            for k in range(N):
-                f = F[i, k]
+            for k in range(n):
+                f = A[i, k]
                 if f != 0.0:
                     s += f * P[k, j]
             T[i, j] = s
-    for i in range(N):
-        for j in range(N):
+    for i in range(n):
+        for j in range(n):
             s = 0.0
-            for k in range(N):
-                f = F[j, k]
+            for k in range(n):
+                f = A[j, k]
                 if f != 0.0:
                     s += T[i, k] * f
-            P[i, j] = s
-        P[i, i] += qdiag[i]
+            out[i, j] = s
 
 
 @njit(cache=True)
@@ -254,15 +262,6 @@ def update(x, P, H, hx, z, R):
             for a in range(m):
                 s += K[i, a] * H[a, j]
             IKH[i, j] = (1.0 if i == j else 0.0) - s
-    T = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            s = 0.0
-            for k in range(n):
-                f = IKH[i, k]
-                if f != 0.0:
-                    s += f * P[k, j]
-            T[i, j] = s
     KR = np.empty((n, m))
     for i in range(n):
         for b in range(m):
@@ -270,17 +269,13 @@ def update(x, P, H, hx, z, R):
             for a in range(m):
                 s += K[i, a] * R[a, b]
             KR[i, b] = s
+    _sandwich(IKH, P, P)
     for i in range(n):
         for j in range(n):
-            s = 0.0
-            for k in range(n):
-                f = IKH[j, k]
-                if f != 0.0:
-                    s += T[i, k] * f
             r = 0.0
             for b in range(m):
                 r += KR[i, b] * K[j, b]
-            P[i, j] = s + r
+            P[i, j] += r
     return True
 
 

@@ -50,12 +50,13 @@ def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
     return m.R_body_from_cam, m.t_body
 
 
-def interaction_matrix(uv: np.ndarray, depth_m: float, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """(2N, 6) pixel-velocity Jacobian of N points w.r.t. the camera twist (v, omega), camera frame."""
+def interaction_matrix(uv: np.ndarray, depth_m, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """(2N, 6) pixel-velocity Jacobian of N points w.r.t. the camera twist (v, omega), camera frame;
+    ``depth_m`` one depth for all points or (N,) one per point."""
     uv = np.atleast_2d(np.asarray(uv, dtype=float))
     x = (uv[:, 0] - cx) / fx
     y = (uv[:, 1] - cy) / fy
-    iz = 1.0 / depth_m
+    iz = 1.0 / (depth_m if np.ndim(depth_m) == 0 else np.asarray(depth_m, dtype=float))
     n = len(uv)
     L = np.zeros((2 * n, 6))
     L[0::2, 0] = -iz * fx
@@ -137,10 +138,7 @@ class Ibvs:
         f = self.cam.focal_px
         cx, cy = self.cam.principal_point_px
         z = self.cfg.depth_m if depth_m is None else depth_m
-        if np.ndim(z) == 0:
-            L = interaction_matrix(uv, float(z), f, f, cx, cy)
-        else:
-            L = np.vstack([interaction_matrix(uv[i:i + 1], float(z[i]), f, f, cx, cy) for i in range(len(uv))])
+        L = interaction_matrix(uv, float(z) if np.ndim(z) == 0 else z, f, f, cx, cy)
         return (L @ self.W)[:, _COMMAND_COLUMNS]
 
     # the gate's vertical edges as corner indices: left (TL, BL), right (TR, BR)

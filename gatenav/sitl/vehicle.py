@@ -1,9 +1,10 @@
 """The Crazyflie 2.1 + AI-deck + Flow-deck as one rigid body with four motors.
 
-Forces are computed here in plain floats and handed to PyBullet as one force
-and one torque per step (world frame), which is both cheaper and clearer
-than four per-motor calls. Each physical effect is its own small method, as
-in gym-pybullet-drones' ``BaseAviary``, so it can be read and switched off.
+Forces are computed in ``vehicle_kernel`` (compiled) and handed to PyBullet as
+one force and one torque per step (world frame), which is both cheaper and
+clearer than four per-motor calls. Each physical effect is its own small
+function there, as in gym-pybullet-drones' ``BaseAviary``, and its own config
+switch (``ground_effect``, ``drag``).
 """
 
 from __future__ import annotations
@@ -11,12 +12,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pybullet as p
 
 from gatenav.sitl.config import VehicleConfig
-from gatenav.hal.geometry import GRAVITY, to_world  # noqa: F401 (GRAVITY re-exported)
+from gatenav.hal.geometry import GRAVITY  # noqa: F401 (re-exported)
 
-_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+from . import vehicle_kernel
+
+_step_motors = vehicle_kernel.step_motors
+_wrench_world = vehicle_kernel.wrench_world
 
 # Deck placement used for the inertia budget (Bitcraze mechanical drawings, rounded): the AI-deck
 # sits ~15 mm above the frame centre, the Flow-deck ~10 mm below; both ~30 x 30 mm boards.
@@ -60,23 +65,27 @@ def vehicle_params(cfg: VehicleConfig) -> VehicleParams:
 class Vehicle:
     """Motor dynamics and the wrench they produce; owns the PyBullet body."""
 
-    # body-frame motor positions, unit arm: M1 front-right, M2 back-right, M3 back-left, M4 front-left
-    _MOTOR_XY = ((1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
-    # reaction torque sign on the body: M1/M3 spin CCW (torque -z on the body), M2/M4 CW
-    _YAW_SIGN = (-1.0, 1.0, -1.0, 1.0)
+    # motors (vehicle_kernel): M1 front-right, M2 back-right, M3 back-left, M4 front-left; M1/M3 spin CCW
+    # (reaction torque -z on the body), M2/M4 CW
 
     def __init__(self, cfg: VehicleConfig, client: int, dt: float) -> None:
         self.cfg = cfg
         self.params = vehicle_params(cfg)
         self.client = client
         self.dt = dt
-        self.rpm = [0.0, 0.0, 0.0, 0.0]
-        self._alpha = 1.0 - math.exp(-dt / cfg.motor_time_constant_s)  # exact first-order step
-        # the config's numbers as plain attributes, read on every tick (the config is frozen)
+        self.rpm = np.zeros(4)  # updated in place by vehicle_kernel.step_motors
         self._pwm_scale, self._pwm_const = cfg.pwm2rpm_scale, cfg.pwm2rpm_const
-        self._kf, self._km = cfg.kf, cfg.km
-        self._ge = (cfg.ground_effect_h_clip_m, cfg.ground_effect_coeff, cfg.prop_radius_m)
-        self._drag = (cfg.drag_coeff_xy, cfg.drag_coeff_z)
+        K = vehicle_kernel
+        prm = self._prm = np.zeros(K.N_PRM)  # the config's numbers, as the kernels read them
+        prm[K.ALPHA] = 1.0 - math.exp(-dt / cfg.motor_time_constant_s)  # exact first-order step
+        prm[K.PWM_SCALE], prm[K.PWM_CONST] = cfg.pwm2rpm_scale, cfg.pwm2rpm_const
+        prm[K.KF], prm[K.KM], prm[K.ARM] = cfg.kf, cfg.km, self.params.arm_xy
+        prm[K.GE_ON] = 1.0 if cfg.ground_effect else 0.0
+        prm[K.GE_CLIP], prm[K.GE_COEFF], prm[K.PROP_RADIUS] = (cfg.ground_effect_h_clip_m, cfg.ground_effect_coeff,
+                                                               cfg.prop_radius_m)
+        prm[K.DRAG_ON] = 1.0 if cfg.drag else 0.0
+        prm[K.DRAG_XY], prm[K.DRAG_Z] = cfg.drag_coeff_xy, cfg.drag_coeff_z
+        K.warm_up()
         half = [s / 2.0 for s in cfg.collision_box_m]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=client)
@@ -111,62 +120,22 @@ class Vehicle:
         return self._pwm_scale * pwm + self._pwm_const
 
     def step_motors(self, pwm: tuple[int, int, int, int]) -> None:
-        a = self._alpha
-        rpm = self.rpm
-        for i in range(4):
-            rpm[i] += a * (self.pwm_to_rpm(pwm[i]) - rpm[i])
+        _step_motors(self._prm, self.rpm, pwm[0], pwm[1], pwm[2], pwm[3])
 
-    # ------------------------------------------------------------------ effects
+    # ------------------------------------------------------------------ effects (vehicle_kernel's model)
     def thrusts(self, R: tuple, z: float) -> list[float]:
-        kf = self._kf
-        r0, r1, r2, r3 = self.rpm
-        f = [kf * r0 * r0, kf * r1 * r1, kf * r2 * r2, kf * r3 * r3]
-        if self.cfg.ground_effect:
-            self._ground_effect(f, R, z)
-        return f
-
-    def _ground_effect(self, f: list[float], R: tuple, z: float) -> None:
-        """Extra thrust near the floor (BaseAviary._groundEffect, Shi et al. 2019)."""
-        if R[8] < 0.5:  # more than 60 deg tilted: the model does not apply
-            return
-        clip, coeff, radius = self._ge
-        arm = self.params.arm_xy
-        # prop height: z + row 3 of R times the motor's offset (+-arm, +-arm); _MOTOR_XY's entries are
-        # +-1, so mx * (R[6] * arm) is R[6] * mx * arm to the bit, with the products taken once
-        a6 = R[6] * arm
-        a7 = R[7] * arm
-        for i, (mx, my) in enumerate(self._MOTOR_XY):
-            h = max(z + mx * a6 + my * a7, clip)
-            f[i] *= 1.0 + coeff * (radius / (4.0 * h)) ** 2
-
-    def _drag_body(self, v_body: tuple[float, float, float]) -> tuple[float, float, float]:
-        """Rotor drag, proportional to total prop speed and body velocity (BaseAviary._drag)."""
-        rpm = self.rpm
-        w = _RPM_TO_RAD_S * (rpm[0] + rpm[1] + rpm[2] + rpm[3])
-        cxy, cz = self._drag
-        return (-cxy * w * v_body[0], -cxy * w * v_body[1], -cz * w * v_body[2])
+        """Each motor's thrust, N, ground effect included."""
+        return list(vehicle_kernel.thrusts(self._prm, self.rpm, tuple(R), float(z)))
 
     def wrench_body(self, R: tuple, z: float, v_body: tuple[float, float, float]):
         """Total force and torque in the body frame."""
-        f = self.thrusts(R, z)
-        arm = self.params.arm_xy
-        tx = arm * (-f[0] - f[1] + f[2] + f[3])
-        ty = arm * (-f[0] + f[1] + f[2] - f[3])
-        km = self._km
-        rpm = self.rpm
-        tz = km * (-rpm[0] * rpm[0] + rpm[1] * rpm[1] - rpm[2] * rpm[2] + rpm[3] * rpm[3])
-        fz = f[0] + f[1] + f[2] + f[3]
-        if self.cfg.drag:
-            dx, dy, dz = self._drag_body(v_body)
-        else:
-            dx = dy = dz = 0.0
-        return (dx, dy, fz + dz), (tx, ty, tz)
+        fx, fy, fz, tx, ty, tz = vehicle_kernel.wrench_body(self._prm, self.rpm, tuple(R), float(z),
+                                                            float(v_body[0]), float(v_body[1]), float(v_body[2]))
+        return (fx, fy, fz), (tx, ty, tz)
 
     def apply(self, pos, R: tuple, v_body) -> None:
         """Compute the wrench and hand it to PyBullet for the next step."""
-        (fx, fy, fz), (tx, ty, tz) = self.wrench_body(R, pos[2], v_body)
-        force = to_world(R, (fx, fy, fz))
-        torque = to_world(R, (tx, ty, tz))
+        force, torque = _wrench_world(self._prm, self.rpm, R, pos[2], v_body[0], v_body[1], v_body[2])
         c = self.client
         p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
         p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)

@@ -219,6 +219,8 @@ def _start_outputs(log: FlightLog, run_dir: Path | None, log_csv: str | Path | N
             p.parent.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise ConfigError(f"{option} {p}: cannot write ({err.strerror or err})") from None
+    if not paths:
+        return  # nobody reads it: formatting 4 kB of CSV a second would cost ~5 % of a flight's time
     try:
         log.stream_to(paths)
     except OSError as err:

@@ -18,16 +18,19 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from .config import FirmwareConfig
+import numpy as np
 
+from . import pid_kernel
 from .commander import ABS, DISABLE, VELOCITY, ControlSetpoint
+from .config import FirmwareConfig
 from .pid import Pid
+
+_attitude_step = pid_kernel.attitude_step
 
 if TYPE_CHECKING:
     from .log_table import LogVariable
     from .parameters import Parameter
 
-_INT16_MAX = 32767.0
 _UINT16_MAX = 65535.0
 
 
@@ -36,23 +39,40 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 
 
 def mix_legacy(thrust: float, roll: float, pitch: float, yaw: float) -> tuple[int, int, int, int]:
-    """Thrust plus FLU torque commands to four motor PWMs (0..65535)."""
-    r = roll / 2.0
-    p = pitch / 2.0
-    m1 = thrust - r - p - yaw
-    m2 = thrust - r + p + yaw
-    m3 = thrust + r + p - yaw
-    m4 = thrust + r - p + yaw
-    return (
-        int(_clamp(m1, 0.0, _UINT16_MAX)),
-        int(_clamp(m2, 0.0, _UINT16_MAX)),
-        int(_clamp(m3, 0.0, _UINT16_MAX)),
-        int(_clamp(m4, 0.0, _UINT16_MAX)),
-    )
+    """Thrust plus FLU torque commands to four motor PWMs (0..65535): ``m1 = T - r/2 - p/2 - y``,
+    ``m2 = T - r/2 + p/2 + y``, ``m3 = T + r/2 + p/2 - y``, ``m4 = T + r/2 - p/2 + y``, each clamped
+    and truncated (the compiled mixer the attitude step calls)."""
+    return pid_kernel.mix_legacy(float(thrust), float(roll), float(pitch), float(yaw))
+
+
+def _scalar(k: int, doc: str) -> property:
+    def get(self) -> float:
+        return float(self._c[k])
+
+    def put(self, v: float) -> None:
+        self._c[k] = v
+
+    return property(get, put, doc=doc)
+
+
+def _triple(k: int, doc: str) -> property:
+    def get(self) -> tuple[float, float, float]:
+        c = self._c
+        return (float(c[k]), float(c[k + 1]), float(c[k + 2]))
+
+    return property(get, doc=doc)
 
 
 class PidCascade:
     """``controller_pid.c``: position/velocity -> attitude -> rate -> mixer."""
+
+    thrust = _scalar(pid_kernel.C_THRUST, "the velocity loop's thrust command, PWM units")
+    roll_des = _scalar(pid_kernel.C_ROLL_DES, "desired roll, deg (FLU)")
+    pitch_des = _scalar(pid_kernel.C_PITCH_DES, "desired pitch, deg (FLU: nose down positive)")
+    yaw_des = _scalar(pid_kernel.C_YAW_DES, "desired yaw, deg")
+    rate_des = _triple(pid_kernel.C_RATE_DES, "the attitude loops' desired rates, deg/s")
+    output = _triple(pid_kernel.C_OUTPUT, "the rate loops' commands, int16 range")
+    rates_rad = _triple(pid_kernel.C_RATES, "the last attitude step's gyro, rad/s (controller.r_*)")
 
     def __init__(self, fw: FirmwareConfig, thrust_base: float) -> None:
         self.fw = fw
@@ -61,36 +81,34 @@ class PidCascade:
         self.dt_att = dt_att
         vel_lim = fw.vel_max_mps * fw.vel_max_overhead
         rp_lim = fw.roll_pitch_limit_deg * fw.rp_limit_overhead
-        self.pid_x = Pid(fw.pos_xy, dt_pos, vel_lim)
-        self.pid_y = Pid(fw.pos_xy, dt_pos, vel_lim)
-        self.pid_z = Pid(fw.pos_z, dt_pos, max(fw.vel_max_mps, 0.5) * fw.vel_max_overhead)
-        self.pid_vx = Pid(fw.vel_xy, dt_pos, rp_lim)
-        self.pid_vy = Pid(fw.vel_xy, dt_pos, rp_lim)
-        self.pid_vz = Pid(fw.vel_z, dt_pos, _UINT16_MAX / 2.0 / fw.thrust_scale)
-        self.pid_roll = Pid(fw.roll, dt_att)
-        self.pid_pitch = Pid(fw.pitch, dt_att)
-        self.pid_yaw = Pid(fw.yaw, dt_att, wrap_deg=True)
-        self.pid_roll_rate = Pid(fw.roll_rate, dt_att)
-        self.pid_pitch_rate = Pid(fw.pitch_rate, dt_att)
-        self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att)
+        # the twelve loops are rows of one bank, in pid_kernel's order; the compiled attitude step and
+        # these Pid views (the parameter and log tables) read and write the same arrays
+        self._bank = bank = pid_kernel.new_bank(pid_kernel.N_CASCADE)
+        self._c = np.zeros(pid_kernel.N_C)
+        self._c[pid_kernel.C_DT_ATT] = dt_att
+        K = pid_kernel
+        self.pid_x = Pid(fw.pos_xy, dt_pos, vel_lim, bank=bank, row=K.X)
+        self.pid_y = Pid(fw.pos_xy, dt_pos, vel_lim, bank=bank, row=K.Y)
+        self.pid_z = Pid(fw.pos_z, dt_pos, max(fw.vel_max_mps, 0.5) * fw.vel_max_overhead, bank=bank, row=K.Z)
+        self.pid_vx = Pid(fw.vel_xy, dt_pos, rp_lim, bank=bank, row=K.VX)
+        self.pid_vy = Pid(fw.vel_xy, dt_pos, rp_lim, bank=bank, row=K.VY)
+        self.pid_vz = Pid(fw.vel_z, dt_pos, _UINT16_MAX / 2.0 / fw.thrust_scale, bank=bank, row=K.VZ)
+        self.pid_roll = Pid(fw.roll, dt_att, bank=bank, row=K.ROLL)
+        self.pid_pitch = Pid(fw.pitch, dt_att, bank=bank, row=K.PITCH)
+        self.pid_yaw = Pid(fw.yaw, dt_att, wrap_deg=True, bank=bank, row=K.YAW)
+        self.pid_roll_rate = Pid(fw.roll_rate, dt_att, bank=bank, row=K.ROLL_RATE)
+        self.pid_pitch_rate = Pid(fw.pitch_rate, dt_att, bank=bank, row=K.PITCH_RATE)
+        self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att, bank=bank, row=K.YAW_RATE)
+        pid_kernel.warm_up()
         self.thrust_base = thrust_base
         # posCtlPid.thrustMin, rLimit/pLimit, x/y/zVelMax: live values the loops read, as the firmware's
         self.thrust_min = fw.thrust_min
         self.r_limit = self.p_limit = fw.roll_pitch_limit_deg
         self.vel_max = [fw.vel_max_mps] * 3
-        self.thrust = 0.0
-        self.roll_des = 0.0  # deg
-        self.pitch_des = 0.0
-        self.yaw_des = 0.0
-        self.rate_des = (0.0, 0.0, 0.0)
-        self.output = (0.0, 0.0, 0.0)
-        self.rates_rad = (0.0, 0.0, 0.0)  # the last attitude step's gyro (controller.r_*)
         self.body = (0.0, 0.0, 0.0, 0.0)  # the last position step's body-frame x, y, vx, vy (posCtl.body*)
-        self._all = [v for v in vars(self).values() if isinstance(v, Pid)]
 
     def reset(self, yaw_deg: float) -> None:
-        for pid in self._all:
-            pid.reset()
+        self._bank[:, pid_kernel.INTEG:] = 0.0
         self.thrust = 0.0
         self.roll_des = self.pitch_des = 0.0
         self.yaw_des = yaw_deg
@@ -136,35 +154,10 @@ class PidCascade:
     def attitude_step(
         self, sp: ControlSetpoint, rpy_rad: tuple[float, float, float], rates_rad: tuple[float, float, float]
     ) -> tuple[int, int, int, int]:
-        """Attitude and rate PIDs and the mixer; returns the four motor PWMs."""
-        roll = math.degrees(rpy_rad[0])
-        pitch = math.degrees(rpy_rad[1])
-        yaw = math.degrees(rpy_rad[2])
-        if sp.mode_z == DISABLE or self.thrust == 0.0:
-            # controller_pid.c: with zero thrust everything resets and the yaw target follows the vehicle
-            self.reset(yaw)
-            self.output = (0.0, 0.0, 0.0)
-            return (0, 0, 0, 0)
-        if sp.mode_yaw == ABS:  # controller_pid.c: attitudeDesired.yaw = setpoint->attitude.yaw
-            self.yaw_des = (sp.yaw_deg + 180.0) % 360.0 - 180.0
-        else:
-            self.yaw_des = (self.yaw_des + sp.yaw_rate_dps * self.dt_att + 180.0) % 360.0 - 180.0
-        if sp.mode_xy == DISABLE:
-            self.roll_des, self.pitch_des = sp.roll_deg, sp.pitch_deg
-        roll_rate_des = self.pid_roll.update(self.roll_des, roll)
-        pitch_rate_des = self.pid_pitch.update(self.pitch_des, pitch)
-        yaw_rate_des = self.pid_yaw.update(self.yaw_des, yaw)
-        self.rate_des = (roll_rate_des, pitch_rate_des, yaw_rate_des)
-        self.rates_rad = rates_rad
-        p = math.degrees(rates_rad[0])
-        q = math.degrees(rates_rad[1])
-        r = math.degrees(rates_rad[2])
-        lim = _INT16_MAX
-        out_r = _clamp(self.pid_roll_rate.update(roll_rate_des, p), -lim, lim)
-        out_p = _clamp(self.pid_pitch_rate.update(pitch_rate_des, q), -lim, lim)
-        out_y = _clamp(self.pid_yaw_rate.update(yaw_rate_des, r), -lim, lim)
-        self.output = (out_r, out_p, out_y)
-        return mix_legacy(self.thrust, out_r, out_p, out_y)
+        """Attitude and rate PIDs and the mixer (``pid_kernel.attitude_step``); returns the four motor PWMs."""
+        return _attitude_step(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE, sp.mode_yaw == ABS,
+                              sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.yaw_rate_dps,
+                              rpy_rad[0], rpy_rad[1], rpy_rad[2], rates_rad[0], rates_rad[1], rates_rad[2])
 
     # ------------------------------------------------------------------ the firmware's tables
     def parameters(self) -> list[Parameter]:

@@ -1,4 +1,4 @@
-"""The firmware's PID object (``pid.c``), in plain float arithmetic.
+"""The firmware's PID object (``pid.c``): a view on one row of a PID bank, the arithmetic in ``pid_kernel``.
 
 Differences from a textbook PID, kept because the firmware has them: the
 integral is clamped to ``i_limit`` (in error-seconds), the output to
@@ -7,7 +7,7 @@ setpoint step does not kick. ``kff`` is the firmware's feed-forward on the
 setpoint (``outFF = kff * desired``; 0 in every default of
 ``platform_defaults_cf2.h``).
 
-The gains are plain attributes that the loop reads on every update, so a
+The gains are the bank's columns, which the loop reads on every update, so a
 parameter write (``pid_rate.roll_kp`` through cflib) changes the running
 controller on its next step, as writing the firmware's ``pidRollRate.kp``
 does. The last update's terms stay readable for the log table
@@ -18,18 +18,38 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from . import pid_kernel
 from .config import PidGains
+
+_pid_update = pid_kernel.pid_update
 
 if TYPE_CHECKING:
     from .log_table import LogVariable
     from .parameters import Parameter
 
 
-class Pid:
-    __slots__ = ("kp", "ki", "kd", "kff", "i_limit", "output_limit", "dt", "integ", "prev_measured", "_primed",
-                 "wrap_deg", "desired", "out_p", "out_i", "out_d", "out_ff")
+def _column(k: int, doc: str) -> property:
+    def get(self) -> float:
+        return float(self._bank[self._i, k])
 
-    def __init__(self, gains: PidGains, dt: float, output_limit: float = 0.0, wrap_deg: bool = False) -> None:
+    def put(self, v: float) -> None:
+        self._bank[self._i, k] = v
+
+    return property(get, put, doc=doc)
+
+
+class Pid:
+    """One row of a PID bank (``pid_kernel``'s layout): the cascade's loops share one array, which its
+    compiled attitude step updates in place; a standalone Pid owns a bank of one row."""
+
+    __slots__ = ("_bank", "_i")
+
+    def __init__(self, gains: PidGains, dt: float, output_limit: float = 0.0, wrap_deg: bool = False,
+                 bank: np.ndarray | None = None, row: int = 0) -> None:
+        self._bank = pid_kernel.new_bank(1) if bank is None else bank
+        self._i = 0 if bank is None else row
         self.kp = gains.kp
         self.ki = gains.ki
         self.kd = gains.kd
@@ -37,48 +57,33 @@ class Pid:
         self.i_limit = gains.i_limit
         self.output_limit = output_limit
         self.dt = dt
-        self.wrap_deg = wrap_deg  # yaw: the error wraps to +-180 deg
+        self._bank[self._i, pid_kernel.WRAP] = 1.0 if wrap_deg else 0.0  # yaw: the error wraps to +-180 deg
         self.reset()
 
+    kp = _column(pid_kernel.KP, "proportional gain")
+    ki = _column(pid_kernel.KI, "integral gain")
+    kd = _column(pid_kernel.KD, "derivative gain (on the measurement)")
+    kff = _column(pid_kernel.KFF, "feed-forward gain on the setpoint")
+    i_limit = _column(pid_kernel.I_LIMIT, "integral clamp, error-seconds (0: none)")
+    output_limit = _column(pid_kernel.OUT_LIMIT, "output clamp (0: none)")
+    dt = _column(pid_kernel.DT, "s")
+    integ = _column(pid_kernel.INTEG, "the integral, error-seconds")
+    prev_measured = _column(pid_kernel.PREV, "the last measurement")
+    desired = _column(pid_kernel.DESIRED, "the last setpoint")
+    out_p = _column(pid_kernel.OUT_P, "the last P term")
+    out_i = _column(pid_kernel.OUT_I, "the last I term")
+    out_d = _column(pid_kernel.OUT_D, "the last D term")
+    out_ff = _column(pid_kernel.OUT_FF, "the last FF term")
+
+    @property
+    def wrap_deg(self) -> bool:
+        return bool(self._bank[self._i, pid_kernel.WRAP])
+
     def reset(self) -> None:
-        self.integ = 0.0
-        self.prev_measured = 0.0
-        self._primed = False
-        self.desired = self.out_p = self.out_i = self.out_d = self.out_ff = 0.0
+        self._bank[self._i, pid_kernel.INTEG:] = 0.0
 
     def update(self, desired: float, measured: float) -> float:
-        # the operations and their order are those of the gain-only version: the default flight stays
-        # bit for bit the same; the terms are only remembered for the log table
-        self.desired = desired
-        error = desired - measured
-        if self.wrap_deg:
-            error = (error + 180.0) % 360.0 - 180.0
-        out = self.out_p = self.kp * error
-        if self.kd:
-            if self._primed:
-                delta = measured - self.prev_measured
-                if self.wrap_deg:
-                    delta = (delta + 180.0) % 360.0 - 180.0
-                d = self.kd * delta / self.dt
-                self.out_d = -d
-                out -= d
-        self.prev_measured = measured
-        self._primed = True
-        if self.ki:
-            integ = self.integ + error * self.dt
-            lim = self.i_limit
-            if lim:
-                integ = lim if integ > lim else (-lim if integ < -lim else integ)
-            self.integ = integ
-            i = self.out_i = self.ki * integ
-            out += i
-        if self.kff:
-            ff = self.out_ff = self.kff * desired
-            out += ff
-        lim = self.output_limit
-        if lim:
-            out = lim if out > lim else (-lim if out < -lim else out)
-        return out
+        return _pid_update(self._bank, self._i, float(desired), float(measured))
 
     # ------------------------------------------------------------------ the firmware's tables
     def gain_parameters(self, group: str, names: tuple[str, str, str, str], doc: str = "") -> list[Parameter]:

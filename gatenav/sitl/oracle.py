@@ -24,12 +24,21 @@ from gatenav.sitl.config import CameraConfig, OracleConfig
 from gatenav.hal.types import Frame
 from gatenav.perception.detector import GateDetector, GateEstimate
 
-from gatenav.hal.camera_model import in_image, project_points
-
+from . import oracle_kernel
 from .camera import camera_intrinsics, camera_pose
 from .world import GateInfo
 
 ORACLE_MODEL_ID = 0
+
+_nearest = oracle_kernel.nearest_gate_in_view
+
+
+def _gate_arrays(gates: list[GateInfo]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centres (G, 3), normals (G, 3), inner corners seen from the front (G, 4, 3)) for the kernel."""
+    if not gates:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4, 3))
+    return (np.array([g.centre for g in gates], dtype=float), np.array([g.normal for g in gates], dtype=float),
+            np.array([g.inner_corners_world for g in gates], dtype=float))
 
 
 class OracleDetector(GateDetector):
@@ -51,28 +60,25 @@ class OracleDetector(GateDetector):
         self.gates = list(gates)
         self.motion = motion if motion else None  # a WorldMotion with moving gates, or None
         self.rng = rng
+        self._arrays = _gate_arrays(self.gates)
+        oracle_kernel.warm_up()
         self.last_gate: str | None = None  # which gate the last detection was of (for logs and judges)
 
     def truth(self, cam_pos, R, t: float | None = None) -> tuple[GateInfo | None, np.ndarray, np.ndarray]:
         """(gate, (4, 2) uv, (4,) in-image) of the nearest gate in view, noise-free; moving gates
-        as they stood at simulated time ``t`` (None: now)."""
-        best = (None, np.zeros((4, 2)), np.zeros(4, dtype=bool))
-        best_d = np.inf
-        cam_pos = np.asarray(cam_pos, dtype=float)
-        gates = self.motion.gates_at(t) if self.motion is not None else self.gates
-        for g in gates:
-            d = float(np.linalg.norm(g.centre - cam_pos))
-            if d > self.cfg.max_range_m or d >= best_d:
-                continue
-            corners = g.corners_seen_from(cam_pos)
-            uv, front = project_points(self.intrinsics, cam_pos, R, corners)
-            if not front.all():  # a corner behind the camera: too close or beside the gate
-                continue
-            inside = in_image(self.intrinsics, uv)
-            if int(inside.sum()) < self.cfg.min_visible_corners:
-                continue
-            best, best_d = (g, uv, inside), d
-        return best
+        as they stood at simulated time ``t`` (None: now). The search is ``oracle_kernel``'s."""
+        if self.motion is not None:
+            gates = self.motion.gates_at(t)
+            arrays = _gate_arrays(gates)
+        else:
+            gates, arrays = self.gates, self._arrays
+        uv = np.zeros((4, 2))
+        inside = np.zeros(4, dtype=bool)
+        k = self.intrinsics
+        best = _nearest(np.asarray(cam_pos, dtype=float), np.ascontiguousarray(R, dtype=float), *arrays,
+                        float(self.cfg.max_range_m), int(self.cfg.min_visible_corners), k.fx, k.fy, k.cx, k.cy,
+                        k.width, k.height, uv, inside)
+        return (None, uv, inside) if best < 0 else (gates[best], uv, inside)
 
     def detect(self, frame: Frame) -> GateEstimate:
         pose = frame.capture_pose

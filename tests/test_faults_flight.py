@@ -278,10 +278,27 @@ def test_the_estimator_says_when_the_tof_readings_are_erratic_or_carry_no_inform
     assert not e.valid and e.invalid_reason.startswith("height std"), e.invalid_reason
 
 
-def test_a_floor_step_under_the_drone_keeps_the_estimate_valid():
+def test_a_step_of_the_surface_under_the_drone_moves_the_surface_not_the_estimate():
     est, feed, t = _hovering_estimator("kalman")
-    feed(t + 2.0, t, tof=lambda t: RangeSample(t, 0.5, True, 0.0025))  # over a 0.5 m box
-    assert est.estimate().valid and est.estimate().position[2] == pytest.approx(0.5, abs=0.05)
+    used = est.updates["range"]
+    t = feed(t + 2.0, t, tof=lambda t: RangeSample(t, 0.5, True, 0.0025))  # over a 0.5 m box, not moving
+    e = est.estimate()
+    # the IMU saw no drop: the drone is still at 1 m, over a surface 0.5 m up (before: the estimate fell
+    # to 0.5 m in one update after the gate's 10 refusals, and the height loop climbed the step)
+    assert e.valid and e.position[2] == pytest.approx(1.0, abs=0.02) and e.height_m == pytest.approx(0.5, abs=0.01)
+    assert est.updates["surface_step"] == 1
+    assert est.updates["range"] - used > 60  # the box's readings are used, relative to the box
+    # the drone sinks 0.1 m over the box at 0.1 m/s: the ToF, read against the box, says so
+    t0 = t
+    t = feed(t + 1.0, t, tof=lambda t: RangeSample(t, 0.5 - 0.1 * (t - t0), True, 0.0025))
+    t = feed(t + 0.5, t, tof=lambda t: RangeSample(t, 0.4, True, 0.0025))
+    assert est.estimate().position[2] == pytest.approx(0.9, abs=0.02)
+    # off the box: the first reading that fits the take-off floor brings the surface back, no second step
+    refused = est.rejected["range_gate"]
+    feed(t + 1.0, t, tof=lambda t: RangeSample(t, 0.9, True, 0.0025))
+    e = est.estimate()
+    assert e.valid and e.position[2] == pytest.approx(0.9, abs=0.02) and e.height_m == pytest.approx(0.9, abs=0.01)
+    assert est.updates["surface_step"] == 1 and est.rejected["range_gate"] == refused
 
 
 # --------------------------------------------------------------------------- the config section

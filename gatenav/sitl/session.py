@@ -60,6 +60,8 @@ class SitlSession:
             ],
             "room": {"min": [float(v) for v in sim.world.room_min], "max": [float(v) for v in sim.world.room_max]},
             "estimator_dropped": dict(getattr(sim.estimator, "dropped", {}) or {}),
+            # steps of the surface under the drone the ToF gate gave in to (estimator/base.py on_range)
+            "estimator_surface_steps": int(getattr(sim.estimator, "updates", {}).get("surface_step", 0)),
         }
         if sim.sc.realtime:  # wall time let go by while the machine stalled (beyond the catch-up cap)
             rep["realtime_slip_s"] = round(sim.realtime_slip_s, 3)

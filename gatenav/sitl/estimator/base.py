@@ -89,6 +89,9 @@ VELOCITY_STD_LIMIT_MPS = 0.5
 
 _NAN = float("nan")
 
+# what becomes of a ToF reading (OnboardEstimator._range_gate)
+ADMITTED, REFUSED, SURFACE_STEP = "admitted", "refused", "surface_step"
+
 # EstimatorConfig.attitude -> filter class (register_filter; the package __init__ registers the built-in ones)
 _FILTERS: dict[str, type[OnboardEstimator]] = {}
 
@@ -138,7 +141,8 @@ class OnboardEstimator:
         # invalid or too tilted (not counted as drops); "range_gate": ToF readings the innovation gate refused
         # "flow_gate": flow samples refused while the ToF gate was refusing readings
         self.rejected: dict[str, int] = {"range": 0, "flow": 0, "range_gate": 0, "flow_gate": 0}
-        self.updates: dict[str, int] = {"predict": 0, "range": 0, "flow": 0, "zupt": 0, "no_flow": 0}
+        self.updates: dict[str, int] = {"predict": 0, "range": 0, "flow": 0, "zupt": 0, "no_flow": 0,
+                                        "surface_step": 0}
 
         # gyro calibration
         self.calibrated = False
@@ -181,9 +185,18 @@ class OnboardEstimator:
         """(1, n_states) d(z / R22)/d(state)."""
         raise NotImplementedError
 
-    def _range_admitted(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
-        """Whether a ToF reading goes into the filter (an innovation gate); every reading does."""
+    def _range_gate(self, innovation: float, H: np.ndarray, r_var: float) -> str:
+        """What becomes of a ToF reading: ADMITTED into the filter, REFUSED (an innovation gate), or a
+        SURFACE_STEP (refused for long enough that the surface under the drone has moved). Here every
+        reading is admitted."""
+        return ADMITTED
+
+    def _range_fits(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
+        """Whether the gate would take this innovation (no counting); without a gate, always."""
         return True
+
+    def _range_gate_reset(self) -> None:
+        """Forget the gate's run of refusals (the reading fits another surface)."""
 
     def _flow_blocked(self) -> bool:
         """Whether flow is refused (counted as ``flow_gate``) though the sample is valid."""
@@ -242,6 +255,9 @@ class OnboardEstimator:
         self._fg_n = 0
         self._p = self._q_rate = self._r = 0.0
         self._height = _NAN
+        # the height (world z) of the surface under the drone that the ToF and flow see: the take-off
+        # floor (0) until the ToF gate gives up refusing a surface step (on_range), then that surface's
+        self._ground = 0.0
         self._t_flow: float | None = None  # time of the last flow update
         # lost-estimate evidence (_judge): when a ToF / flow update was last applied (or the motors last
         # off), why the latest sample was not used, the gate's refusals over the last readings
@@ -506,17 +522,35 @@ class OnboardEstimator:
         ekf = self._ekf
         z = ekf.x[2, 0]
         inv = 1.0 / r22
-        h = z * inv
-        H = self._range_jacobian(z, inv, r20, r21)
-        if not self._range_admitted(r - h, H, rr):
+        g = self._ground
+        h = (z - g) * inv
+        H = self._range_jacobian(z - g, inv, r20, r21)
+        if g != 0.0 and not self._range_fits(r - h, H, rr):
+            # off the surface it stepped onto: back over the take-off floor?
+            H0 = self._range_jacobian(z, inv, r20, r21)
+            if self._range_fits(r - z * inv, H0, rr):
+                self._ground = g = 0.0
+                h, H = z * inv, H0
+                self._range_gate_reset()
+        verdict = self._range_gate(r - h, H, rr)
+        if verdict == REFUSED:
             self.rejected["range_gate"] += 1
             self._range_problem = "refused by the innovation gate"
             self._gate_outcome(True)
             return
         self._gate_outcome(False)
+        self._t_range_ok = s.timestamp
+        if verdict == SURFACE_STEP:
+            # refused TOF_GATE_MAX_REJECTS times in a row, steadily: the surface under the drone stepped
+            # (a box, a gate's bottom bar under a slow drone), the drone did not (the IMU integrated no
+            # such jump). The surface moves, not the estimate: believing the reading as a height moved
+            # the estimate by the step in one update, and the height loop then climbed the step at
+            # 1.7 m/s (docs/sitl.md, "A step of the surface")
+            self._ground = z - r * r22
+            self.updates["surface_step"] += 1
+            return
         self._measure(self._z1, H, np.array([[h]]), self._R1)
         self.updates["range"] += 1
-        self._t_range_ok = s.timestamp
 
     # ------------------------------------------------------------------ flow
 
@@ -560,7 +594,7 @@ class OnboardEstimator:
             return
         ekf = self._ekf
         x = ekf.x
-        z = x[2, 0]
+        z = x[2, 0] - self._ground  # the flow is scaled by the distance to the surface it sees
         floored = z < FLOW_MIN_Z_M
         if floored:
             z = FLOW_MIN_Z_M

@@ -41,7 +41,7 @@ from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_world
 from gatenav.hal.types import Vec3
 
 from . import kalman_kernel
-from .base import MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS, OnboardEstimator
+from .base import ADMITTED, MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS, REFUSED, SURFACE_STEP, OnboardEstimator
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
@@ -76,8 +76,10 @@ FLOW_LOSS_S = 0.5
 FLOW_LOSS_STD_MPS = 10.0
 # ToF innovation gate (not in the firmware). Flying through a gate, the beam hits the gate's bottom bar
 # for a few samples: a reading more than TOF_GATE_SIGMA sigmas (of the innovation) from the prediction
-# is not used. After TOF_GATE_MAX_REJECTS consecutive rejections (0.25 s at 40 Hz) readings are
-# believed again until one falls inside the gate, so a real step of the floor is followed.
+# is not used. After TOF_GATE_MAX_REJECTS consecutive rejections (0.25 s at 40 Hz) the surface under
+# the drone has stepped (a box; a bar under a slow drone): the surface's height moves by the step and
+# the estimate does not (OnboardEstimator.on_range); a reading that fits the take-off floor again
+# brings the surface back to it.
 TOF_GATE_SIGMA = 5.0
 TOF_GATE_MAX_REJECTS = 10
 # Linear rotor drag in the flying prediction (a_body_xy = -k v_body_xy), 1/s. 0 as in kalman_core.c,
@@ -97,7 +99,7 @@ class _ErrorStateEKF(ExtendedKalmanFilter):
 
 class InnovationGate:
     """Refuses a scalar measurement whose innovation y has y^2 > sigma^2 S, at most ``max_rejects``
-    times in a row; after that readings are believed until one falls inside the gate again."""
+    times in a row; the next one is admitted (the caller decides what an admitted outsider means)."""
 
     def __init__(self, sigma: float, max_rejects: int):
         self.sigma = sigma
@@ -111,6 +113,10 @@ class InnovationGate:
     def refusing(self) -> bool:
         """The last reading was refused."""
         return self.rejects > 0
+
+    def fits(self, y: float, S: float) -> bool:
+        """Inside the gate: y^2 <= sigma^2 S."""
+        return not y * y > self.sigma * self.sigma * S
 
     def admit(self, y: float, S: float) -> bool:
         if y * y > self.sigma * self.sigma * S:
@@ -252,9 +258,22 @@ class KalmanEstimator(OnboardEstimator):
         H[0, KC_D1] = -zi2 * r20
         return H
 
-    def _range_admitted(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
+    def _range_gate(self, innovation: float, H: np.ndarray, r_var: float) -> str:
         S = float((H @ self._ekf.P @ H.T)[0, 0]) + r_var
-        return self._tof_gate.admit(innovation, S)
+        gate = self._tof_gate
+        outside = not gate.fits(innovation, S)
+        if not gate.admit(innovation, S):
+            return REFUSED
+        if outside:  # refused max_rejects times in a row, then this one: the surface has stepped
+            gate.reset()
+            return SURFACE_STEP
+        return ADMITTED
+
+    def _range_fits(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
+        return self._tof_gate.fits(innovation, float((H @ self._ekf.P @ H.T)[0, 0]) + r_var)
+
+    def _range_gate_reset(self) -> None:
+        self._tof_gate.reset()
 
     def _flow_blocked(self) -> bool:
         # The flow deck's ToF and flow sensor look at the same spot: while the ToF gate refuses readings

@@ -83,6 +83,9 @@ class _Builder:
             baseVisualShapeIndex=vis,
             basePosition=list(map(float, pos)),
             baseOrientation=quat,
+            # a static rigid body, not a multibody: Bullet then skips it in the multibody stages of every
+            # step (the room's ~21 bodies cost 9.4 us a step as multibodies, 3.8 us so; bench: docs/sitl.md)
+            useMaximalCoordinates=True,
             physicsClientId=self.client,
         )
         self.kinds[body] = kind

@@ -43,6 +43,28 @@ from gatenav.hal.camera_model import camera_twist_from_body
 
 _COMMAND_COLUMNS = (0, 1, 2, 5)  # vx, vy, vz, yaw rate of the body twist (vx, vy, vz, p, q, r)
 
+try:  # numpy's SVD kernel itself, which np.linalg.pinv calls through ~25 us of wrappers
+    from numpy.linalg import _umath_linalg
+
+    _svd_s = _umath_linalg.svd_s
+except (ImportError, AttributeError):  # pragma: no cover - a numpy without it: the public function
+    _svd_s = None
+
+
+def pinv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.pinv(a)`` (default cutoff 1e-15 x the largest singular value) for a real 2-D float64
+    ``a``, bit for bit: the same SVD kernel and the same operations, without the per-call wrappers
+    (IBVS solves one to three small least-squares problems per detection)."""
+    if _svd_s is None:
+        return np.linalg.pinv(a)
+    u, s, vt = _svd_s(a, signature="d->ddd")
+    if not np.isfinite(s).all():
+        raise np.linalg.LinAlgError("SVD did not converge")
+    large = s > 1e-15 * s.max()
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    return np.matmul(vt.T, np.multiply(s[:, None], u.T))
+
 
 def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
     """(R_body_from_cam, camera position in the body frame) of the flight side's calibration."""
@@ -121,8 +143,9 @@ class Ibvs:
                 f"control.ibvs: the desired corners {np.round(self.p_star, 1).tolist()} fall outside the "
                 f"{w}x{h} image; raise desired_distance_m or use a smaller gate_opening_m"
             )
-        self._filtered: np.ndarray | None = None
-        self._jumps = np.zeros(4, dtype=int)  # detections in a row each corner was rejected as a jump
+        # per corner: the last position kept ((u, v), None once forgotten); None before the first detection
+        self._filtered: list[tuple[float, float] | None] | None = None
+        self._jumps = [0, 0, 0, 0]  # detections in a row each corner was rejected as a jump
         self.outliers = 0
         self.rejected_nan = 0
         self.inconsistent = 0  # detections whose corners broke the gate's known width
@@ -130,7 +153,7 @@ class Ibvs:
     def reset(self) -> None:
         """Forget the feature history (a new gate is the target)."""
         self._filtered = None
-        self._jumps = np.zeros(4, dtype=int)
+        self._jumps = [0, 0, 0, 0]
 
     def jacobian(self, uv: np.ndarray, depth_m=None) -> np.ndarray:
         """(2N, 4): pixel velocities per (vx, vy, vz, yaw rate in rad/s) of the body; ``depth_m`` a
@@ -149,7 +172,8 @@ class Ibvs:
         out = {}
         for side, (a, b) in self._EDGES:
             if mask[a] and mask[b]:
-                length = float(np.linalg.norm(p[a] - p[b]))
+                du, dv = float(p[a][0]) - float(p[b][0]), float(p[a][1]) - float(p[b][1])
+                length = math.sqrt(du * du + dv * dv)
                 if length > 2.0:
                     out[side] = length
         return out
@@ -174,7 +198,10 @@ class Ibvs:
         edges = self._edge_lengths(p, mask) if edges is None else edges
         if not edges:
             return None
-        return self.cam.focal_px * self.cfg.gate_opening_m[1] / float(np.mean(list(edges.values())))
+        total = 0.0
+        for length in edges.values():
+            total += length
+        return self.cam.focal_px * self.cfg.gate_opening_m[1] / (total / len(edges))
 
     def gate_yaw_rad(self, corners_px, visible) -> float | None:
         """The gate's passage direction as a yaw relative to the body (rad, counter-clockwise), from
@@ -236,11 +263,11 @@ class Ibvs:
         turn towards the gate with it (the drone flew on 25 deg off its bearing after the turn)."""
         c = self.cfg
         u = np.zeros(4)
-        u[[0, 2, 3]] = np.linalg.pinv(J[:, [0, 2, 3]]) @ target
+        u[[0, 2, 3]] = pinv(J[:, [0, 2, 3]]) @ target
         sat = abs(u[0]) > c.max_speed_mps
         if sat:
             u[0] = math.copysign(c.max_speed_mps, u[0])
-            u[[2, 3]] = np.linalg.pinv(J[:, [2, 3]]) @ (target - J[:, 0] * u[0])
+            u[[2, 3]] = pinv(J[:, [2, 3]]) @ (target - J[:, 0] * u[0])
         lim_vz, lim_r = c.max_vz_mps, math.radians(c.max_yaw_rate_dps)
         if abs(u[2]) > lim_vz or abs(u[3]) > lim_r:
             sat = True
@@ -265,46 +292,55 @@ class Ibvs:
         as a jump ``outlier_reset_after`` detections in a row is taken as it is (it really is there).
         Keeping the positions of corners that left the image rejected them for ever when they came
         back elsewhere: with two corners left the drone hovered in a gate's plane (issue 12)."""
-        c = np.asarray(corners_px, dtype=float).reshape(4, 2)
-        mask = np.asarray(visible, dtype=bool).reshape(4).copy()
-        finite = np.isfinite(c).all(axis=1)
-        self.rejected_nan += int(np.count_nonzero(mask & ~finite))
-        mask &= finite
+        # four corners: plain floats and lists (the numpy version of this cost ~100 us a detection, in
+        # per-call overhead; the same operations, so the same bits)
+        c = np.asarray(corners_px, dtype=float).reshape(4, 2).tolist()
+        vis = np.asarray(visible, dtype=bool).reshape(4).tolist()
+        cfg = self.cfg
+        mask = [False, False, False, False]
+        for k in range(4):
+            finite = math.isfinite(c[k][0]) and math.isfinite(c[k][1])
+            if vis[k] and not finite:
+                self.rejected_nan += 1
+            mask[k] = vis[k] and finite
         prev = self._filtered
-        jumped = np.zeros(4, dtype=bool)
-        if prev is not None and mask.any():
-            jump = np.linalg.norm(np.where(mask[:, None], c, 0.0) - np.nan_to_num(prev), axis=1)
-            known = mask & np.isfinite(prev).all(axis=1)
-            jumped = known & (jump > self.cfg.max_jump_px)
-            if np.count_nonzero(jumped) * 2 > np.count_nonzero(known):
+        jumped = [False, False, False, False]
+        if prev is not None and any(mask):
+            known = [mask[k] and prev[k] is not None for k in range(4)]
+            for k in range(4):
+                if known[k]:
+                    du, dv = c[k][0] - prev[k][0], c[k][1] - prev[k][1]
+                    jumped[k] = math.sqrt(du * du + dv * dv) > cfg.max_jump_px
+            if sum(jumped) * 2 > sum(known):
                 prev = None  # most corners with a history moved at once: a new gate, not outliers
-                jumped[:] = False
+                jumped = [False, False, False, False]
             else:
-                self._jumps = np.where(jumped, self._jumps + 1, 0)
-                stuck = self._jumps >= self.cfg.outlier_reset_after
-                if stuck.any():  # the same corner away again and again: its history is what is wrong
-                    prev = prev.copy()
-                    prev[stuck] = np.nan
-                    self._jumps[stuck] = 0
-                    jumped &= ~stuck
-                self.outliers += int(np.count_nonzero(jumped))
-                mask &= ~jumped
-        if not jumped.any():
-            self._jumps = np.zeros(4, dtype=int)
-        a = self.cfg.smoothing
-        out = c.copy()
+                jumps = [j + 1 if hit else 0 for j, hit in zip(self._jumps, jumped)]
+                stuck = [j >= cfg.outlier_reset_after for j in jumps]
+                if any(stuck):  # the same corner away again and again: its history is what is wrong
+                    prev = [None if s else q for s, q in zip(stuck, prev)]
+                    jumps = [0 if s else j for s, j in zip(stuck, jumps)]
+                    jumped = [hit and not s for hit, s in zip(jumped, stuck)]
+                self._jumps = jumps
+                self.outliers += sum(jumped)
+                mask = [m and not hit for m, hit in zip(mask, jumped)]
+        if not any(jumped):
+            self._jumps = [0, 0, 0, 0]
+        a = cfg.smoothing
+        out = [tuple(q) for q in c]
         if prev is not None and a > 0:
-            ok = mask & np.isfinite(prev).all(axis=1)
-            out[ok] = a * prev[ok] + (1.0 - a) * c[ok]
+            for k in range(4):
+                if mask[k] and prev[k] is not None:
+                    out[k] = (a * prev[k][0] + (1.0 - a) * c[k][0], a * prev[k][1] + (1.0 - a) * c[k][1])
         # a rejected corner keeps its last position (the next detection is checked against it); one
         # not detected forgets it
-        keep = jumped if prev is not None else np.zeros(4, dtype=bool)
-        store = np.full((4, 2), np.nan)
-        store[mask] = out[mask]
+        store: list[tuple[float, float] | None] = [out[k] if mask[k] else None for k in range(4)]
         if prev is not None:
-            store[keep] = prev[keep]
+            for k in range(4):
+                if jumped[k]:
+                    store[k] = prev[k]
         self._filtered = store
-        return out, mask
+        return np.array(out, dtype=float), np.array(mask, dtype=bool)
 
     def _partial(self, J: np.ndarray, e: np.ndarray, n: int, err: float) -> IbvsCommand:
         """Fewer than ``min_corners``: steer the seen corners towards their own desired positions without
@@ -318,7 +354,7 @@ class Ibvs:
             u, sat = self._approach_and_yaw(J, c.gain * e)
         else:
             u = np.zeros(4)
-            u[[2, 3]] = np.linalg.pinv(J[:, [2, 3]]) @ (c.gain * e)
+            u[[2, 3]] = pinv(J[:, [2, 3]]) @ (c.gain * e)
             u, sat = self._saturate(u)
         vx, vy, vz, r = (float(x) for x in u)
         return IbvsCommand(vx, 0.0, vz, math.degrees(r), err, n, sat, partial=True)
@@ -330,7 +366,11 @@ class Ibvs:
             return None
         uv = p[mask]
         e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
-        err = float(np.mean(np.linalg.norm(self.p_star[mask] - uv, axis=1)))
+        total = 0.0
+        for (su, sv), (pu, pv) in zip(self.p_star[mask].tolist(), uv.tolist()):
+            du, dv = su - pu, sv - pv
+            total += math.sqrt(du * du + dv * dv)
+        err = total / n  # the mean distance of the corners used to their desired positions
         edges = self._edge_lengths(p, mask)
         depth = None
         if self.cfg.depth_mode == "gate_size":
@@ -347,7 +387,7 @@ class Ibvs:
             u, sat = self._approach_and_yaw(J, self.cfg.gain * e)
             return IbvsCommand(float(u[0]), 0.0, float(u[2]), math.degrees(float(u[3])), err, n, sat,
                                inconsistent=True)
-        u4, sat = self._saturate(self.cfg.gain * (np.linalg.pinv(J) @ e))
+        u4, sat = self._saturate(self.cfg.gain * (pinv(J) @ e))
         w = self.lateral_weight(p, mask, edges)
         if w < 1.0:
             # without vy the error is met by approaching and yawing (see _approach_and_yaw)

@@ -441,3 +441,13 @@ def _table() -> str:  # pragma: no cover - the report's table, `python tests/tes
 
 if __name__ == "__main__":  # pragma: no cover
     print(_table())
+
+
+def test_python_dash_m_gatenav_is_the_command(tmp_path):
+    """``python -m gatenav``, for an environment whose scripts are not on PATH: the same CLI and exit codes."""
+    ok = subprocess.run([sys.executable, "-m", "gatenav", "fly", "--help"], capture_output=True, text=True,
+                        cwd=tmp_path, timeout=120)
+    assert ok.returncode == 0 and "--duration" in ok.stdout
+    bad = subprocess.run([sys.executable, "-m", "gatenav", "fly", "--world", "no_such_world"], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=120)
+    assert bad.returncode == 2 and "no_such_world" in bad.stderr and "Traceback" not in bad.stderr

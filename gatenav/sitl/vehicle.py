@@ -74,7 +74,6 @@ class Vehicle:
         self.client = client
         self.dt = dt
         self.rpm = np.zeros(4)  # updated in place by vehicle_kernel.step_motors
-        self._pwm_scale, self._pwm_const = cfg.pwm2rpm_scale, cfg.pwm2rpm_const
         K = vehicle_kernel
         prm = self._prm = np.zeros(K.N_PRM)  # the config's numbers, as the kernels read them
         prm[K.ALPHA] = 1.0 - math.exp(-dt / cfg.motor_time_constant_s)  # exact first-order step
@@ -115,9 +114,7 @@ class Vehicle:
 
     # ------------------------------------------------------------------ motors
     def pwm_to_rpm(self, pwm: float) -> float:
-        if pwm <= 0:
-            return 0.0
-        return self._pwm_scale * pwm + self._pwm_const
+        return vehicle_kernel.pwm_to_rpm(self._prm, float(pwm))
 
     def step_motors(self, pwm: tuple[int, int, int, int]) -> None:
         _step_motors(self._prm, self.rpm, pwm[0], pwm[1], pwm[2], pwm[3])

@@ -26,7 +26,8 @@ _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
 @njit(cache=True)
-def _pwm_to_rpm(prm, pwm):
+def pwm_to_rpm(prm, pwm):
+    """gym-pybullet-drones' PWM map: 0 at PWM 0, then linear."""
     if pwm <= 0:
         return 0.0
     return prm[PWM_SCALE] * pwm + prm[PWM_CONST]
@@ -36,10 +37,10 @@ def _pwm_to_rpm(prm, pwm):
 def step_motors(prm, rpm, pwm0, pwm1, pwm2, pwm3):
     """One tick of each motor's first-order lag towards its PWM's rpm (exact discretisation)."""
     a = prm[ALPHA]
-    rpm[0] += a * (_pwm_to_rpm(prm, pwm0) - rpm[0])
-    rpm[1] += a * (_pwm_to_rpm(prm, pwm1) - rpm[1])
-    rpm[2] += a * (_pwm_to_rpm(prm, pwm2) - rpm[2])
-    rpm[3] += a * (_pwm_to_rpm(prm, pwm3) - rpm[3])
+    rpm[0] += a * (pwm_to_rpm(prm, pwm0) - rpm[0])
+    rpm[1] += a * (pwm_to_rpm(prm, pwm1) - rpm[1])
+    rpm[2] += a * (pwm_to_rpm(prm, pwm2) - rpm[2])
+    rpm[3] += a * (pwm_to_rpm(prm, pwm3) - rpm[3])
 
 
 @njit(cache=True)

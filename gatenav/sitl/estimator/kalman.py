@@ -99,7 +99,10 @@ class _ErrorStateEKF(ExtendedKalmanFilter):
 
 class InnovationGate:
     """Refuses a scalar measurement whose innovation y has y^2 > sigma^2 S, at most ``max_rejects``
-    times in a row; the next one is admitted (the caller decides what an admitted outsider means)."""
+    times in a row; the next outsider is PERSISTENT (and the count starts again): the caller decides
+    what a persistent outsider means."""
+
+    INSIDE, REFUSED, PERSISTENT = "inside", "refused", "persistent"
 
     def __init__(self, sigma: float, max_rejects: int):
         self.sigma = sigma
@@ -118,14 +121,19 @@ class InnovationGate:
         """Inside the gate: y^2 <= sigma^2 S."""
         return not y * y > self.sigma * self.sigma * S
 
-    def admit(self, y: float, S: float) -> bool:
-        if y * y > self.sigma * self.sigma * S:
-            if self.rejects < self.max_rejects:
-                self.rejects += 1
-                return False
-        else:
+    def judge(self, y: float, S: float) -> str:
+        if self.fits(y, S):
             self.rejects = 0
-        return True
+            return self.INSIDE
+        if self.rejects < self.max_rejects:
+            self.rejects += 1
+            return self.REFUSED
+        self.rejects = 0
+        return self.PERSISTENT
+
+
+_RANGE_VERDICT = {InnovationGate.INSIDE: ADMITTED, InnovationGate.REFUSED: REFUSED,
+                  InnovationGate.PERSISTENT: SURFACE_STEP}
 
 
 class KalmanEstimator(OnboardEstimator):
@@ -259,18 +267,15 @@ class KalmanEstimator(OnboardEstimator):
         return H
 
     def _range_gate(self, innovation: float, H: np.ndarray, r_var: float) -> str:
-        S = float((H @ self._ekf.P @ H.T)[0, 0]) + r_var
-        gate = self._tof_gate
-        outside = not gate.fits(innovation, S)
-        if not gate.admit(innovation, S):
-            return REFUSED
-        if outside:  # refused max_rejects times in a row, then this one: the surface has stepped
-            gate.reset()
-            return SURFACE_STEP
-        return ADMITTED
+        # refused max_rejects times in a row, and still outside: the surface under the drone has stepped
+        return _RANGE_VERDICT[self._tof_gate.judge(innovation, self._innovation_var(H, r_var))]
 
     def _range_fits(self, innovation: float, H: np.ndarray, r_var: float) -> bool:
-        return self._tof_gate.fits(innovation, float((H @ self._ekf.P @ H.T)[0, 0]) + r_var)
+        return self._tof_gate.fits(innovation, self._innovation_var(H, r_var))
+
+    def _innovation_var(self, H: np.ndarray, r_var: float) -> float:
+        """S = H P H^T + R of a scalar measurement."""
+        return float((H @ self._ekf.P @ H.T)[0, 0]) + r_var
 
     def _range_gate_reset(self) -> None:
         self._tof_gate.reset()

@@ -137,10 +137,20 @@ def test_setpoints_from_the_first_moment_wait_for_can_fly_then_reach_the_setpoin
                     log = Log(cf)  # (started after the first setpoint: its first sample follows it)
                 time.sleep(0.01)
             at_top = log.rows[-50:]
-            for i in range(150):  # down again, then the motors off
-                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, max(0.0, 0.5 - 0.004 * i))
+            # down again at 0.4 m/s of the vehicle's time, and the motors off only once it has been on the floor
+            # for 0.3 s: paced by the wall clock, a SITL that fell behind caught up on a burst of setpoints and
+            # the stop came while it was still in the air (a drop from 5 cm is a 1 m/s touch-down: a crash)
+            t_down, t_floor = log.last()["t"], None
+            while t_floor is None or log.last()["t"] - t_floor < 0.3:
+                assert time.monotonic() - t_ready < 120.0, "it did not come down"
+                row = log.last()
+                z_sp = max(0.0, 0.5 - 0.4 * (row["t"] - t_down))
+                if t_floor is None and z_sp == 0.0 and row["stateEstimate.z"] < 0.03:
+                    t_floor = row["t"]
+                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, z_sp)
                 sent += 1
                 time.sleep(0.01)
+            landed = log.last()
             cf.commander.send_stop_setpoint()
             cf.commander.send_notify_setpoint_stop()
             time.sleep(0.2)
@@ -160,6 +170,7 @@ def test_setpoints_from_the_first_moment_wait_for_can_fly_then_reach_the_setpoin
     assert peak < 0.56, f"peak {peak:.3f} m for a 0.5 m setpoint"
     assert max(r["range.zrange"] for r in after if r["range.zrange"] != 65535) < 600  # the ToF agrees
     assert all(abs(r["stateEstimate.z"] - 0.5) < 0.06 for r in at_top)
+    assert landed["stateEstimate.z"] < 0.03
     assert not report["crashed"] and report["n_collisions"] == 0
     assert report["crtp"]["setpoints"]["hover"] == sent and report["crtp"]["dropped_total"] == 0
 

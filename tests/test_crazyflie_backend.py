@@ -59,8 +59,12 @@ def test_cflib_connects_logs_height_hover_lifts_and_lands(tmp_path):
                 cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, min(0.5, 0.05 + 0.004 * i))
                 time.sleep(0.01)
             top = max(zs[-50:])
-            for i in range(200):  # down again
-                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, max(0.0, 0.5 - 0.004 * i))
+            # down again, counted in samples (the vehicle's 100 Hz, not the wall's), and the motors off only after
+            # 0.3 s on the floor: a SITL that fell behind a wall-paced descent was still in the air at the stop
+            n_top, t_end = len(zs), time.monotonic() + 60.0
+            while len(zs) - n_top < 130 or max(zs[-30:]) > 0.03:
+                assert time.monotonic() < t_end, "it did not come down"
+                cf.commander.send_hover_setpoint(0.0, 0.0, 0.0, max(0.0, 0.5 - 0.004 * (len(zs) - n_top)))
                 time.sleep(0.01)
             cf.commander.send_stop_setpoint()
             time.sleep(0.2)

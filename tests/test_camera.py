@@ -285,6 +285,56 @@ def test_postprocess_deterministic_and_noisy():
     assert hot.max() == 255
 
 
+def test_table_read_noise_is_numpys_float32_arithmetic_on_16_bit_quantiles():
+    """The compiled "table" pass against the same sum in numpy, from the same rng state: bit for bit,
+    with vignetting and clipping; the rng advances by one 64-bit word for four pixels."""
+    from statistics import NormalDist
+
+    from gatenav.sitl.camera.postprocess import noise_table, table_noise_words
+
+    table = noise_table()
+    inv = NormalDist().inv_cdf
+    for k in (0, 1, 32767, 32768, 65535):
+        assert table[k] == np.float32(inv((k + 0.5) / 65536))
+    assert table.dtype == np.float32 and float(table.mean()) == pytest.approx(0.0, abs=1e-6)
+    assert float(table.std()) == pytest.approx(1.0, abs=1e-4) and abs(float(table[0])) < 4.33
+    for cfg in (CameraConfig(), CameraConfig(noise_std_dn=40.0, vignetting=0.0), CameraConfig(output="full")):
+        shape = (cfg.crop_size[1], cfg.crop_size[0]) if cfg.output == "crop" else cfg.sensor_size[::-1]
+        raw = np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8)
+        a_rng, b_rng = np.random.default_rng(7), np.random.default_rng(7)
+        out = postprocess(cfg, raw, a_rng, vignetting_gain(cfg))
+        words = table_noise_words(b_rng, raw.size).reshape(shape)
+        img = raw.astype(np.float32)
+        if cfg.vignetting > 0:
+            img = img * vignetting_gain(cfg)
+        want = np.clip(np.rint(img + table[words] * np.float32(cfg.noise_std_dn)), 0, 255).astype(np.uint8)
+        np.testing.assert_array_equal(out, want)
+        assert a_rng.bit_generator.state == b_rng.bit_generator.state
+        if cfg.noise_std_dn >= 40:
+            assert (out == 255).any() and (out == 0).any()  # both clips exercised
+
+
+def test_table_read_noise_is_gaussian_and_white():
+    """On a flat grey frame: the residual's mean, std and tails are N(0, 3^2)'s; neighbouring pixels (which
+    share a 64-bit draw four at a time) and successive frames are uncorrelated."""
+    cfg = CameraConfig(vignetting=0.0, noise_std_dn=3.0)
+    rng = np.random.default_rng(3)
+    flat = np.full((160, 160), 128, np.uint8)
+    frames = np.stack([postprocess(cfg, flat, rng).astype(float) - 128 for _ in range(40)])  # 1,024,000 px
+    assert abs(frames.mean()) < 0.02 and frames.std() == pytest.approx(3.0, rel=0.01)
+    # rint(3 z) = 0 for |z| < 1/6: P = 0.1324; |.| >= 6 DN for |z| >= 11/6: P = 0.0668
+    assert (frames == 0).mean() == pytest.approx(0.1324, abs=0.003)
+    assert (np.abs(frames) >= 6).mean() == pytest.approx(0.0668, abs=0.002)
+    for lag in (1, 2, 3, 4):
+        r = np.corrcoef(frames[:, :, lag:].ravel(), frames[:, :, :-lag].ravel())[0, 1]
+        assert abs(r) < 0.01, (lag, r)
+    assert abs(np.corrcoef(frames[1:].ravel(), frames[:-1].ravel())[0, 1]) < 0.01
+    g = CameraConfig(vignetting=0.0, noise_std_dn=3.0, read_noise="gaussian")
+    want = np.clip(np.rint(np.float32(128) + np.random.default_rng(3).standard_normal((160, 160), dtype=np.float32)
+                           * np.float32(3.0)), 0, 255).astype(np.uint8)
+    np.testing.assert_array_equal(postprocess(g, flat, np.random.default_rng(3)), want)  # the draw before
+
+
 def test_vignetting_full_sensor_corners_and_crop():
     full = CameraConfig(output="full", vignetting=0.35, noise_std_dn=0)
     g = vignetting_gain(full)

@@ -5,12 +5,24 @@ centre over ``exposure_s``), vignetting (a cos^4 falloff scaled so the *full sen
 ``vignetting``; a crop sees less of it), additive Gaussian read noise (``noise_std_dn``), rounding
 and clipping to uint8. Noise is drawn here, in capture order, so the frames are bit-identical
 whichever renderer or process drew the raw image.
+
+The read noise (``read_noise``): "table", the default, takes one 16-bit word of the rng's bit
+generator per pixel (``random_raw``: 64 bits for four pixels) and looks up N(0, 1)'s quantile at
+(k + 1/2) / 65536 (|z| <= 4.3); "gaussian" is numpy's ``standard_normal`` (ziggurat), the draw of every
+frame and dataset before 2026-12-24. The two are the same distribution to the table's 16 bits, but
+not the same numbers, and the rng is left in another state (a dataset's later poses differ too).
+"table" with the vignetting, rounding and clipping is one compiled pass: 0.07 against 0.32 ms a
+160 x 160 frame on this VM (docs/sitl.md, "Read noise from a table").
 """
 
 from __future__ import annotations
 
 import math
 
+from functools import lru_cache
+from statistics import NormalDist
+
+import numba
 import numpy as np
 
 from gatenav.hal.camera_model import vignetting_gain as _vignetting_gain
@@ -76,6 +88,31 @@ def directional_box_blur(img: np.ndarray, du: float, dv: float) -> np.ndarray:
     return acc / n
 
 
+@lru_cache(maxsize=1)
+def noise_table() -> np.ndarray:
+    """N(0, 1)'s quantiles at (k + 1/2) / 65536, k = 0..65535, float32 (std 0.99999, |z| <= 4.325)."""
+    inv = NormalDist().inv_cdf
+    return np.array([inv((k + 0.5) / 65536.0) for k in range(65536)], dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _finish(img, gain, words, table, std, out):  # pragma: no cover - compiled; tests compare with numpy
+    """out = clip(rint(img * gain + table[words] * std), 0, 255): numpy's float32 operations, in order."""
+    a = img.ravel()
+    g = gain.ravel()
+    o = out.ravel()
+    zero, top = np.float32(0.0), np.float32(255.0)
+    for k in range(a.size):
+        v = np.rint(a[k] * g[k] + table[words[k]] * std)
+        o[k] = np.uint8(min(max(v, zero), top))
+    return out
+
+
+def table_noise_words(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` uint16 words from ``rng``'s bit generator, four to a 64-bit draw (little-endian order)."""
+    return rng.bit_generator.random_raw((n + 3) // 4).view("<u2")[:n]
+
+
 def postprocess(
     cfg: CameraConfig,
     raw: np.ndarray,
@@ -87,6 +124,18 @@ def postprocess(
     img = np.asarray(raw, dtype=np.float32)
     if cfg.motion_blur:
         img = directional_box_blur(img, *blur_px)
+    if cfg.noise_std_dn > 0 and cfg.read_noise == "table":
+        if cfg.vignetting > 0:
+            gain = vignetting_gain(cfg) if gain is None else gain
+            if gain.shape != img.shape:
+                raise ValueError(f"postprocess: image {img.shape} is not the camera's output size {gain.shape}")
+            gain = np.asarray(gain, dtype=np.float32)
+        else:
+            gain = np.ones(img.shape, dtype=np.float32)
+        img = np.ascontiguousarray(img)
+        words = table_noise_words(rng, img.size)
+        return _finish(img, np.ascontiguousarray(gain), words, noise_table(), np.float32(cfg.noise_std_dn),
+                       np.empty(img.shape, dtype=np.uint8))
     if cfg.vignetting > 0:
         gain = vignetting_gain(cfg) if gain is None else gain
         if gain.shape != img.shape:

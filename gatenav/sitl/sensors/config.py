@@ -63,6 +63,9 @@ class CameraConfig(_Section):
     mount_position_m: tuple[float, float, float] = (0.025, 0.0, 0.015)
     mount_pitch_up_deg: float = Field(0.0, ge=-90, le=90)
     noise_std_dn: float = Field(3.0, ge=0)  # read noise in digital numbers (0..255)
+    # how it is drawn (camera/postprocess.py): "table", 16 bits of the rng a pixel through N(0,1)'s quantiles
+    # (4.5x cheaper); "gaussian", numpy's standard_normal, the frames and datasets drawn before 2026-12-24
+    read_noise: Literal["table", "gaussian"] = "table"
     vignetting: float = Field(0.35, ge=0, le=1)  # brightness loss at the corners of the full sensor
     motion_blur: bool = False
     exposure_s: float = Field(0.01, gt=0)

@@ -56,7 +56,8 @@ def cmd_generate(args) -> int:
     except ConfigError as err:
         raise DatasetError(f"dataset error: --{err}") from None
     fields = {"domain": args.domain, "n": args.n, "seed": args.seed, "shard_size": args.shard_size,
-              "compress": not args.no_compress, "camera": CameraConfig(renderer=renderer)}
+              "compress": not args.no_compress,
+              "camera": CameraConfig(renderer=renderer, **({"read_noise": args.read_noise} if args.read_noise else {}))}
     if args.mix:
         fields["visibility_mix"] = parse_mix(args.mix)
     if args.no_gate is not None:
@@ -147,6 +148,9 @@ def register(subparsers, config_renderer: Callable[[], str] | None = None) -> ar
     gen.add_argument("--renderer", metavar="NAME",
                      help="who draws the images (default: sitl.sensors.camera.renderer of configs/sitl.yaml, "
                      "tiny); a name in gatenav/sitl/camera/registry.py: tiny, gl (falls back to tiny without EGL)")
+    gen.add_argument("--read-noise", choices=("table", "gaussian"),
+                     help="how the read noise is drawn (default table; gaussian: the sets drawn before 2026-12-24, "
+                     "bit for bit, e.g. the shipped models' training sets)")
     gen.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
     gen.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     gen.set_defaults(func=cmd_generate, config_renderer=config_renderer)

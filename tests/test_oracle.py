@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -61,3 +63,20 @@ def test_compiled_truth_matches_the_numpy_projection(world):
         np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-9)
         assert (got[2] == want[2]).all()
     assert seen > 1000 and from_back > 100 and none > 100  # every branch, often
+
+
+def test_the_in_flight_corner_error_is_the_numpy_sum_bit_for_bit():
+    """gap8.corner_error in plain floats against the numpy expression it replaced, on random frames."""
+    from gatenav.sitl.gap8 import corner_error
+
+    rng = np.random.default_rng(11)
+    for _ in range(5000):
+        true_uv = rng.uniform(-20, 180, (4, 2))
+        corners = true_uv + rng.normal(0, rng.choice([0.3, 3.0, 40.0]), (4, 2))
+        inside, visible = rng.random(4) < 0.8, rng.random(4) < 0.8
+        both = inside & visible
+        total, n = corner_error(true_uv, inside, corners, visible)
+        assert n == int(both.sum())
+        if n:
+            d2 = ((corners - true_uv) ** 2).sum(-1)[both]
+            assert total == float(d2.sum()) and math.sqrt(total / n / 2.0) == math.sqrt(float(d2.mean()) / 2.0)

@@ -131,6 +131,9 @@ def test_gl_and_tiny_agree_on_the_gate_masks_brightness_and_labels(pair, pose):
     gl_out = gl.render(intr, cam_pos, r, segmentation=True)
     mt, mg, xor, d = _compare(tiny_out, gl_out, ids)
     assert mt.sum() > 30, "the pose should show a gate"
+    # drawn without its mask (another framebuffer), the frame is the same, before and after a masked one
+    np.testing.assert_array_equal(gl.render(intr, cam_pos, r), gl_out[0])
+    np.testing.assert_array_equal(gl.render(intr, cam_pos, r, segmentation=True)[1], gl_out[1])
     # the gate masks differ only on pixels along their edges
     assert not (xor & ~near_edge(mt)).any(), f"{pose}: masks differ away from the edges"
     assert xor.sum() <= 0.02 * near_edge(mt).sum()

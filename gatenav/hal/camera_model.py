@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -36,9 +37,17 @@ R_BODY_FROM_CAM0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]
 
 
 def body_from_camera_rotation(pitch_up_deg: float) -> np.ndarray:
-    """R_body_from_cam (3, 3): camera axes as columns in FLU, pitched up by ``pitch_up_deg``."""
+    """R_body_from_cam (3, 3): camera axes as columns in FLU, pitched up by ``pitch_up_deg`` (read-only)."""
+    return _body_from_camera_rotation(float(pitch_up_deg))
+
+
+@lru_cache(maxsize=64)
+def _body_from_camera_rotation(pitch_up_deg: float) -> np.ndarray:
+    # once per mount, not per frame (11 us of a camera pose's 24); read-only, as it is shared
     # pitching up is a rotation about body +y by -a (positive pitch is nose down)
-    return rot_y(-math.radians(pitch_up_deg)) @ R_BODY_FROM_CAM0
+    r = rot_y(-math.radians(pitch_up_deg)) @ R_BODY_FROM_CAM0
+    r.flags.writeable = False
+    return r
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ class BatteryModel:
         self.t = 0.0
 
     def step(self, t: float, dt: float, rpm) -> None:
-        self.used += dt * (rpm[0] ** 3 + rpm[1] ** 3 + rpm[2] ** 3 + rpm[3] ** 3)
+        r = rpm.tolist() if hasattr(rpm, "tolist") else rpm  # Python floats: numpy's scalar ops cost 0.7 us a tick
+        self.used += dt * (r[0] ** 3 + r[1] ** 3 + r[2] ** 3 + r[3] ** 3)
         self.t = t
 
     @property

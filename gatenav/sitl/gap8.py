@@ -56,6 +56,24 @@ from gatenav.perception.detector import GateDetector
 GAP8_UPTIME_AT_START_S = 7.25
 
 
+def corner_error(true_uv, inside, corners, visible) -> tuple[float, int]:
+    """(sum of squared pixel distances, count) over the corners both in the image and reported visible.
+
+    Plain floats (numpy's calls on four corners cost ~100 us a frame); the sums in numpy's order, du^2 + dv^2
+    a corner, then the corners in turn, so the score is the numpy version's to the last bit."""
+    inside = np.asarray(inside, dtype=bool).tolist()
+    seen = np.asarray(visible, dtype=bool).tolist()
+    got = np.asarray(corners, dtype=float).tolist()
+    true = np.asarray(true_uv, dtype=float).tolist()
+    total, n = 0.0, 0
+    for k in range(len(inside)):
+        if inside[k] and seen[k]:
+            du, dv = got[k][0] - true[k][0], got[k][1] - true[k][1]
+            total += du * du + dv * dv
+            n += 1
+    return total, n
+
+
 class SimulatedGap8:
     def __init__(self, cfg: Gap8Config, detector: GateDetector, uart: ByteStream, baud: int,
                  truth=None) -> None:
@@ -177,20 +195,19 @@ class SimulatedGap8:
 
     def _score(self, frame: Frame, est) -> None:
         tr = self.truth(frame)
-        seen = tr is not None and int(np.count_nonzero(tr[1])) > 0
-        if not seen:
+        inside = () if tr is None else np.asarray(tr[1], dtype=bool).tolist()
+        if not any(inside):
             self._false_gate += est.n_visible > 0
             return
         if est.n_visible == 0:
             self._missed_gate += 1
             return
-        both = np.asarray(tr[1], dtype=bool) & np.asarray(est.visible, dtype=bool)
-        if both.any():
-            d2 = ((np.asarray(est.corners_px) - np.asarray(tr[0])) ** 2).sum(-1)[both]
-            self._err_sq += float(d2.sum()) / 2.0
-            self._err_n += int(both.sum())
+        total, n = corner_error(tr[0], inside, est.corners_px, est.visible)
+        if n:
+            self._err_sq += total / 2.0
+            self._err_n += n
             self._err_frames += 1
-            self._frame_err.append(math.sqrt(float(d2.mean()) / 2.0))
+            self._frame_err.append(math.sqrt(total / n / 2.0))
 
     def _status(self, t: float) -> Gap8Status:
         ts = self._inference_times

@@ -523,7 +523,9 @@ class GLRenderer(Renderer):
             grey = ctx.texture((w, h), 1, dtype="u1")
             body = ctx.texture((w, h), 1, dtype="i4")
             depth = ctx.depth_renderbuffer((w, h))
-            fbo = ctx.framebuffer([grey, body], depth)
+            # a frame without its mask draws into the grey target alone: the id output goes nowhere (4 % of a
+            # frame on llvmpipe); the mask's framebuffer shares the grey texture and depth
+            fbo = (ctx.framebuffer([grey], depth), ctx.framebuffer([grey, body], depth))
             shadow = None
             if self.shadows:
                 smap = ctx.texture((w, h), 1, dtype="f4")
@@ -567,6 +569,7 @@ class GLRenderer(Renderer):
             for prog in self._progs:
                 prog["light_mvp"].write(light_mvp.T.astype("f4").tobytes())
                 prog["img_size"].value = (w, h)
+        fbo = fbo[1] if segmentation else fbo[0]
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         mvp32 = mvp.T.astype("f4").tobytes()

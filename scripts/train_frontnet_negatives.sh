@@ -27,7 +27,8 @@ case "$PROFILE" in
   *) echo "PROFILE must be cpu or gpu" >&2; exit 2 ;;
 esac
 MIX=60,4,12,4,20  # 4/3/2/1/0 visible corners; half of the 0-visible views show no gate, half only bars
-g() { gatenav dataset generate --workers "$W" -q "$@"; }
+# --read-noise gaussian: the draw these sets were made with (before 2026-12-24), so they regenerate bit for bit
+g() { gatenav dataset generate --workers "$W" -q --read-noise gaussian "$@"; }
 g --domain lab --n 1500 --mix $MIX --no-gate 0.5 --seed 32 --out "$DATA/lab_val_neg"
 g --domain lab --n "$N_LAB" --mix $MIX --no-gate 0.5 --seed 31 --out "$DATA/lab_neg"
 # SYN=synthetic_wide: the widened rooms (light, dark gates, more textures, gate-like clutter; docs/datasets.md)

@@ -13,13 +13,13 @@ PRE_S=${PRE_S:-1100}; FT_S=${FT_S:-1100}; MIX_S=${MIX_S:-1700}; FC_PRE_S=${FC_PR
 CR_S=${CR_S:-660}; PRE_EP=${PRE_EP:-10}; FT_EP=${FT_EP:-20}; MIX_EP=${MIX_EP:-8}; FC_PRE_EP=${FC_PRE_EP:-2}
 FC_FT_EP=${FC_FT_EP:-4}; CR_EP=${CR_EP:-8}; FT2_EP=${FT2_EP:-6}
 gen() { [ -f "$DATA/$2/manifest.json" ] && grep -q '"complete": true' "$DATA/$2/manifest.json" ||
-        gatenav dataset generate --domain "$1" --n "$3" --out "$DATA/$2" --seed "$4" --workers 2 -q; }
+        gatenav dataset generate --domain "$1" --n "$3" --out "$DATA/$2" --seed "$4" --workers 2 -q --read-noise gaussian; }  # (the draw of the shipped sets)
 gen lab lab_train 12000 11; gen lab lab_val 1000 12; gen lab lab_test 2000 13
 gen unseen unseen_test 2000 14; gen synthetic synth 24000 10; gen lab lab_train2 12000 15
 # lab views 3 to 5.5 m from the target gate, near its axis: the drone just past one gate looking at the
 # other through or beside it, the view after the mission's turn (the default spawns stop at 4 m)
 [ -f "$DATA/lab_far/manifest.json" ] || gatenav dataset generate --domain lab --n 4000 --out "$DATA/lab_far" \
-    --seed 16 --pose-source random --distance 3,5.5 --bearing 25 --back-view 0 -q
+    --seed 16 --pose-source random --distance 3,5.5 --bearing 25 --back-view 0 -q --read-noise gaussian
 S="$RUNS/ship"; mkdir -p "$W" "$S"
 ship() {  # ship MODEL RUN: weights only (no optimizer), float ONNX, int8 ONNX calibrated on lab images
   python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$2/best.pt" "$S/$1.pt"

@@ -440,6 +440,25 @@ def _run(argv):
         return ("error", str(err))
 
 
+def test_cli_read_noise_picks_the_draw_and_the_manifest_says_which(tmp_path):
+    """``--read-noise gaussian`` draws the sets made before the table (numpy's standard_normal); the default is the
+    table. The first view's pose comes before any noise, so it is the same; its pixels differ only by noise."""
+    from gatenav.perception.offline.datasets import format as fmt
+
+    shards = {}
+    for how in ("table", "gaussian"):
+        out = tmp_path / how
+        argv = ["dataset", "generate", "--domain", "lab", "--n", "2", "--out", str(out), "--seed", "9", "-q"]
+        assert _run(argv + ([] if how == "table" else ["--read-noise", how])) == 0
+        manifest = fmt.read_manifest(out)
+        assert manifest["generator"]["config"]["camera"]["read_noise"] == how
+        shards[how] = fmt.read_shard(out / manifest["shards"][0]["file"])
+    a, b = shards["table"], shards["gaussian"]
+    np.testing.assert_array_equal(a["corners"][0], b["corners"][0])
+    d = a["image"][0].astype(float) - b["image"][0].astype(float)
+    assert 0 < np.abs(d).mean() < 6 and abs(d.mean()) < 0.5 and d.std() == pytest.approx(3 * 2 ** 0.5, rel=0.25)
+
+
 def test_cli_generate_and_inspect(tmp_path, capsys):
     out = tmp_path / "lab"
     assert _run(["dataset", "generate", "--domain", "lab", "--n", "12", "--out", str(out), "--seed", "3",

@@ -8,7 +8,9 @@ with core 1 running a competitor: a pure-Python spin loop (the flight loop's kin
 frame work (what the AI-deck worker does beside the flight loop) and ``numpy`` matrix products. On a
 machine whose two "cores" are two hardware threads of one physical core (or share one with other tenants),
 the work on core 0 slows down when core 1 is busy, and two processes buy less than 2x: the ratio printed
-is that slowdown; the two-process speed-up is at most 2 / slowdown. Alternating rounds, medians.
+is that slowdown; the two-process speed-up is at most 2 / slowdown. Rounds start at a different case
+each (the first run of a round was slower on this VM whatever it was), medians over rounds; every run
+is printed, since a shared VM's neighbour effect moves between sittings.
 """
 
 from __future__ import annotations
@@ -87,10 +89,13 @@ def main(argv=None) -> None:
                               ("oracle mission loop, no pixels", _LOOP_WORK, "ms a simulated s")):
         alone: list[float] = []
         beside: dict[str, list[float]] = {k: [] for k in COMPETITORS}
-        for _ in range(args.rounds):
-            alone.append(_timed(code))
-            for name, cmd in COMPETITORS.items():
-                comp = subprocess.Popen(["taskset", "-c", "1", *cmd], env=env, cwd=ROOT,
+        cases = [None, *COMPETITORS]
+        for r in range(args.rounds):
+            for name in cases[r % len(cases):] + cases[:r % len(cases)]:  # each round starts elsewhere
+                if name is None:
+                    alone.append(_timed(code))
+                    continue
+                comp = subprocess.Popen(["taskset", "-c", "1", *COMPETITORS[name]], env=env, cwd=ROOT,
                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 try:
                     time.sleep(3.0 if name == "frame work" else 0.5)  # (the frame worker builds its scene first)
@@ -99,11 +104,11 @@ def main(argv=None) -> None:
                     comp.kill()
                     comp.wait()
         a = statistics.median(alone)
-        print(f"{label}: core 1 idle {a:.2f} {unit}")
+        print(f"{label}: core 1 idle {a:.2f} {unit}  (runs {', '.join(f'{x:.2f}' for x in alone)})")
         for name, v in beside.items():
             m = statistics.median(v)
             print(f"    core 1 busy with {name:<13} {m:7.2f} {unit}  slowdown x{m / a:.2f}  "
-                  f"(two such processes: at most x{2 * a / m:.2f} of one)")
+                  f"(two such processes: at most x{2 * a / m:.2f} of one)  (runs {', '.join(f'{x:.2f}' for x in v)})")
 
 
 if __name__ == "__main__":

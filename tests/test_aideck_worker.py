@@ -136,8 +136,9 @@ def test_a_dead_or_stalled_worker_is_an_error_not_a_hang():
         try:
             worker.timeout_s = 0.5
             pipe.on_tick(0.0, *pose)
+            pipe.on_tick(0.02, *pose)  # delivered; its pixels are collected when read (pipeline.DeferredFrame)
             with pytest.raises(RuntimeError, match=r"AI-deck worker: no frame 0 within 0.5 s"):
-                pipe.on_tick(0.02, *pose)
+                pipe.latest().image
         finally:
             os.kill(worker.pid, signal.SIGCONT)
         os.kill(worker.pid, signal.SIGKILL)

@@ -74,11 +74,11 @@ def test_a_frontnet_file_initialises_all_but_the_heatmap_head():
         hm.load_state_dict(bad)
 
 
-def test_its_cost_is_the_papers_budget_and_it_ships_no_weights():
+def test_its_cost_is_the_papers_budget_and_its_weights_ship():
     c = counting.count(build_model("frontnet_hm").eval())
     assert 23.0e6 < c["macs"] < 24.5e6  # the paper's Frontnet: 23.87 MMAC
     assert detector_spec("frontnet_hm").kind == "regression"
-    assert "frontnet_hm" not in shipped_detector_names()
+    assert "frontnet_hm" in shipped_detector_names()
 
 
 def test_the_loss_trains_the_corner_head():

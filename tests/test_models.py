@@ -116,7 +116,7 @@ def test_folding_batchnorm_keeps_the_output(name):
 
 def test_the_registry_holds_names_aliases_ids_kinds_and_precisions():
     assert detector_names() == ("frontnet", "fcnn", "crupi", "dummy", "frontnet_hm")
-    assert shipped_detector_names() == ("frontnet", "fcnn", "crupi", "dummy")  # frontnet_hm: train your own
+    assert shipped_detector_names() == ("frontnet", "fcnn", "crupi", "dummy", "frontnet_hm")
     assert detector_choices() == ("frontnet", "cnn", "fcnn", "crupi", "dummy", "frontnet_hm")
     assert detector_choices("int8") == ("frontnet", "cnn", "fcnn", "crupi", "frontnet_hm")  # the dummy: float only
     assert [detector_spec(n).kind for n in detector_names()] == ["regression", "heatmap", "heatmap", "regression",

@@ -7,11 +7,14 @@ frontnet    regression  1         float, int8  PULP-Frontnet c=32 at 160x160 -> 
 fcnn        heatmap     2         float, int8  the paper's FCNN, 7 blocks, 5x5/7x7 in blocks 4/5, 4 maps 20x20
 crupi       heatmap     3         float, int8  Crupi et al.'s original all-3x3 FCNN (the weaker baseline)
 dummy       regression  4         float        always the mean training label
-frontnet_hm regression  5         float, int8  Frontnet's backbone, heatmap-plus-offset corners (no weights ship)
+frontnet_hm regression  5         float, int8  Frontnet's backbone, heatmap-plus-offset corners (issue 13)
 ==========  ==========  ========  ===========  ============================================================
 
-``frontnet_hm`` ships no weights (``shipped=False``): train it (``gatenav train frontnet_hm --init`` a
-Frontnet file) and give its files by path; ``gatenav eval`` runs the shipped ones by default.
+Every network here ships weights (``shipped``; its model card beside them). ``frontnet_hm`` ships beside
+Frontnet, not in its place: finer corners, int8 within 0.1 px of its float, but more phantom corners in an
+unseen hall and 1-2 fewer moving-gate passes (its card); the main job flies ``frontnet``. A spec with
+``shipped=False`` is a network to train yourself and give by path; ``gatenav eval`` runs the shipped ones by
+default.
 
 ``cnn`` is an alias of ``frontnet`` (the paper calls Frontnet "the CNN"). The model id travels in
 every detection message, so a log says which model flew; an int8 version adds
@@ -99,7 +102,7 @@ for _spec in (
     DetectorSpec("fcnn", 2, "gatenav.perception.models.fcnn:FCNN"),
     DetectorSpec("crupi", 3, "gatenav.perception.models.crupi:Crupi"),
     DetectorSpec("dummy", 4, "gatenav.perception.models.dummy:DummyDetectorNet", precisions=("float",)),
-    DetectorSpec("frontnet_hm", 5, "gatenav.perception.models.frontnet_hm:FrontnetHM", shipped=False),
+    DetectorSpec("frontnet_hm", 5, "gatenav.perception.models.frontnet_hm:FrontnetHM"),
 ):
     register_detector(_spec)
 

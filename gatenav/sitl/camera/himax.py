@@ -13,7 +13,7 @@ from gatenav.sitl.sensors.config import CameraConfig
 from gatenav.sitl.world import WorldSpec
 
 from .model import camera_intrinsics, camera_pose
-from .postprocess import blur_vector, postprocess, vignetting_gain
+from .postprocess import blur_vector, postprocess, vignetting_gain, warm_up
 from .registry import DEFAULT_RENDERER, make_renderer
 from .renderer import Lighting, Renderer, world_lighting
 from .worker import WORKER_TIMEOUT_S, RenderWorker
@@ -42,6 +42,8 @@ class HimaxCamera:
         self.renderer_name = renderer
         self.intrinsics = camera_intrinsics(cfg)
         self._gain = vignetting_gain(cfg)
+        if cfg.noise_std_dn > 0 and cfg.read_noise == "table":
+            warm_up()
 
     def pose(self, body_pos, body_quat) -> tuple[np.ndarray, np.ndarray]:
         return camera_pose(self.cfg, body_pos, body_quat)

@@ -45,6 +45,47 @@ from .registry import DEFAULT_RENDERER
 _IN_AIDECK = "aideck"  # an in-flight frame's image: with the AI-deck worker, to be collected from it
 
 
+class DeferredFrame(Frame):
+    """A frame from the AI-deck worker whose pixels are collected the first time ``image`` is read.
+
+    Why: with the worker running the network, nothing in the loop looks at the pixels (the simulated GAP8
+    takes the worker's estimate at capture + latency + inference), so waiting for them at capture +
+    ``latency_s`` (20 ms of simulated time: ~3 ms of wall time at 7x) made the loop wait for the worker's
+    render and post-processing ~0.9 ms a frame. A reader (the HAL camera, the GIF, the Wi-Fi stream, a
+    detector run here) gets the same pixels, then; the pipeline collects a frame's pixels at the latest when
+    the next frame arrives, by which time the worker has sent them. The flight is the same bytes."""
+
+    __slots__ = ("_fetch", "_pixels")
+
+    def __init__(self, image, timestamp: float, intrinsics, seq: int = 0, capture_pose: Pose | None = None, *,
+                 fetch=None) -> None:
+        """``Frame``'s fields (so ``dataclasses.replace`` works), or ``image=None`` and ``fetch(seq)``."""
+        if image is None and fetch is None:
+            raise ValueError("DeferredFrame needs its image or a fetch")
+        set_ = object.__setattr__  # frozen; and the dataclass's own __init__ would set the ``image`` property
+        set_(self, "_fetch", None if image is not None else fetch)
+        set_(self, "_pixels", image)
+        set_(self, "timestamp", timestamp)
+        set_(self, "intrinsics", intrinsics)
+        set_(self, "seq", seq)
+        set_(self, "capture_pose", capture_pose)
+
+    def __reduce__(self):  # pickled as the plain frame it is
+        return (Frame, (self.image, self.timestamp, self.intrinsics, self.seq, self.capture_pose))
+
+    def pixels(self) -> np.ndarray:
+        px = self._pixels
+        if px is None:
+            px = self._fetch(self.seq)
+            object.__setattr__(self, "_pixels", px)
+            object.__setattr__(self, "_fetch", None)
+        return px
+
+    @property
+    def image(self) -> np.ndarray:  # type: ignore[override]
+        return self.pixels()
+
+
 class CameraPipeline:
     """The camera's frames for the simulator's loop: ``on_tick`` captures, ``latest`` is what has arrived."""
 
@@ -120,11 +161,10 @@ class CameraPipeline:
             self.frames += 1
             return
         if raw is _IN_AIDECK:
-            w0 = time.perf_counter()
-            img, host_s = self._aideck.collect(seq)
-            self.wait_s += time.perf_counter() - w0
-            self.worker_s[:2] += host_s
-            self._latest = Frame(img, t_capture, self.intrinsics, seq, Pose(pos, quat))
+            prev = self._latest
+            if isinstance(prev, DeferredFrame):
+                prev.pixels()  # sent long ago (before the estimate the GAP8 took): a frame once gone keeps its image
+            self._latest = DeferredFrame(None, t_capture, self.intrinsics, seq, Pose(pos, quat), fetch=self._collect_image)
             self.latest_pose = (pos, quat)
             self.frames += 1
             return
@@ -138,6 +178,13 @@ class CameraPipeline:
         self._latest = Frame(img, t_capture, self.intrinsics, seq, Pose(pos, quat))
         self.latest_pose = (pos, quat)  # the body pose at capture: ground truth, for the oracle and judges
         self.frames += 1
+
+    def _collect_image(self, seq: int) -> np.ndarray:
+        w0 = time.perf_counter()
+        img, host_s = self._aideck.collect(seq)
+        self.wait_s += time.perf_counter() - w0
+        self.worker_s[:2] += host_s
+        return img
 
     def latest(self) -> Frame | None:
         return self._latest
@@ -190,6 +237,11 @@ class CameraPipeline:
 
     def close(self) -> None:
         if self._aideck is not None:
+            if isinstance(self._latest, DeferredFrame):
+                try:  # the last frame keeps its pixels for whoever holds it
+                    self._latest.pixels()
+                except Exception:
+                    pass  # the worker died: reading it raises that, as before
             self._aideck.close()
             self._aideck = None
         for w in self._workers:

@@ -108,6 +108,14 @@ def _finish(img, gain, words, table, std, out):  # pragma: no cover - compiled; 
     return out
 
 
+def warm_up() -> None:
+    """The table and the compiled pass loaded once (~0.3 s in a process where numba has not run yet): in a
+    camera's set-up, not in its first frame (where the AI-deck worker's first frame made the loop wait)."""
+    img = np.zeros((2, 2), dtype=np.float32)
+    _finish(img, np.ones_like(img), np.zeros(4, dtype=np.uint16)[:4], noise_table(), np.float32(1.0),
+            np.empty((2, 2), dtype=np.uint8))
+
+
 def table_noise_words(rng: np.random.Generator, n: int) -> np.ndarray:
     """``n`` uint16 words from ``rng``'s bit generator, four to a 64-bit draw (little-endian order)."""
     return rng.bit_generator.random_raw((n + 3) // 4).view("<u2")[:n]

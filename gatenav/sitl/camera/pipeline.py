@@ -21,8 +21,9 @@ second worker rendering the *next* frame would sit idle.
 
 With ``aideck_worker`` one process (``aideck.AideckWorker``, the simulated AI-deck) draws each whole
 frame, post-processes it with this pipeline's rng stream and runs the GAP8's network on it: this
-process submits at capture and collects the frame at capture + ``latency_s``, and the estimate when
-the simulated GAP8 asks ``estimate(seq)`` for it, so the loop draws nothing itself.
+process submits at capture, delivers the frame at capture + ``latency_s`` with its pixels collected when
+first read (``DeferredFrame``), and takes the estimate when the simulated GAP8 asks ``estimate(seq)`` for
+it, so the loop draws nothing itself and waits only for what it uses.
 """
 
 from __future__ import annotations

@@ -168,6 +168,19 @@ def cmd_experiment(args) -> int:
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
 
 
+def cmd_compare(args) -> int:
+    from gatenav.mission.runner.experiment.compare import DEFAULT_FIELDS, compare, format_table
+
+    cmp, rows = compare(args.a_source, args.b_source, axis=args.axis, a_value=args.a, b_value=args.b,
+                        fields=args.field or DEFAULT_FIELDS)
+    if args.json:
+        print(json.dumps({"compared": cmp.label, "unpaired": list(cmp.unpaired), "failed": list(cmp.failed),
+                          "rows": rows}, indent=1))
+    else:
+        print(format_table(cmp, rows), end="")
+    return EXIT_OK
+
+
 def cmd_config_check(args) -> int:
     cfg = _load(args)
     notes = check_references(cfg, args.config)  # the world, the weights, ... (ConfigError naming the field)
@@ -314,6 +327,22 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--limit", type=_positive_int, metavar="N", help="only the first N flights of the grid")
     ex.add_argument("--set", action="append", metavar="KEY=VALUE", help="a config override on every flight (repeatable)")
     ex.set_defaults(func=cmd_experiment)
+
+    cp = sub.add_parser("compare", help="two configurations flown on the same seeds, flight by flight",
+                        description="Pair the flights of two experiment folders (or of one folder's cells that differ "
+                        "in --axis) by seed and the axes they share; per cell and field, the mean of B - A with a 95 %% "
+                        "bootstrap interval, and how many pairs B is above, level with or below A "
+                        "(gatenav/mission/runner/experiment/compare.py).")
+    cp.add_argument("a_source", metavar="A", help="an experiment folder (results.jsonl) or the file")
+    cp.add_argument("b_source", metavar="B", nargs="?", help="a second one (default: compare within A by --axis)")
+    cp.add_argument("--axis", metavar="NAME", help="the axis compared (needed with one source)")
+    cp.add_argument("--a", metavar="VALUE", help="with one source: the axis's value of side A (default: its first)")
+    cp.add_argument("--b", metavar="VALUE", help="with one source: the axis's value of side B (default: its second)")
+    cp.add_argument("--field", action="append", metavar="F",
+                    help="a figure of each flight (repeatable; default gates_passed and collisions); a dotted path "
+                    "reads the flight's summary.json, e.g. backend_report.gap8.in_flight_median_frame_rmse_px")
+    cp.add_argument("--json", action="store_true", help="print the rows as JSON")
+    cp.set_defaults(func=cmd_compare)
 
     cfg = sub.add_parser("config", help="check or show a config", description="Validate or print a config file.")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True, metavar="ACTION")

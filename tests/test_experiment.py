@@ -87,6 +87,14 @@ def test_two_workers_fly_the_same_flights(one_worker, tmp_path):
     exp, out1, _ = one_worker
     run_experiment(exp, tmp_path / "out2", workers=2, progress=None)
     assert _lines(tmp_path / "out2" / "results.jsonl") == _lines(out1 / "results.jsonl")
+    # the same flights twice: every pair is level (gatenav compare, a field of summary.json by its path too)
+    from gatenav.mission.runner.experiment.compare import compare
+
+    cmp, rows = compare(out1, tmp_path / "out2", fields=("gates_passed", "estimator_rms_error_m",
+                                                          "backend_report.judge.gates_passed"))
+    assert cmp.label == "the two sources (no axis differs)" and list(cmp.cells) == ["world=two_gates"]
+    assert [(r["pairs"], r["diff"], r["level"]) for r in rows] == [(2, 0.0, 2)] * 3
+    assert rows[0]["a"] >= 1
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (optional extra)")

@@ -132,22 +132,17 @@ def postprocess(
     img = np.asarray(raw, dtype=np.float32)
     if cfg.motion_blur:
         img = directional_box_blur(img, *blur_px)
-    if cfg.noise_std_dn > 0 and cfg.read_noise == "table":
-        if cfg.vignetting > 0:
-            gain = vignetting_gain(cfg) if gain is None else gain
-            if gain.shape != img.shape:
-                raise ValueError(f"postprocess: image {img.shape} is not the camera's output size {gain.shape}")
-            gain = np.asarray(gain, dtype=np.float32)
-        else:
-            gain = np.ones(img.shape, dtype=np.float32)
-        img = np.ascontiguousarray(img)
-        words = table_noise_words(rng, img.size)
-        return _finish(img, np.ascontiguousarray(gain), words, noise_table(), np.float32(cfg.noise_std_dn),
-                       np.empty(img.shape, dtype=np.uint8))
     if cfg.vignetting > 0:
         gain = vignetting_gain(cfg) if gain is None else gain
         if gain.shape != img.shape:
             raise ValueError(f"postprocess: image {img.shape} is not the camera's output size {gain.shape}")
+    if cfg.noise_std_dn > 0 and cfg.read_noise == "table":
+        g = np.asarray(gain, dtype=np.float32) if cfg.vignetting > 0 else np.ones(img.shape, dtype=np.float32)
+        img = np.ascontiguousarray(img)
+        words = table_noise_words(rng, img.size)
+        return _finish(img, np.ascontiguousarray(g), words, noise_table(), np.float32(cfg.noise_std_dn),
+                       np.empty(img.shape, dtype=np.uint8))
+    if cfg.vignetting > 0:
         img = img * gain
     if cfg.noise_std_dn > 0:
         img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cfg.noise_std_dn)

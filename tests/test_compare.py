@@ -93,3 +93,14 @@ def test_errors_are_one_line_naming_the_problem(tmp_path, capsys):
     assert out["compared"] == "detector: cnn -> hm" and out["rows"][0]["diff"] == pytest.approx(1.6)
     assert main(["compare", str(a), str(b)]) == 0
     assert "| world=moving | gates_passed | 5 | 36.4 | 38 | +1.6 [" in capsys.readouterr().out
+
+
+def test_a_flight_flown_again_counts_once(tmp_path):
+    """``gatenav experiment --retry-failed`` appends a flight's new line: its newest line is the flight."""
+    lines = [{"cell": "detector=cnn", "seed": s, "config_hash": f"h{s}", "status": st, "summary": {"gates_passed": g}}
+             for s, st, g in ((0, "failed", 0), (1, "ok", 30), (0, "ok", 34))]
+    lines += [{"cell": "detector=hm", "seed": s, "config_hash": f"k{s}", "status": "ok", "summary": {"gates_passed": 35}}
+              for s in (0, 1)]
+    (tmp_path / "results.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    cmp, rows = compare(tmp_path, axis="detector", fields=("gates_passed",))
+    assert cmp.failed == (0, 0) and rows[0]["pairs"] == 2 and rows[0]["diff"] == pytest.approx(3.0)

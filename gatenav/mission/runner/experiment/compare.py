@@ -52,17 +52,18 @@ def load_records(source: str | Path) -> list[dict]:
     path = p / "results.jsonl" if p.is_dir() else p
     if not path.is_file():
         raise CompareError(f"compare: no results.jsonl at {source}")
-    out = []
+    out: dict[tuple, dict] = {}
     for n, line in enumerate(path.read_text().splitlines(), 1):
         if not line.strip():
             continue
         try:
             rec = json.loads(line)
             rec["_axes"] = _axes(rec["cell"])
-            int(rec["seed"])
+            key = (rec.get("config_hash", rec["cell"]), int(rec["seed"]))
         except (ValueError, KeyError, TypeError) as err:
             raise CompareError(f"compare: {path}, line {n}: not a flight record ({err})") from None
-        out.append(rec)
+        out[key] = rec  # a flight flown again (--retry-failed) counts once: its newest line, as read_results
+    out = list(out.values())
     if not out:
         raise CompareError(f"compare: {path} holds no flights")
     return out
@@ -76,7 +77,7 @@ def _axes(cell: str) -> dict[str, str]:
     return axes
 
 
-def _split(records: list[dict], axis: str, a: str | None, b: str | None) -> tuple[list[dict], list[dict], str, str]:
+def _split(records: list[dict], axis: str, a: str | None, b: str | None) -> tuple[list[dict], list[dict]]:
     values = list(dict.fromkeys(r["_axes"].get(axis) for r in records if axis in r["_axes"]))
     if not values:
         names = sorted({k for r in records for k in r["_axes"]})
@@ -88,8 +89,7 @@ def _split(records: list[dict], axis: str, a: str | None, b: str | None) -> tupl
             raise CompareError(f"compare: {which}: axis {axis!r} has the values {', '.join(values)}; need two of them")
     if a == b:
         raise CompareError(f"compare: --a and --b are both {a!r}")
-    return ([r for r in records if r["_axes"].get(axis) == a], [r for r in records if r["_axes"].get(axis) == b],
-            a, b)
+    return [r for r in records if r["_axes"].get(axis) == a], [r for r in records if r["_axes"].get(axis) == b]
 
 
 def pair_flights(a_recs: list[dict], b_recs: list[dict], compared: set[str] | None = None) -> Comparison:
@@ -192,9 +192,8 @@ def compare(a: str | Path, b: str | Path | None = None, axis: str | None = None,
     if b is None:
         if axis is None:
             raise CompareError("compare: one source needs --axis (the axis whose two values are compared)")
-        a_recs, b_recs, av, bv = _split(load_records(a), axis, a_value, b_value)
+        a_recs, b_recs = _split(load_records(a), axis, a_value, b_value)
         cmp = pair_flights(a_recs, b_recs, {axis})
-        cmp.label = f"{axis}: {av} -> {bv}"
     else:
         if a_value is not None or b_value is not None:
             raise CompareError("compare: --a / --b choose an axis's values within one source")

@@ -91,7 +91,7 @@ class SimulatedGap8:
         self.uart = uart
         self._listeners: list[Callable[[bytes], None]] = []
         self.byte_time_s = BITS_PER_BYTE_8N1 / float(baud)
-        self._last_frame_seq = -1
+        self.last_frame_seq = -1
         self._busy_until = -math.inf
         self._results: deque = deque()  # (release time, frame, its estimate or None: asked at release)
         self._wire: deque = deque()  # (time the last byte is out, bytes)
@@ -99,6 +99,9 @@ class SimulatedGap8:
         self._det_seq = 0
         self._status_seq = 0
         self._next_status = 0.0
+        # the earliest release, status message or byte on the wire: before it, and without a new frame
+        # (``last_frame_seq``), ``on_tick`` does nothing (the simulator then does not call it)
+        self.next_event = 0.0
         self._t_prev = None
         self._boot_t = -GAP8_UPTIME_AT_START_S  # HAL time of the GAP8's clock zero
         self.reboots = 0
@@ -114,8 +117,8 @@ class SimulatedGap8:
         self.write_shortfall = 0  # bytes the transport did not take (nobody reading a pty)
 
     def on_tick(self, t: float, frame: Frame | None) -> None:
-        if frame is not None and frame.seq != self._last_frame_seq:
-            self._last_frame_seq = frame.seq
+        if frame is not None and frame.seq != self.last_frame_seq:
+            self.last_frame_seq = frame.seq
             self.frames_seen += 1
             if frame.timestamp < self._boot_t:
                 self.frames_dropped += 1  # exposed before this boot: the GAP8 was not running
@@ -136,6 +139,16 @@ class SimulatedGap8:
             self.write_shortfall += len(data) - n
             for cb in self._listeners:
                 cb(data)  # every byte put on the wire, whether or not the transport took it
+        self._plan()
+
+    def _plan(self) -> None:
+        """``next_event``: the first of the pending releases, the next status message and the wire's next chunk."""
+        nxt = self._results[0][0] if self._results else math.inf
+        if self.cfg.status_rate_hz > 0 and self._next_status < nxt:
+            nxt = self._next_status
+        if self._wire and self._wire[0][0] < nxt:
+            nxt = self._wire[0][0]
+        self.next_event = nxt
 
     def clock(self, t: float) -> float:
         """The GAP8's clock (seconds since it booted) at HAL time ``t``."""
@@ -154,6 +167,7 @@ class SimulatedGap8:
         self._next_status = t
         self._inference_times.clear()
         self.reboots += 1
+        self._plan()
 
     def on_bytes(self, callback: Callable[[bytes], None]) -> None:
         """Call ``callback(data)`` with each chunk written to the UART, once it is on the wire."""

@@ -10,6 +10,11 @@ A moving gate (``world.motion``) is judged where it stands at each tick: the sid
 the drone is on is taken against the gate's pose of that tick, so a crossing is a sign change of
 the drone's position *relative to the gate*, whichever of the two moved (the crossing point is
 placed on the gate of the later tick: off by at most the gate's travel in one tick, < 1 mm).
+
+Where no gate moves, the judge skips the planes while the drone stays inside a ball around where it
+last measured them, of half its distance to the nearest plane: no plane can be crossed inside it, so
+the passages and misses are the per-tick ones, bit for bit (a plane's side at the tick before a
+crossing is computed again from that tick's position when the drone leaves the ball).
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .world import GateInfo
+
+BALL_MIN_M = 0.02  # nearer a plane than 4 cm, the judge measures every tick (a ball would last a tick or two)
 
 if TYPE_CHECKING:
     from .world.motion import WorldMotion
@@ -45,16 +52,27 @@ class GateJudge:
         self._planes = [self._plane(g) for g in self.gates]
         self._prev: list[float] | None = None
         self._prev_pos: tuple[float, float, float] | None = None
+        # (x, y, z, r^2): no plane within r of (x, y, z); None: measure every tick (a gate moves, or one is near)
+        self._ball: tuple[float, float, float, float] | None = None
+        self.ticks_skipped = 0  # ticks the ball answered without measuring the planes
         self.passages: list[GatePassage] = []
         self.misses = 0  # plane crossings outside an opening (beside or over a gate)
 
     def update(self, t: float, pos) -> GatePassage | None:
+        x0, y0, z0 = pos[0], pos[1], pos[2]
+        ball = self._ball
+        if ball is not None:
+            dx, dy, dz = x0 - ball[0], y0 - ball[1], z0 - ball[2]
+            if dx * dx + dy * dy + dz * dz < ball[3]:
+                self._prev_pos = (x0, y0, z0)
+                self.ticks_skipped += 1
+                return None
+            # out of it: the planes' sides at the last tick, as that tick would have measured them
+            self._ball = None
+            self._prev = self._sides(*self._prev_pos)
         if self._moving:
             self._follow_motion()
-        # the side of each plane, in plain floats on every tick: the same products summed in the same
-        # order as np.dot(p - c, n) (the same bits), without two small arrays per gate
-        x0, y0, z0 = pos[0], pos[1], pos[2]
-        side = [(x0 - cx) * nx + (y0 - cy) * ny + (z0 - cz) * nz for cx, cy, cz, nx, ny, nz in self._planes]
+        side = self._sides(x0, y0, z0)
         out = None
         if self._prev is not None:
             for k, (name, c, n, r, hw, hh) in enumerate(self.gates):
@@ -73,7 +91,17 @@ class GateJudge:
                     self.misses += 1
         self._prev = side
         self._prev_pos = (x0, y0, z0)
+        if not self._moving and side:
+            # half the distance to the nearest plane (the normals are unit vectors): a margin no rounding reaches
+            r = 0.5 * min(abs(s) for s in side)
+            if r > BALL_MIN_M:
+                self._ball = (x0, y0, z0, r * r)
         return out
+
+    def _sides(self, x0: float, y0: float, z0: float) -> list[float]:
+        """The side of each gate's plane, in plain floats: the same products summed in the same order as
+        np.dot(p - c, n) (the same bits), without two small arrays per gate."""
+        return [(x0 - cx) * nx + (y0 - cy) * ny + (z0 - cz) * nz for cx, cy, cz, nx, ny, nz in self._planes]
 
     def _follow_motion(self) -> None:
         current = self.motion.current

@@ -28,6 +28,12 @@ links       links              link servers polled         every tick
 judge       gates              gate passages               every tick
 ==========  =================  ==========================  ======================
 
+Contacts and gates are asked only where they could happen: in a world whose bodies do not move, once
+no contact is reported the drone's centre may wander within a ball of half its clearance (the distance
+to the nearest body's bounding box, less the drone's bounding sphere and ``CONTACT_MARGIN_M``) without
+PyBullet being asked (no pair of boxes can overlap in it, so no contact point exists); the judge does
+the same with the gates' planes (``judge.py``). Both give every tick's answers, bit for bit.
+
 (world only in a world with moving gates (``world/motion.py``); faults only with
 ``sitl.faults.inject`` set (``faults.py``); camera and gap8 only
 with the camera and the GAP8; links once a link server is added; gates only in a
@@ -82,6 +88,10 @@ _MAX_REALTIME_LAG_S = 0.1
 # moving gates are carried 100 times a second: a person's 0.3-0.5 m/s is 3-5 mm a step (our choice:
 # every 2 ms tick would cost ~6 body moves per gate per tick for no visible difference)
 WORLD_MOTION_PERIOD_S = 0.01
+# clearance kept between the drone's bounding sphere and any body's box before contacts are skipped (m): far
+# over Bullet's contact breaking threshold (0.02 m) and the ~1 cm a tick the drone moves at 5 m/s
+CONTACT_MARGIN_M = 0.1
+CONTACT_BALL_MIN_M = 0.02  # a smaller ball would last a tick or two: ask PyBullet every tick
 
 
 class EventQueue:
@@ -217,6 +227,9 @@ class Simulation:
         self.realtime_slip_s = 0.0  # wall time the realtime pacing let go by unsimulated (stalls over the cap)
         self._floor_ids = {b for b, k in self.world.body_kinds.items() if k == "floor"}
         self._in_contact: set[int] = set()
+        self._contact_ball: tuple[float, float, float, float] | None = None  # (x, y, z, r^2), see the docstring
+        self.contact_ticks_skipped = 0  # ticks the ball answered "no contact" without asking PyBullet
+        self._static_boxes = None if self.world_motion else self._body_boxes()
         self._state = None
         self._v_body = self._w_body = (0.0, 0.0, 0.0)
         # link servers (CRTP server, MAVLink endpoint; add_link_server), polled every tick by the "links"
@@ -421,6 +434,8 @@ class Simulation:
         self.pwm = self.motor_override if self.motor_override is not None else pwm
 
     def _camera_tick(self) -> None:
+        if self.t + 1e-12 < self.camera.next_event:  # on_tick's own tests, without its call: no capture, no delivery
+            return
         pos, quat, vel, omega, _ = self._state
         self.camera.on_tick(self.t, pos, quat, vel, omega, self.world_motion.current if self.world_motion else None)
 
@@ -431,8 +446,13 @@ class Simulation:
             self.world.place_gate(name, *pose)
 
     def _gap8_tick(self) -> None:
-        if not self.faults.gap8_dead:
-            self.gap8.on_tick(self.t, self.camera.latest())
+        if self.faults.gap8_dead:
+            return
+        g8, frame = self.gap8, self.camera.latest()
+        # on_tick's own tests, without its call: no new frame, nothing to release, send or put on the wire
+        if (frame is None or frame.seq == g8.last_frame_seq) and self.t + 1e-12 < g8.next_event:
+            return
+        g8.on_tick(self.t, frame)
 
     def _physics_tick(self) -> None:
         """Motor lag (PWM -> rpm), the battery's draw, the wrench on the body, one PyBullet step, the
@@ -476,7 +496,42 @@ class Simulation:
         textured = self.world.floor_textured if kind == "floor" else True
         return rng, textured
 
+    def _body_boxes(self):
+        """((N, 3) mins, (N, 3) maxs) of every body but the drone, and the drone's bounding radius; None
+        if any of them can move (a mass), where the contacts are asked every tick."""
+        c = self.client
+        ids = [p.getBodyUniqueId(k, physicsClientId=c) for k in range(p.getNumBodies(physicsClientId=c))]
+        others = [b for b in ids if b != self.body]
+        if any(p.getDynamicsInfo(b, -1, physicsClientId=c)[0] != 0.0 for b in others):
+            return None
+        lo, hi = p.getAABB(self.body, physicsClientId=c)
+        radius = 0.5 * math.dist(lo, hi)  # the box's half-diagonal: a sphere holding it however it turns
+        boxes = [p.getAABB(b, physicsClientId=c) for b in others]
+        return (np.array([b[0] for b in boxes], dtype=float).reshape(-1, 3),
+                np.array([b[1] for b in boxes], dtype=float).reshape(-1, 3), radius, len(ids))
+
+    def _clearance(self, pos) -> float:
+        """How far the drone's centre is from touching any body's box: its distance to the nearest box,
+        less the drone's bounding radius and CONTACT_MARGIN_M (m; <= 0: contacts may happen)."""
+        lo, hi, radius, n = self._static_boxes
+        if p.getNumBodies(physicsClientId=self.client) != n:  # a body added since: ask every tick from now on
+            self._static_boxes = None
+            return 0.0
+        if not len(lo):
+            return math.inf
+        q = np.asarray(pos, dtype=float)
+        gap = np.maximum(np.maximum(lo - q, q - hi), 0.0)
+        return float(np.sqrt((gap * gap).sum(axis=1)).min()) - radius - CONTACT_MARGIN_M
+
     def _judge_contacts(self) -> None:
+        ball = self._contact_ball
+        if ball is not None:
+            pos = self._state[0]
+            dx, dy, dz = pos[0] - ball[0], pos[1] - ball[1], pos[2] - ball[2]
+            if dx * dx + dy * dy + dz * dz < ball[3]:
+                self.contact_ticks_skipped += 1
+                return  # nothing in reach (and nothing was in contact: a ball is drawn only then)
+            self._contact_ball = None
         contacts = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
         now = set()
         for cp in contacts:
@@ -499,6 +554,11 @@ class Simulation:
                 self.collisions.append(ev)
             self.events.post(ev)
         self._in_contact = now
+        if not contacts and self._static_boxes is not None:
+            pos = self._state[0]
+            r = 0.5 * self._clearance(pos)
+            if r > CONTACT_BALL_MIN_M:
+                self._contact_ball = (pos[0], pos[1], pos[2], r * r)
 
     def _watchdog_transition(self, state: str) -> None:
         if state in ("levelled", "shutdown"):

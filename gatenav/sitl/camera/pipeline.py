@@ -99,6 +99,7 @@ class CameraPipeline:
         self.intrinsics = self.camera.intrinsics
         self.period = 1.0 / cfg.rate_hz
         self.next_capture = 0.0
+        self.next_event = 0.0  # the next capture or delivery: ``on_tick`` before it does nothing
         self.seq = 0
         self._latest: Frame | None = None
         self.latest_pose: tuple | None = None
@@ -127,7 +128,13 @@ class CameraPipeline:
 
     def on_tick(self, t: float, pos, quat, vel, omega_world, gate_poses=None) -> None:
         """``gate_poses``: the moving gates now ({name: (x, y, yaw, z)}, ``WorldMotion.current``; None in a
-        static world): a frame captured this tick draws them there, in this process and the workers."""
+        static world): a frame captured this tick draws them there, in this process and the workers.
+        Nothing happens while ``t`` is before ``next_event`` (the simulator does not call it then)."""
+        self._on_tick(t, pos, quat, vel, omega_world, gate_poses)
+        q = self._in_flight
+        self.next_event = min(self.next_capture, q[0][1]) if q else self.next_capture
+
+    def _on_tick(self, t: float, pos, quat, vel, omega_world, gate_poses) -> None:
         q = self._in_flight
         while q and q[0][1] <= t + 1e-12:
             self._deliver(q.popleft())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from collections import Counter, defaultdict
 
 import pytest
@@ -113,12 +115,24 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
         n = Counter(name for _, name in calls)
         ticks = {name: {k for k, m in calls if m == name} for name in n}
         assert n["imu"] == n["commander"] == n["attitude"] == n["motors"] == n["battery"] == 500
-        assert n["camera"] == n["gap8"] == n["gates"] == 500
+        assert n["gates"] == 500  # the judge is asked every tick (its ball answers inside: judge.py)
+        # the camera and the GAP8 are asked at their events only (their next_event): the 30 captures, each
+        # frame's delivery 20 ms later, and for the GAP8 each new frame and its release after the inference
+        cam = sim.sc.sensors.camera
+        captures = [math.ceil(k * HZ / cam.rate_hz - 1e-9) for k in range(int(cam.rate_hz))]
+        delivered = [c + round(cam.latency_s * HZ) for c in captures]
+        assert sorted(ticks["camera"]) == sorted(set(captures) | {d for d in delivered if d < HZ})
+        released = {d + round(sim.sc.gap8.inference_latency_s * HZ) for d in delivered}
+        assert {d for d in delivered if d < HZ} | {r for r in released if r < HZ} <= ticks["gap8"]
+        assert n["gap8"] < 100
         assert n["predict"] == n["flow"] == 99 and min(ticks["flow"]) == 5
         assert n["position"] == 100 and n["tof"] == 40
         assert n["ray"] == len(ticks["tof"] | ticks["flow"])  # one ray cast for both
-        at25 = [name for k, name in calls if k == 25]
-        assert at25 == ["imu", "predict", "ray", "tof", "flow", "commander", "position", "attitude", "camera",
+        at25 = [name for k, name in calls if k == 25]  # the GAP8 releases the frame delivered at tick 10
+        assert at25 == ["imu", "predict", "ray", "tof", "flow", "commander", "position", "attitude",
+                        "gap8", "motors", "battery", "gates"]
+        at10 = [name for k, name in calls if k == 10]  # the first frame delivered, and the GAP8 takes it
+        assert at10 == ["imu", "predict", "ray", "flow", "commander", "position", "attitude", "camera",
                         "gap8", "motors", "battery", "gates"]
         names = [e.name for e in sim.schedule.entries()]
         assert names == ["imu", "estimator.predict", "tof", "flow", "high_level", "commander", "supervisor",

@@ -497,8 +497,11 @@ class Simulation:
         return rng, textured
 
     def _body_boxes(self):
-        """((N, 3) mins, (N, 3) maxs) of every body but the drone, and the drone's bounding radius; None
-        if any of them can move (a mass), where the contacts are asked every tick."""
+        """((N, 3) mins, (N, 3) maxs) of every body's box but the drone's, the drone's bounding radius and
+        the body count they were taken at; None if any of them can move (a mass): then the contacts are
+        asked every tick. PyBullet reports contact points only for bodies whose boxes (widened by the
+        breaking threshold) overlap after a step's collision pass, which runs on the poses before the
+        step: both the ball's centre and every position tested inside it."""
         c = self.client
         ids = [p.getBodyUniqueId(k, physicsClientId=c) for k in range(p.getNumBodies(physicsClientId=c))]
         others = [b for b in ids if b != self.body]

@@ -27,11 +27,10 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-CASES = {
-    "oracle1": {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False,
-                "sitl.sensors.camera.render_workers": 0},
-    "cnn1": {"sitl.sensors.camera.render_workers": 0, "sitl.sensors.camera.aideck_worker": False},
-}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_ab import CASES as _AB_CASES  # noqa: E402  (the same flights as bench_ab's cases of one process)
+
+CASES = {name: _AB_CASES[name][1] for name in ("oracle1", "cnn1")}
 
 _CHILD = """
 import json, sys

@@ -93,7 +93,7 @@ class GateJudge:
         self._prev_pos = (x0, y0, z0)
         if not self._moving and side:
             # half the distance to the nearest plane (the normals are unit vectors): a margin no rounding reaches
-            r = 0.5 * min(abs(s) for s in side)
+            r = 0.5 * min(map(abs, side))
             if r > BALL_MIN_M:
                 self._ball = (x0, y0, z0, r * r)
         return out

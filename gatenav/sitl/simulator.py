@@ -92,6 +92,9 @@ WORLD_MOTION_PERIOD_S = 0.01
 # over Bullet's contact breaking threshold (0.02 m) and the ~1 cm a tick the drone moves at 5 m/s
 CONTACT_MARGIN_M = 0.1
 CONTACT_BALL_MIN_M = 0.02  # a smaller ball would last a tick or two: ask PyBullet every tick
+# after a ball too small to draw (low over the floor, beside a wall), the clearance is measured again only this
+# many ticks later: in between PyBullet is asked every tick, as without a ball, and no tick pays both
+CONTACT_BALL_RETRY_TICKS = 10
 
 
 class EventQueue:
@@ -229,6 +232,7 @@ class Simulation:
         self._in_contact: set[int] = set()
         self._contact_ball: tuple[float, float, float, float] | None = None  # (x, y, z, r^2), see the docstring
         self.contact_ticks_skipped = 0  # ticks the ball answered "no contact" without asking PyBullet
+        self._contact_ball_retry = 0  # the first tick a ball may be drawn again after one too small
         self._static_boxes = None if self.world_motion else self._body_boxes()
         self._state = None
         self._v_body = self._w_body = (0.0, 0.0, 0.0)
@@ -557,11 +561,13 @@ class Simulation:
                 self.collisions.append(ev)
             self.events.post(ev)
         self._in_contact = now
-        if not contacts and self._static_boxes is not None:
+        if not contacts and self._static_boxes is not None and self.tick >= self._contact_ball_retry:
             pos = self._state[0]
             r = 0.5 * self._clearance(pos)
             if r > CONTACT_BALL_MIN_M:
                 self._contact_ball = (pos[0], pos[1], pos[2], r * r)
+            else:
+                self._contact_ball_retry = self.tick + CONTACT_BALL_RETRY_TICKS
 
     def _watchdog_transition(self, state: str) -> None:
         if state in ("levelled", "shutdown"):

@@ -75,23 +75,21 @@ def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
 def interaction_matrix(uv: np.ndarray, depth_m, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """(2N, 6) pixel-velocity Jacobian of N points w.r.t. the camera twist (v, omega), camera frame;
     ``depth_m`` one depth for all points or (N,) one per point."""
-    uv = np.atleast_2d(np.asarray(uv, dtype=float))
-    x = (uv[:, 0] - cx) / fx
-    y = (uv[:, 1] - cy) / fy
-    iz = 1.0 / (depth_m if np.ndim(depth_m) == 0 else np.asarray(depth_m, dtype=float))
-    n = len(uv)
-    L = np.zeros((2 * n, 6))
-    L[0::2, 0] = -iz * fx
-    L[0::2, 2] = x * iz * fx
-    L[0::2, 3] = x * y * fx
-    L[0::2, 4] = -(1.0 + x * x) * fx
-    L[0::2, 5] = y * fx
-    L[1::2, 1] = -iz * fy
-    L[1::2, 2] = y * iz * fy
-    L[1::2, 3] = (1.0 + y * y) * fy
-    L[1::2, 4] = -x * y * fy
-    L[1::2, 5] = -x * fy
-    return L
+    # plain floats, row by row: numpy's element-wise version cost ~20 us a detection in per-call
+    # overhead for at most eight rows; the same operations in the same order, so the same bits
+    pts = np.asarray(uv, dtype=float).reshape(-1, 2).tolist()
+    n = len(pts)
+    if np.ndim(depth_m) == 0:
+        izs = [1.0 / float(depth_m)] * n
+    else:
+        izs = [1.0 / z for z in np.asarray(depth_m, dtype=float).reshape(n).tolist()]
+    rows = []
+    for (u, v), iz in zip(pts, izs):
+        x = (u - cx) / fx
+        y = (v - cy) / fy
+        rows.append((-iz * fx, 0.0, x * iz * fx, x * y * fx, -(1.0 + x * x) * fx, y * fx))
+        rows.append((0.0, -iz * fy, y * iz * fy, (1.0 + y * y) * fy, -x * y * fy, -x * fy))
+    return np.array(rows, dtype=float).reshape(2 * n, 6)
 
 
 def project_body_points(cam: FlightCameraConfig, points_body: np.ndarray) -> np.ndarray:
@@ -136,6 +134,7 @@ class Ibvs:
         self.R_body_cam, self.t_cam_body = self.model.R_body_from_cam, self.model.t_body
         self.W = camera_twist_from_body(self.R_body_cam, self.t_cam_body)
         self.p_star = desired_features(cam, cfg)
+        self._p_star = [tuple(q) for q in self.p_star.tolist()]
         w, h = cam.image_size
         self.image_size = (w, h)
         if not np.all((self.p_star >= -0.5) & (self.p_star <= np.array([w, h]) - 0.5)):
@@ -231,18 +230,19 @@ class Ibvs:
     def _edge_midpoints_body(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray] | None:
         """(left, right) vertical edges' midpoints in the body frame, each back-projected at the depth
         its length gives; None unless all four corners and both edges are seen."""
-        c = np.asarray(corners_px, dtype=float).reshape(4, 2)
-        mask = np.asarray(visible, dtype=bool).reshape(4) & np.isfinite(c).all(axis=1)
-        if not mask.all():
+        c = np.asarray(corners_px, dtype=float).reshape(4, 2).tolist()  # floats: the same bits, no numpy calls
+        if not all(np.asarray(visible, dtype=bool).reshape(4).tolist()):
             return None
+        if not all(math.isfinite(u) and math.isfinite(v) for u, v in c):
+            return None
+        mask = (True, True, True, True)
         edges = self._edge_lengths(c, mask)
         if len(edges) < 2:
             return None
         depths = self.corner_depths(c, mask, edges)
         pts = []
         for (_side, (a, b)), z in zip(self._EDGES, (depths[0], depths[3])):
-            u, v = (c[a] + c[b]) / 2.0
-            pts.append(self.model.ray_body(u, v, z))
+            pts.append(self.model.ray_body((c[a][0] + c[b][0]) / 2.0, (c[a][1] + c[b][1]) / 2.0, z))
         return pts[0], pts[1]
 
     def lateral_weight(self, p: np.ndarray, mask: np.ndarray, edges: dict[str, float] | None = None) -> float:
@@ -280,12 +280,27 @@ class Ibvs:
         was cut: clamping each axis on its own would turn the direction the law asks for (e.g. slide
         left while yawing right, at 45 deg to a gate, until it leaves the view)."""
         c = self.cfg
-        lim = np.array([c.max_speed_mps, c.max_speed_mps, c.max_vz_mps, math.radians(c.max_yaw_rate_dps)])
-        k = 1.0 / max(1.0, float((np.abs(u) / lim).max()))
+        lim = (c.max_speed_mps, c.max_speed_mps, c.max_vz_mps, math.radians(c.max_yaw_rate_dps))
+        # plain floats (numpy's per-call overhead on four numbers was most of this); a NaN anywhere
+        # leaves the command unscaled, as numpy's max would (NaN) and max(1.0, NaN) then do
+        worst = 0.0
+        for x, m in zip(u.tolist(), lim):
+            r = abs(x) / m
+            if r != r:
+                worst = r
+                break
+            if r > worst:
+                worst = r
+        k = 1.0 / max(1.0, worst)
         return u * k, k < 1.0
 
     def features(self, corners_px, visible) -> tuple[np.ndarray, np.ndarray]:
-        """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law.
+        """Cleaned features: (4, 2) and the (4,) mask of corners that enter the law (:meth:`_features`)."""
+        out, mask = self._features(corners_px, visible)
+        return np.array(out, dtype=float), np.array(mask, dtype=bool)
+
+    def _features(self, corners_px, visible) -> tuple[list[tuple[float, float]], list[bool]]:
+        """Cleaned features: four (u, v) and the four flags of the corners that enter the law, as lists.
 
         The history is per corner: a corner not in this detection forgets its last position (it left
         the crop or was dropped; where it comes back is news, not an outlier), and a corner rejected
@@ -340,7 +355,7 @@ class Ibvs:
                 if jumped[k]:
                     store[k] = prev[k]
         self._filtered = store
-        return np.array(out, dtype=float), np.array(mask, dtype=bool)
+        return out, mask
 
     def _partial(self, J: np.ndarray, e: np.ndarray, n: int, err: float) -> IbvsCommand:
         """Fewer than ``min_corners``: steer the seen corners towards their own desired positions without
@@ -360,22 +375,26 @@ class Ibvs:
         return IbvsCommand(vx, 0.0, vz, math.degrees(r), err, n, sat, partial=True)
 
     def command(self, corners_px, visible) -> IbvsCommand | None:
-        p, mask = self.features(corners_px, visible)
-        n = int(np.count_nonzero(mask))
+        # the features in plain floats and lists up to the matrices: the same operations as numpy's
+        # element-wise ones, so the same bits, without ~10 us of per-call overhead each
+        p, mask = self._features(corners_px, visible)
+        n = sum(mask)
         if n == 0 or (n < self.cfg.min_corners and not self.cfg.partial_law):
             return None
-        uv = p[mask]
-        e = (self.p_star[mask] - uv).reshape(-1)  # p* - p, stacked (u0, v0, u1, v1, ...)
+        uv = [q for q, m in zip(p, mask) if m]
+        e_list = []  # p* - p, stacked (u0, v0, u1, v1, ...)
         total = 0.0
-        for (su, sv), (pu, pv) in zip(self.p_star[mask].tolist(), uv.tolist()):
+        for (su, sv), (pu, pv) in zip((q for q, m in zip(self._p_star, mask) if m), uv):
             du, dv = su - pu, sv - pv
+            e_list += (du, dv)
             total += math.sqrt(du * du + dv * dv)
+        e = np.array(e_list, dtype=float)
         err = total / n  # the mean distance of the corners used to their desired positions
         edges = self._edge_lengths(p, mask)
         depth = None
         if self.cfg.depth_mode == "gate_size":
             zc = self.corner_depths(p, mask, edges)
-            depth = zc[mask] if zc is not None else None
+            depth = [z for z, m in zip(zc.tolist(), mask) if m] if zc is not None else None
         J = self.jacobian(uv, depth)
         if n < self.cfg.min_corners:
             return self._partial(J, e, n, err)

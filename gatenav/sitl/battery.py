@@ -26,12 +26,18 @@ class BatteryModel:
         soc_low = float(np.interp(cfg.low_voltage, _OCV, _SOC))
         # charge units: (rpm^3 summed over 4 motors) x seconds
         self.capacity = 4.0 * hover_rpm**3 * cfg.hover_endurance_s / (1.0 - soc_low)
-        self.used = 0.0
+        # the charge used, in an array: the simulator's compiled tick (vehicle_kernel.actuate) adds each
+        # tick's draw to it in place, with this ``step``'s arithmetic
+        self.draw = np.zeros(1)
         self.t = 0.0
 
+    @property
+    def used(self) -> float:
+        return float(self.draw[0])
+
     def step(self, t: float, dt: float, rpm) -> None:
-        r = rpm.tolist() if hasattr(rpm, "tolist") else rpm  # Python floats: numpy's scalar ops cost 0.7 us a tick
-        self.used += dt * (r[0] ** 3 + r[1] ** 3 + r[2] ** 3 + r[3] ** 3)
+        r = rpm.tolist() if hasattr(rpm, "tolist") else rpm
+        self.draw[0] += dt * (r[0] ** 3 + r[1] ** 3 + r[2] ** 3 + r[3] ** 3)
         self.t = t
 
     @property

@@ -461,13 +461,14 @@ class Simulation:
     def _physics_tick(self) -> None:
         """Motor lag (PWM -> rpm), the battery's draw, the wrench on the body, one PyBullet step, the
         clock, the new state."""
-        vehicle = self.vehicle
-        vehicle.step_motors(self.pwm)
-        if self.battery is not None:
-            self.battery.step(self.t, self.dt, vehicle.rpm)
         state = self._state
         self._v_prev = state[2]
-        vehicle.apply(state[0], state[4], self._v_body)
+        battery = self.battery
+        if battery is None:
+            self.vehicle.actuate(self.pwm, state[0], state[4], self._v_body)
+        else:
+            self.vehicle.actuate(self.pwm, state[0], state[4], self._v_body, battery.draw)
+            battery.t = self.t
         p.stepSimulation(physicsClientId=self.client)
         self.tick += 1
         self.t = self.tick * self.dt

@@ -22,6 +22,8 @@ from . import vehicle_kernel
 
 _step_motors = vehicle_kernel.step_motors
 _wrench_world = vehicle_kernel.wrench_world
+_actuate = vehicle_kernel.actuate
+_NO_BATTERY = np.zeros(0)
 
 # Deck placement used for the inertia budget (Bitcraze mechanical drawings, rounded): the AI-deck
 # sits ~15 mm above the frame centre, the Flow-deck ~10 mm below; both ~30 x 30 mm boards.
@@ -129,6 +131,15 @@ class Vehicle:
         fx, fy, fz, tx, ty, tz = vehicle_kernel.wrench_body(self._prm, self.rpm, tuple(R), float(z),
                                                             float(v_body[0]), float(v_body[1]), float(v_body[2]))
         return (fx, fy, fz), (tx, ty, tz)
+
+    def actuate(self, pwm, pos, R: tuple, v_body, draw: np.ndarray = _NO_BATTERY) -> None:
+        """One tick's :meth:`step_motors`, the battery's draw (``draw``: ``BatteryModel.draw``) and
+        :meth:`apply`, in one compiled call."""
+        force, torque = _actuate(self._prm, self.rpm, pwm[0], pwm[1], pwm[2], pwm[3], draw, self.dt, R, pos[2],
+                                 v_body[0], v_body[1], v_body[2])
+        c = self.client
+        p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)
 
     def apply(self, pos, R: tuple, v_body) -> None:
         """Compute the wrench and hand it to PyBullet for the next step."""

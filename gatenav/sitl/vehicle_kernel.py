@@ -97,6 +97,19 @@ def wrench_world(prm, rpm, R, z, vbx, vby, vbz):
     return force, torque
 
 
+@njit(cache=True)
+def actuate(prm, rpm, pwm0, pwm1, pwm2, pwm3, draw, dt, R, z, vbx, vby, vbz):
+    """One tick's motors, battery draw and wrench in one call (a call from Python costs more than
+    any of them): :func:`step_motors`, then ``draw[0] += dt sum(rpm^3)`` where ``draw`` holds the
+    battery's charge used (length 0: no battery), then :func:`wrench_world`."""
+    step_motors(prm, rpm, pwm0, pwm1, pwm2, pwm3)
+    if draw.shape[0] != 0:
+        # math.pow, as Python's float ** 3 computes it (numba's ** 3 would multiply: another last bit)
+        draw[0] += dt * (math.pow(rpm[0], 3.0) + math.pow(rpm[1], 3.0) + math.pow(rpm[2], 3.0)
+                         + math.pow(rpm[3], 3.0))
+    return wrench_world(prm, rpm, R, z, vbx, vby, vbz)
+
+
 _warm = False
 
 
@@ -114,4 +127,6 @@ def warm_up() -> None:
     thrusts(prm, rpm, R, 0.1)
     wrench_body(prm, rpm, R, 0.1, 0.0, 0.0, 0.0)
     wrench_world(prm, rpm, R, 0.1, 0.0, 0.0, 0.0)
+    for draw in (np.zeros(0), np.zeros(1)):
+        actuate(prm, rpm, 0, 0, 0, 0, draw, 0.002, R, 0.1, 0.0, 0.0, 0.0)
     _warm = True

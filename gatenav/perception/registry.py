@@ -167,12 +167,14 @@ def build_model(name: str, **kwargs):
 
 
 def build_detector(name: str, weights: str | Path | None = None, precision: str = "int8",
-                   runtime: str = "onnxruntime", threads: int | None = 1) -> _NetworkDetector:
+                   runtime: str = "onnxruntime", threads: int | None = 1, *,
+                   exact_int8: bool = True) -> _NetworkDetector:
     """A ready ``GateDetector`` for network ``name`` (an alias too), ConfigError naming what is wrong.
 
     ``weights=None``: the shipped file of the precision and runtime (see the module doc); a ``.onnx``
     runs in onnxruntime and a ``.pt`` in torch whatever ``runtime`` says. int8 runs in onnxruntime
-    only, as the GAP8 toolchain's graph would. ``threads``: intra-op threads (None: torch's default)."""
+    only, as the GAP8 toolchain's graph would. ``threads``: intra-op threads (None: torch's default);
+    ``exact_int8``: int8 sums computed exactly, as the GAP8 does (``runtime.session_options``)."""
     from .runtime import OnnxDetector, TorchDetector
 
     try:
@@ -198,7 +200,7 @@ def build_detector(name: str, weights: str | Path | None = None, precision: str 
         raise ConfigError(f"detector error: no weights at {path} (train with `gatenav train`, then "
                           f"`gatenav export` / `gatenav quantize`)")
     if runtime == "onnxruntime":
-        det = OnnxDetector(path, threads=threads or 1, fallback_model_id=model_id(name))
+        det = OnnxDetector(path, threads=threads or 1, fallback_model_id=model_id(name), exact_int8=exact_int8)
         if det.name.split("-")[0] != name:
             raise ConfigError(f"detector error: {path} holds a {det.name} model, not {name}")
         if weights is None and precision == "int8" and det.precision != "int8":

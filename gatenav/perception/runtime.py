@@ -8,7 +8,8 @@ and, for tools, ``predict(images)`` on a uint8 batch. Runtimes:
   (float only; int8 runs through onnxruntime, as the GAP8 toolchain's graph
   would);
 * ``onnxruntime`` (``OnnxDetector``): a float or int8 (QDQ) ``.onnx`` file,
-  one intra-op thread by default (the benchmark's setting).
+  one intra-op thread by default (the benchmark's setting). int8 is computed
+  exactly, as the GAP8 computes it (:func:`session_options`).
 
 This module holds the implementations only and knows no names: the registry
 (``registry.shipped_weights``, model ids) tells them which file and which id.
@@ -113,10 +114,37 @@ class TorchDetector(_NetworkDetector):
             return self.model(self._torch.from_numpy(np.ascontiguousarray(x))).numpy()
 
 
+# onnxruntime's x86 int8 kernels multiply uint8 activations by int8 weights with VPMADDUBSW, which adds each
+# pair of products into a *saturating* int16 on CPUs without VNNI (this VM's EPYC: AVX2 only): a bright pixel
+# pair under two large weights clips. The GAP8 (and a VNNI CPU) sums int8 products in int32, exactly. This
+# session option (onnxruntime/core/session/onnxruntime_session_options_config_keys.h, "x64quantprecision")
+# runs such layers as uint8 x uint8 instead, whose 16-bit products cannot saturate: the sums are then the
+# exact integer ones (tests/test_int8_exact.py checks the first layer against numpy's) on every x86 CPU, so
+# an int8 flight is the same with or without VNNI. Without it 58 % of lab frames came out different, a
+# corner by up to 2.7 px (docs/models.md, "int8 arithmetic"). No effect on float models.
+X64_QUANT_PRECISION = "session.x64quantprecision"
+
+
+def session_options(threads: int = 1, exact_int8: bool = True):
+    """The onnxruntime session options every detector uses: ``threads`` intra-op threads, one inter-op,
+    warnings off, int8 layers computed exactly (``X64_QUANT_PRECISION``; ``exact_int8=False``: onnxruntime's
+    default kernels, the int8 results measured before 2026-12-25)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3
+    if exact_int8:
+        so.add_session_config_entry(X64_QUANT_PRECISION, "1")
+    return so
+
+
 class OnnxDetector(_NetworkDetector):
-    def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0, what: str = "detector") -> None:
+    def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0, what: str = "detector",
+                 exact_int8: bool = True) -> None:
         """``fallback_model_id``: for a file written before the id was in its metadata; ``what``
-        starts the error message (``"<what> error: <path>: ..."``)."""
+        starts the error message (``"<what> error: <path>: ..."``); ``exact_int8``: :func:`session_options`."""
         import onnxruntime as ort
 
         proto, data = load_onnx(path, what)  # verified bytes; the session is built from these, not re-read
@@ -135,12 +163,8 @@ class OnnxDetector(_NetworkDetector):
         self.precision = meta.get("precision", "float")
         if self.precision == "int8":
             self.name = f"{name}-int8"
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(data, session_options(threads, exact_int8), providers=["CPUExecutionProvider"])
         except Exception as err:  # a graph that parses as protobuf but is no valid model
             raise unreadable(path, "ONNX", err, what) from None
         self._input = self.session.get_inputs()[0].name

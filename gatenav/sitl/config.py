@@ -139,6 +139,10 @@ class Gap8Config(_Section):
     precision: Literal["float", "int8"] = "int8"  # networks: int8 as the GAP8 runs them, or float32
     runtime: Literal["torch", "onnxruntime"] = "onnxruntime"  # int8 needs onnxruntime
     weights: str | None = None  # a .pt / .onnx file; None: the shipped weights of the model and precision
+    # int8 sums exact, as the GAP8's int32 accumulators give them; false: onnxruntime's default x86 kernels,
+    # whose int16 pair sums saturate on CPUs without VNNI, so a flight then depends on the CPU (the int8
+    # flights measured before 2026-12-25). perception/runtime.py, session_options
+    int8_exact: bool = True
     # frame-to-result time of one inference. The paper's CNN kept up with the 30 fps camera (30 Hz
     # closed loop), so an inference is under the 33.3 ms frame period; 30 ms also keeps up when frames
     # land on the 2 ms physics ticks 32 ms apart

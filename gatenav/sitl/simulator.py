@@ -198,7 +198,7 @@ class Simulation:
             from .camera import CameraPipeline
 
             g8 = sc.gap8  # with the AI-deck worker, a network runs there on every frame (the oracle stays here)
-            network = ((g8.detector, g8.weights, g8.precision, g8.runtime)
+            network = ((g8.detector, g8.weights, g8.precision, g8.runtime, g8.int8_exact)
                        if aideck_worker_on(ss.camera) and gap8_on and g8.detector != ORACLE_DETECTOR else None)
             self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer,
                                          network=network)
@@ -315,7 +315,8 @@ class Simulation:
         else:
             from gatenav.perception.registry import build_detector
 
-            detector = build_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1)
+            detector = build_detector(g8.detector, g8.weights, g8.precision, g8.runtime, threads=1,
+                                      exact_int8=g8.int8_exact)
         return SimulatedGap8(g8, detector, uart, sc.uart.baud, truth=self.true_corners)
 
     def true_corners(self, frame: Frame):

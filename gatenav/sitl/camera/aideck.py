@@ -71,7 +71,8 @@ def _aideck_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rendere
         if network is not None:
             from gatenav.perception.registry import build_detector
 
-            detector = build_detector(*network, threads=1)
+            name, weights, precision, runtime, *exact = network  # the 5th, exact int8, defaults to true
+            detector = build_detector(name, weights, precision, runtime, threads=1, exact_int8=exact[0] if exact else True)
     except ConfigError as err:  # the network's weights: the parent raises it as its own
         conn.send(("config_error", -1, str(err)))
         return

@@ -92,7 +92,7 @@ class CameraPipeline:
 
     def __init__(self, cfg: CameraConfig, rng: np.random.Generator, world_spec: WorldSpec,
                  renderer: str = DEFAULT_RENDERER, network: tuple | None = None) -> None:
-        """``network``: ``build_detector``'s ``(name, weights, precision, runtime)`` for the AI-deck worker
+        """``network``: ``build_detector``'s ``(name, weights, precision, runtime[, exact_int8])`` for the AI-deck worker
         to run on every frame (``cfg.aideck_worker`` only; None: frames only)."""
         self.cfg = cfg
         self.camera = HimaxCamera(cfg, rng, world_spec, renderer=renderer)

@@ -8,8 +8,8 @@ Flies the gate mission twice per checkout under ``valgrind --tool=cachegrind --c
 ``--short`` and ``--long`` seconds airborne (the oracle without pixels by default; ``cnn1`` is the
 camera and the int8 CNN in one process, ~50x slower under valgrind than natively), and takes the
 difference: the instructions of the simulated seconds between the two flights, without the start-up
-(imports, PyBullet's world, numba's cache loads). A checkout's flights are run once natively first, so
-that numba's cache is written before anything is counted. The count is the same on a busy and on a
+(imports, PyBullet's world, numba's cache loads). A checkout's short flight is run once under valgrind
+first, so that numba's cache for valgrind's CPU is written before anything is counted. The count is the same on a busy and on a
 quiet machine (the four counted runs go two at a time); it is not the wall time: a cache miss costs
 cycles, not instructions, so a change that shrinks the code a tick runs can gain more wall time than
 instructions (docs/sitl.md). Needs valgrind (``apt install valgrind``); ~10 minutes on 2 cores.
@@ -75,8 +75,12 @@ def main(argv: list[str] | None = None) -> None:
     sides = {"A": args.a.resolve(), "B": args.b.resolve()}
     flights = {(side, d): {**CASES[args.case], "mission.gates.duration_s": d}
                for side in sides for d in (args.short, args.long)}
-    for (side, _), ov in flights.items():  # numba's cache written before anything is counted
-        _run(sides[side], ov, counted=False)
+    with ThreadPoolExecutor(2) as pool:
+        # numba's cache written before anything is counted, by a flight under valgrind itself: numba keys
+        # its cache on the CPU, and valgrind's CPU is not this one's, so a native run's cache is not used
+        # there. Without this each counted flight compiled what no earlier one had left it (~5 G
+        # instructions, depending on which of two flights running at once finished first)
+        list(pool.map(lambda side: _run(sides[side], flights[(side, args.short)], True), sides))
     with ThreadPoolExecutor(2) as pool:
         res = dict(zip(flights, pool.map(lambda k: _run(sides[k[0]], flights[k], True), flights)))
     per_s = {}

@@ -136,9 +136,9 @@ def test_flipped_bytes_in_shipped_int8_weights_are_refused(name, weights_copy):
     size = len(good)
     frames = _frames()
     x = frames.astype(np.float32)[:, None] / np.float32(255.0)
-    so = ort.SessionOptions()
-    so.log_severity_level = 3
-    so.intra_op_num_threads = 1  # as the detector's session: the same outputs bit for bit
+    from gatenav.perception.runtime import session_options
+
+    so = session_options(1)  # the detector's session (one thread, exact int8 sums): the same outputs bit for bit
     ref = ort.InferenceSession(good, so, providers=["CPUExecutionProvider"]).run(None, {"image": x})[0]
     offsets = [0, 16, size // 4, size // 2, 3 * size // 4, size - 8, _raw_data_offset(path)]
     still_parse = 0

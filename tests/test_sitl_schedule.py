@@ -105,16 +105,18 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
         for part, method, name in [("imu", "sample", "imu"), ("estimator", "predict", "predict"),
                                    ("tof", "sample", "tof"), ("flow", "sample", "flow"),
                                    ("commander", "current", "commander"), ("camera", "on_tick", "camera"),
-                                   ("gap8", "on_tick", "gap8"), ("vehicle", "step_motors", "motors"),
-                                   ("battery", "step", "battery"), ("judge", "update", "gates")]:
+                                   ("gap8", "on_tick", "gap8"), ("vehicle", "actuate", "actuate"),
+                                   ("judge", "update", "gates")]:
             setattr(sim, part, Spy(getattr(sim, part), method, name))
         sim.cascade = Spy(Spy(sim.cascade, "position_step", "position"), "attitude_step", "attitude")
         sim._range_down = spy(sim._range_down, "ray")
         hal.clock.sleep(1.0)
         assert sim.tick == 500
+        assert sim.battery.t == pytest.approx(sim.t - 1 / HZ)  # the battery kept up with the ticks
         n = Counter(name for _, name in calls)
         ticks = {name: {k for k, m in calls if m == name} for name in n}
-        assert n["imu"] == n["commander"] == n["attitude"] == n["motors"] == n["battery"] == 500
+        # motors, the battery's draw and the wrench are one compiled call a tick (vehicle.actuate)
+        assert n["imu"] == n["commander"] == n["attitude"] == n["actuate"] == 500
         assert n["gates"] == 500  # the judge is asked every tick (its ball answers inside: judge.py)
         # the camera and the GAP8 are asked at their events only (their next_event): the 30 captures, each
         # frame's delivery 20 ms later, and for the GAP8 each new frame and its release after the inference
@@ -130,10 +132,10 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
         assert n["ray"] == len(ticks["tof"] | ticks["flow"])  # one ray cast for both
         at25 = [name for k, name in calls if k == 25]  # the GAP8 releases the frame delivered at tick 10
         assert at25 == ["imu", "predict", "ray", "tof", "flow", "commander", "position", "attitude",
-                        "gap8", "motors", "battery", "gates"]
+                        "gap8", "actuate", "gates"]
         at10 = [name for k, name in calls if k == 10]  # the first frame delivered, and the GAP8 takes it
         assert at10 == ["imu", "predict", "ray", "flow", "commander", "position", "attitude", "camera",
-                        "gap8", "motors", "battery", "gates"]
+                        "gap8", "actuate", "gates"]
         names = [e.name for e in sim.schedule.entries()]
         assert names == ["imu", "estimator.predict", "tof", "flow", "high_level", "commander", "supervisor",
                          "supervisor.apply", "position", "attitude", "camera",

@@ -226,3 +226,32 @@ def test_world_wrench_is_the_body_wrench_rotated_and_the_props_heights_are_the_r
                 h = max(z + (Rm @ np.array([mx * arm, my * arm, 0.0]))[2], cfg.ground_effect_h_clip_m)
                 gain = 1.0 + cfg.ground_effect_coeff * (cfg.prop_radius_m / (4.0 * h)) ** 2
                 assert f[i] == pytest.approx(cfg.kf * v.rpm[i] ** 2 * gain, rel=1e-12)
+
+
+def test_one_actuate_call_is_the_motors_the_battery_step_and_the_world_wrench(world):
+    """The physics tick's single compiled call (vehicle_kernel.actuate) against its three parts run one after
+    the other: the motor lag, the battery's Python step (float ** 3) and the world wrench, bit for bit over a
+    flight's worth of random ticks, with a battery and without one."""
+    from gatenav.sitl.battery import BatteryModel
+    from gatenav.sitl.config import BatteryConfig
+
+    cfg = VehicleConfig()
+    fused, parts = Vehicle(cfg, world, 0.002), Vehicle(cfg, world, 0.002)
+    hover = fused.params.hover_rpm
+    b_fused, b_parts = BatteryModel(BatteryConfig(), hover), BatteryModel(BatteryConfig(), hover)
+    rng = np.random.default_rng(7)
+    for k in range(400):
+        pwm = tuple(int(x) for x in rng.integers(-10, 65536, 4))
+        R = tuple(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rng.normal(0, 0.5, 3).tolist())))
+        z = float(rng.uniform(0.0, 0.5))
+        vb = tuple(float(x) for x in rng.normal(0, 1, 3))
+        draw = b_fused.draw if k % 5 else np.zeros(0)  # every fifth tick without a battery
+        got = VK.actuate(fused._prm, fused.rpm, *pwm, draw, 0.002, R, z, *vb)
+        parts.step_motors(pwm)
+        if k % 5:
+            b_parts.step(0.0, 0.002, parts.rpm)
+        want = VK.wrench_world(parts._prm, parts.rpm, R, z, *vb)
+        assert fused.rpm.tolist() == parts.rpm.tolist()
+        assert [list(v) for v in got] == [list(v) for v in want]
+        assert b_fused.used == b_parts.used
+    assert b_fused.used > 0.0

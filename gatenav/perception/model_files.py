@@ -36,6 +36,7 @@ MANIFEST_NAME = "SHA256SUMS"  # a directory's checksums, coreutils' sha256sum fo
 SIDECAR_SUFFIX = ".sha256"  # <file>.sha256: one file's checksum, same format
 SHIPPED_REMEDY = "the file is damaged; reinstall gatenav or retrain"
 DAMAGED_REMEDY = "the file is damaged; restore it or write it again"
+META_PREFIX = "gatenav."  # the ONNX metadata_props keys gatenav writes (set_metadata) and reads
 _SHOWN_HEX = 16  # digits of a digest an error shows: enough to tell two apart, short enough for one line
 
 
@@ -242,7 +243,7 @@ def save_weights(model, path: str | Path, meta: dict | None = None) -> str:
 def set_metadata(onnx_model, **props) -> None:
     existing = {p.key: p for p in onnx_model.metadata_props}
     for k, v in props.items():
-        key = f"gatenav.{k}"
+        key = f"{META_PREFIX}{k}"
         if key in existing:
             existing[key].value = str(v)
         else:
@@ -251,4 +252,4 @@ def set_metadata(onnx_model, **props) -> None:
 
 
 def read_metadata(onnx_model) -> dict:
-    return {p.key.removeprefix("gatenav."): p.value for p in onnx_model.metadata_props if p.key.startswith("gatenav.")}
+    return {p.key.removeprefix(META_PREFIX): p.value for p in onnx_model.metadata_props if p.key.startswith(META_PREFIX)}

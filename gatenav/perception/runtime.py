@@ -40,7 +40,7 @@ from gatenav.hal.types import Frame
 
 from .detector import GateDetector, GateEstimate
 from .models.decode import VIS_THRESHOLD, decode, reported
-from .model_files import WEIGHTS_DIR, load_onnx, read_metadata, unreadable  # noqa: F401 (WEIGHTS_DIR re-exported)
+from .model_files import META_PREFIX, WEIGHTS_DIR, read_verified, unreadable  # noqa: F401 (WEIGHTS_DIR re-exported)
 
 
 
@@ -147,8 +147,16 @@ class OnnxDetector(_NetworkDetector):
         starts the error message (``"<what> error: <path>: ..."``); ``exact_int8``: :func:`session_options`."""
         import onnxruntime as ort
 
-        proto, data = load_onnx(path, what)  # verified bytes; the session is built from these, not re-read
-        meta = read_metadata(proto)
+        # the verified bytes; the session is built from these, not re-read. Not parsed with the onnx
+        # package: its import (ml_dtypes) is ~1.2 s of every AI-deck worker's start-up, and onnxruntime
+        # reads the same file and its metadata (a file that does not parse fails in the session)
+        data = read_verified(path, what)
+        try:
+            self.session = ort.InferenceSession(data, session_options(threads, exact_int8), providers=["CPUExecutionProvider"])
+        except Exception as err:  # not a protobuf, or a graph that parses as one but is no valid model
+            raise unreadable(path, "ONNX", err, what) from None
+        meta = {k.removeprefix(META_PREFIX): v for k, v in self.session.get_modelmeta().custom_metadata_map.items()
+                if k.startswith(META_PREFIX)}
         name = meta.get("model", "network")
         try:
             mid = int(meta.get("model_id", fallback_model_id))
@@ -163,10 +171,6 @@ class OnnxDetector(_NetworkDetector):
         self.precision = meta.get("precision", "float")
         if self.precision == "int8":
             self.name = f"{name}-int8"
-        try:
-            self.session = ort.InferenceSession(data, session_options(threads, exact_int8), providers=["CPUExecutionProvider"])
-        except Exception as err:  # a graph that parses as protobuf but is no valid model
-            raise unreadable(path, "ONNX", err, what) from None
         self._input = self.session.get_inputs()[0].name
 
     def raw(self, x: np.ndarray) -> np.ndarray:

@@ -153,6 +153,33 @@ class Simulation:
 
         # the moving gates (none: a static world, and nothing of this runs)
         self.world_motion = WorldMotion(self.world_spec, self.world.gates, config.seed)
+        seeds = np.random.SeedSequence(config.seed).spawn(len(_STREAMS))
+        rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seeds)}
+
+        # the camera first: an AI-deck worker then starts (a process importing and building its renderer
+        # and network, ~2-3 s) while this one builds the rest; the GAP8 waits for it at the end of this
+        self.camera = None
+        ss = sc.sensors
+        gap8_on = sc.gap8.enabled and gap8_uart is not None
+        if ss.camera.enabled:
+            from .camera import CameraPipeline
+
+            g8 = sc.gap8  # with the AI-deck worker, a network runs there on every frame (the oracle stays here)
+            network = ((g8.detector, g8.weights, g8.precision, g8.runtime, g8.int8_exact)
+                       if aideck_worker_on(ss.camera) and gap8_on and g8.detector != ORACLE_DETECTOR else None)
+            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer,
+                                         network=network)
+        try:
+            self._build_rest(config, gap8_uart, rngs, gap8_on)
+        except BaseException:
+            self.close()  # the camera's workers too: nothing left running behind the error
+            raise
+
+    def _build_rest(self, config: GatenavConfig, gap8_uart, rngs: dict, gap8_on: bool) -> None:
+        """Everything after the world and the camera: vehicle, faults, sensors, estimator, firmware, GAP8,
+        battery, judge, tables, schedule."""
+        sc = self.sc
+        c = self.client
         self.vehicle = Vehicle(sc.vehicle, c, self.dt)
         self.body = self.vehicle.body
         x0, y0 = sc.start.position_m
@@ -168,8 +195,6 @@ class Simulation:
         if self.faults.has_uart_faults and gap8_uart is not None:
             gap8_uart = self.faults.uart = FaultyUart(gap8_uart, self.faults, lambda: self.t)
 
-        seeds = np.random.SeedSequence(config.seed).spawn(len(_STREAMS))
-        rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seeds)}
         ss = sc.sensors
         self.imu = ImuModel(ss.imu, rngs["imu"])
         self.tof = ToFModel(ss.tof, rngs["tof"])
@@ -192,16 +217,6 @@ class Simulation:
         # the firmware's parameters (group.name), served by the CRTP server and the MAVLink endpoint
         self.parameters = ParameterTable()
 
-        self.camera = None
-        gap8_on = sc.gap8.enabled and gap8_uart is not None
-        if ss.camera.enabled:
-            from .camera import CameraPipeline
-
-            g8 = sc.gap8  # with the AI-deck worker, a network runs there on every frame (the oracle stays here)
-            network = ((g8.detector, g8.weights, g8.precision, g8.runtime, g8.int8_exact)
-                       if aideck_worker_on(ss.camera) and gap8_on and g8.detector != ORACLE_DETECTOR else None)
-            self.camera = CameraPipeline(ss.camera, rngs["camera"], self.world_spec, renderer=ss.camera.renderer,
-                                         network=network)
         self.gap8 = None
         self.truth_oracle = None  # set with the GAP8: the noise-free oracle that scores it
         if self.camera is not None and gap8_on:

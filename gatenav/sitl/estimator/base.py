@@ -39,7 +39,6 @@ import math
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
@@ -111,7 +110,10 @@ class OnboardEstimator:
 
     mode: ClassVar[str]  # the EstimatorConfig.attitude value of this filter
     n_states: ClassVar[int]
-    _ekf_class: ClassVar[type[ExtendedKalmanFilter]] = ExtendedKalmanFilter
+    # the filter object that holds ``x`` and ``P`` (and, for a filter that calls its methods, does the
+    # work): None is filterpy's ExtendedKalmanFilter, imported when one is built. filterpy imports
+    # scipy.stats, ~1 s of a mission's start-up, which the kalman filter (its own holder) does not pay
+    _ekf_class: ClassVar[type | None] = None
     # symmetrise P on every conditioning, not only when a bound is hit (an error-state filter's
     # finalize rotation leaves P slightly asymmetric after every update)
     _symmetrize_always: ClassVar[bool] = False
@@ -154,7 +156,10 @@ class OnboardEstimator:
         self._flying: bool | None = None  # unknown until set_flying is called
 
         n = self.n_states
-        self._ekf = self._ekf_class(dim_x=n, dim_z=2, dim_u=3)
+        ekf_class = self._ekf_class
+        if ekf_class is None:
+            from filterpy.kalman import ExtendedKalmanFilter as ekf_class
+        self._ekf = ekf_class(dim_x=n, dim_z=2, dim_u=3)
         self._dt = -1.0  # the dt the prediction's model (F, B, Q) was built for
         self._z1 = np.zeros((1, 1))
         self._z2 = np.zeros((2, 1))

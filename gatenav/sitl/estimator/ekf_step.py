@@ -5,15 +5,14 @@ copies the posterior on every call, and calls ``scipy.linalg.inv`` (whose argume
 more than inverting a 1x1 or 2x2); ``predict`` copies the prior. That generic work was over a
 third of a ToF or flow update's time (40 and 100 of them a simulated second). These functions do
 only the arithmetic, with the same numpy calls on the same operands, so the results are the same
-bits (a test compares them with filterpy on random inputs). The filter object stays filterpy's, as the
-holder of ``x``, ``P``, ``F``, ``Q`` and ``_I``; the attributes nobody reads (``z``, ``x_post``,
+bits (a test compares them with filterpy on random inputs). The filter object of the filters that use
+these (the mahony one) stays filterpy's, as the holder of ``x``, ``P``, ``F``, ``Q`` and ``_I``; the attributes nobody reads (``z``, ``x_post``,
 ``P_post``, ``x_prior``, ``P_prior``, the likelihoods) are no longer kept current.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as linalg
 from numpy import dot
 
 
@@ -26,7 +25,9 @@ def _inv(S: np.ndarray) -> np.ndarray:
         s = float(S[0, 0])
         if s - s == 0.0 and s != 0.0:  # finite and non-zero
             return np.array([[1.0 / s]])
-    return linalg.inv(S)
+    import scipy.linalg  # here, not at the top: ~0.3 s of a start-up that may never come here
+
+    return scipy.linalg.inv(S)
 
 
 def update(ekf, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray) -> None:

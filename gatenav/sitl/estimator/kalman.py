@@ -23,9 +23,9 @@ attitude terms; the ToF behind an innovation gate (:class:`InnovationGate`, ``TO
 without flow for ``FLOW_LOSS_S`` a weak prior on the body x/y velocity.
 
 The arithmetic of the prediction and of every update (update, finalize, conditioning) is compiled
-(:mod:`kalman_kernel`, one call each, in place on ``x`` and ``P``); a filterpy
-:class:`ExtendedKalmanFilter` still holds the arrays, and the tests check the kernel against filterpy's
-update and predict. What stays here is the model: when to predict and with what, the Jacobians of
+(:mod:`kalman_kernel`, one call each, in place on ``x`` and ``P``); :class:`FilterArrays` holds the
+arrays (filterpy's :class:`ExtendedKalmanFilter` did, and its import cost ~1 s of every start-up), and
+the tests check the kernel against filterpy's update and predict. What stays here is the model: when to predict and with what, the Jacobians of
 the measurements, the innovation gate, the ground and flow-loss updates.
 """
 
@@ -35,7 +35,6 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_world
 from gatenav.hal.types import Vec3
@@ -89,12 +88,16 @@ ROTOR_DRAG_PER_S = 0.0
 KC_X, KC_Y, KC_Z, KC_PX, KC_PY, KC_PZ, KC_D0, KC_D1, KC_D2 = range(9)
 
 
-class _ErrorStateEKF(ExtendedKalmanFilter):
-    """filterpy's EKF whose state propagation the caller does (kalman_core's nonlinear prediction):
-    set ``x`` and ``F`` (the Jacobian), then :meth:`predict` propagates ``P``."""
+class FilterArrays:
+    """The filter's state ``x`` (n, 1), covariance ``P`` and process noise ``Q``, as filterpy's
+    ``ExtendedKalmanFilter(dim_x=n, ...)`` starts them (zeros, identity, identity): the arrays the
+    compiled kernel works on in place. No method: the prediction and every update are
+    :mod:`kalman_kernel`'s."""
 
-    def predict_x(self, u=0):
-        pass
+    def __init__(self, dim_x: int, dim_z: int = 0, dim_u: int = 0) -> None:
+        self.x = np.zeros((dim_x, 1))
+        self.P = np.eye(dim_x)
+        self.Q = np.eye(dim_x)
 
 
 class InnovationGate:
@@ -141,7 +144,7 @@ class KalmanEstimator(OnboardEstimator):
 
     mode = "kalman"
     n_states = 9
-    _ekf_class = _ErrorStateEKF
+    _ekf_class = FilterArrays
     _symmetrize_always = True  # finalize's P rotation leaves P slightly asymmetric
 
     def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):

@@ -15,8 +15,9 @@ This module holds the implementations only and knows no names: the registry
 (``registry.shipped_weights``, model ids) tells them which file and which id.
 ``OnnxDetector`` reads its file once, verifies those bytes' SHA-256
 (``model_files.verify``: the shipped ``SHA256SUMS``, or a ``.sha256`` sidecar)
-and parses the same bytes; a mismatch or a file that does not parse is an
-``IntegrityError`` (a ``ConfigError``, one line naming the file).
+and builds its onnxruntime session from the same bytes (the metadata read there too, not with the
+``onnx`` package); a mismatch or a file that does not load is an ``IntegrityError`` (a
+``ConfigError``, one line naming the file).
 
 What a detection says: ``corners_px`` (4, 2) in network-input pixels, TL, BL,
 BR, TR; ``visible`` a corner's probability >= ``visible_threshold`` *and* the

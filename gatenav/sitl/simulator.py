@@ -157,7 +157,7 @@ class Simulation:
         rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seeds)}
 
         # the camera first: an AI-deck worker then starts (a process importing and building its renderer
-        # and network, ~2-3 s) while this one builds the rest; the GAP8 waits for it at the end of this
+        # and network, ~2-3 s) while this one builds the rest; the GAP8, built after the firmware, waits for it
         self.camera = None
         ss = sc.sensors
         gap8_on = sc.gap8.enabled and gap8_uart is not None

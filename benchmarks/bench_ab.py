@@ -20,6 +20,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 CASES = {
@@ -41,29 +42,38 @@ if __name__ == "__main__":
 """
 
 
-def run_one(checkout: Path, overrides: dict, core: int | None) -> dict:
+def run_one(checkout: Path, overrides: dict, core: int | None, child: str = _CHILD) -> dict:
+    """One flight of ``checkout`` in a fresh process (``child``: the script, which prints a JSON line with
+    ``from``, gatenav's file), with ``wall``: the process's seconds from its spawn to its exit."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
-    cmd = [sys.executable, "-c", _CHILD, json.dumps(overrides)]
+    cmd = [sys.executable, "-c", child, json.dumps(overrides)]
     if core is not None:
         cmd = ["taskset", "-c", str(core)] + cmd
+    t = time.perf_counter()
     out = subprocess.run(cmd, env=env, cwd=checkout, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
     if out.returncode != 0 or not lines:
         raise SystemExit(f"run in {checkout} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
     res = json.loads(lines[-1])
     if not res["from"].startswith(str(checkout.resolve())):
         raise SystemExit(f"{checkout}: imported gatenav from {res['from']}, not the checkout")
-    return res
+    return {**res, "wall": wall}
+
+
+def add_pair_arguments(ap: argparse.ArgumentParser, pairs: int, case: str, seconds: float, core: int) -> None:
+    """The options of a two-checkout comparison in alternating pairs (this script's, bench_startup's)."""
+    ap.add_argument("--a", required=True, type=Path, help="the 'before' checkout")
+    ap.add_argument("--b", type=Path, default=Path("."), help="the 'after' checkout (default: this one)")
+    ap.add_argument("--pairs", type=int, default=pairs)
+    ap.add_argument("--case", choices=sorted(CASES), default=case)
+    ap.add_argument("--seconds", type=float, default=seconds, help=f"mission.gates.duration_s (default {seconds:g})")
+    ap.add_argument("--core", type=int, default=core, help=f"the core of the one-core cases (default {core})")
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--a", required=True, type=Path, help="the 'before' checkout")
-    ap.add_argument("--b", required=True, type=Path, help="the 'after' checkout")
-    ap.add_argument("--pairs", type=int, default=8)
-    ap.add_argument("--case", choices=sorted(CASES), default="oracle1")
-    ap.add_argument("--seconds", type=float, default=30.0, help="mission.gates.duration_s (default 30)")
-    ap.add_argument("--core", type=int, default=1, help="the core of the one-core cases (default 1)")
+    add_pair_arguments(ap, pairs=8, case="oracle1", seconds=30.0, core=1)
     args = ap.parse_args(argv)
     one_core, overrides = CASES[args.case]
     overrides = {**overrides, "mission.gates.duration_s": args.seconds}

@@ -19,16 +19,13 @@ not counted (a fresh checkout compiles numba's kernels into its cache).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_ab import CASES  # noqa: E402  (the same flights as bench_ab's)
+from bench_ab import CASES, add_pair_arguments, run_one  # noqa: E402  (bench_ab's flights, its child's runner)
 
 _CHILD = """
 import json, sys, time
@@ -45,31 +42,9 @@ if __name__ == "__main__":
 """
 
 
-def run_one(checkout: Path, overrides: dict, core: int | None) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(checkout)}
-    cmd = [sys.executable, "-c", _CHILD, json.dumps(overrides)]
-    if core is not None:
-        cmd = ["taskset", "-c", str(core)] + cmd
-    t = time.perf_counter()
-    out = subprocess.run(cmd, env=env, cwd=checkout, capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t
-    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
-    if out.returncode != 0 or not lines:
-        raise SystemExit(f"run in {checkout} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
-    res = json.loads(lines[-1])
-    if not res["from"].startswith(str(checkout.resolve())):
-        raise SystemExit(f"{checkout}: imported gatenav from {res['from']}, not the checkout")
-    return {**res, "wall": wall}
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--a", type=Path, required=True, help="the 'before' checkout")
-    ap.add_argument("--b", type=Path, default=Path("."), help="the 'after' checkout (default: this one)")
-    ap.add_argument("--pairs", type=int, default=6)
-    ap.add_argument("--case", choices=sorted(CASES), default="cnn2")
-    ap.add_argument("--seconds", type=float, default=1.0, help="mission.gates.duration_s of each flight")
-    ap.add_argument("--core", type=int, default=0, help="the core of the one-core cases")
+    add_pair_arguments(ap, pairs=6, case="cnn2", seconds=1.0, core=0)
     args = ap.parse_args(argv)
     one_core, overrides = CASES[args.case]
     overrides = {**overrides, "mission.gates.duration_s": args.seconds}
@@ -78,11 +53,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"case {args.case}, {args.seconds:g} s airborne; A = {sides['A']}, B = {sides['B']}; "
           f"load {os.getloadavg()[0]:.2f}", flush=True)
     for path in sides.values():  # not counted: a fresh checkout compiles numba's kernels into its cache once
-        run_one(path, overrides, core)
+        run_one(path, overrides, core, _CHILD)
     runs: dict[str, list[dict]] = {"A": [], "B": []}
     ratios = []
     for k in range(args.pairs):
-        pair = {side: run_one(path, overrides, core) for side, path in sides.items()}
+        pair = {side: run_one(path, overrides, core, _CHILD) for side, path in sides.items()}
         for side, r in pair.items():
             runs[side].append(r)
         ratios.append(pair["B"]["wall"] / pair["A"]["wall"])

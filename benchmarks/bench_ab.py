@@ -71,13 +71,17 @@ def add_pair_arguments(ap: argparse.ArgumentParser, pairs: int, case: str, secon
     ap.add_argument("--core", type=int, default=core, help=f"the core of the one-core cases (default {core})")
 
 
+def pair_flight(args: argparse.Namespace) -> tuple[dict, int | None]:
+    """The config overrides and the core (None: not pinned) of ``add_pair_arguments``' parsed options."""
+    one_core, overrides = CASES[args.case]
+    return {**overrides, "mission.gates.duration_s": args.seconds}, (args.core if one_core else None)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_pair_arguments(ap, pairs=8, case="oracle1", seconds=30.0, core=1)
     args = ap.parse_args(argv)
-    one_core, overrides = CASES[args.case]
-    overrides = {**overrides, "mission.gates.duration_s": args.seconds}
-    core = args.core if one_core else None
+    overrides, core = pair_flight(args)
     a, b = args.a.resolve(), args.b.resolve()
     print(f"case {args.case}: A {a}, B {b}; {args.pairs} pairs, A then B; load {os.getloadavg()[0]:.2f}")
     ra, rb = [], []

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_ab import CASES, add_pair_arguments, run_one  # noqa: E402  (bench_ab's flights, its child's runner)
+from bench_ab import add_pair_arguments, pair_flight, run_one  # noqa: E402  (bench_ab's flights, its child's runner)
 
 _CHILD = """
 import json, sys, time
@@ -46,9 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_pair_arguments(ap, pairs=6, case="cnn2", seconds=1.0, core=0)
     args = ap.parse_args(argv)
-    one_core, overrides = CASES[args.case]
-    overrides = {**overrides, "mission.gates.duration_s": args.seconds}
-    core = args.core if one_core else None
+    overrides, core = pair_flight(args)
     sides = {"A": args.a.resolve(), "B": args.b.resolve()}
     print(f"case {args.case}, {args.seconds:g} s airborne; A = {sides['A']}, B = {sides['B']}; "
           f"load {os.getloadavg()[0]:.2f}", flush=True)

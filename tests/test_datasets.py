@@ -153,6 +153,69 @@ def test_the_generator_draws_each_scene_with_a_renderer_of_it(monkeypatch):
     assert made[1]._closed
 
 
+class _NoGlHere:
+    """A renderer that cannot start here: the generator draws with its fallback, tiny."""
+
+    draws_client = False
+
+    def __init__(self, *args, **kwargs):
+        from gatenav.sitl.camera.registry import RendererUnavailable
+
+        raise RendererUnavailable("no EGL (a test)")
+
+
+def test_a_gl_dataset_needs_no_visuals_in_the_label_client_and_a_fallback_to_tiny_gets_them(monkeypatch, tmp_path):
+    """The label client is built without visual shapes for gl (its rays see collision shapes only) and the
+    random rooms' textures stay in memory: the shards are byte for byte the ones made with the visuals and
+    PNG files. A renderer that falls back to tiny, which draws that client, gets them rebuilt."""
+    from contextlib import nullcontext
+
+    from gatenav.perception.offline.datasets import generate as gen_mod
+    from gatenav.sitl.camera import registry
+
+    cfg = DatasetConfig(domain="synthetic", n=8, shard_size=8, images_per_scene=4, seed=2,
+                        camera=CameraConfig(renderer="gl"))
+    built = []
+    real_build = gen_mod.build_world
+
+    def spy(client, spec, visuals=True):
+        built.append(visuals)
+        return real_build(client, spec, visuals=visuals)
+
+    monkeypatch.setattr(gen_mod, "build_world", spy)
+    generate_dataset(cfg, tmp_path / "bare", workers=1)
+    assert built == [False, False]  # two rooms, neither with visuals
+    monkeypatch.setattr(gen_mod, "build_world", lambda client, spec, visuals=True: real_build(client, spec))
+    monkeypatch.setattr(gen_mod, "textures_in_memory", nullcontext)
+    generate_dataset(cfg, tmp_path / "full", workers=1)
+    assert _shards(tmp_path / "bare") == _shards(tmp_path / "full")
+
+    monkeypatch.setattr(gen_mod, "build_world", spy)
+    monkeypatch.setitem(registry._RENDERERS, "nogl", f"{__name__}:_NoGlHere")
+    monkeypatch.setitem(registry.FALLBACKS, "nogl", "tiny")
+    small = cfg.model_copy(update={"n": 4, "shard_size": 4})
+    built.clear()
+    ShardGenerator(small, renderer="nogl").close()  # (nothing built before the first sample)
+    g = ShardGenerator(small, renderer="nogl")
+    try:
+        g.shard(0)
+    finally:
+        g.close()
+    assert built == [False, True]  # built bare for the name, rebuilt with visuals for tiny
+    g = ShardGenerator(small, renderer="tiny")
+    try:
+        want = g.shard(0)
+    finally:
+        g.close()
+    g = ShardGenerator(small, renderer="nogl")
+    try:
+        got = g.shard(0)
+    finally:
+        g.close()
+    for name in want:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
 def test_domains_hold_out_what_they_say():
     rng = np.random.default_rng(0)
     families, heights, ambient = set(), [], []

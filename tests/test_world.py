@@ -281,3 +281,87 @@ def test_the_description_needs_no_pybullet():
         "assert 'pybullet' in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# --------------------------------------------------------------------------- meshes, visual-less clients
+
+
+@pytest.mark.parametrize("only_face", [None, (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)])
+def test_box_mesh_covers_its_faces_outwards_with_uvs_in_metres(only_face):
+    """Every vertex on its face, every triangle counter-clockwise seen from outside, the triangles tiling the
+    face(s) exactly (their areas add up), UVs the vertex's world position along the face's axes / tile."""
+    from gatenav.sitl.world.meshes import box_mesh, box_mesh_arrays
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        half = rng.uniform(0.05, 4.0, 3)
+        origin = rng.normal(0.0, 2.0, 3)
+        tile = float(rng.uniform(0.2, 2.0))
+        v, idx, uv, nrm = box_mesh_arrays(half, tile, origin, only_face)
+        assert box_mesh(half, tile, origin, only_face) == (v.tolist(), idx.tolist(), uv.tolist(), nrm.tolist())
+        axis = np.argmax(np.abs(nrm), axis=1)
+        sign = nrm[np.arange(len(nrm)), axis]
+        np.testing.assert_array_equal(v[np.arange(len(v)), axis], sign * half[axis])  # on the face's plane
+        assert (np.abs(v) <= half + 1e-12).all()
+        tri = v[idx].reshape(-1, 3, 3)
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n_tri = nrm[idx].reshape(-1, 3, 3)[:, 0]
+        assert (np.einsum("ij,ij->i", cross, n_tri) > 0).all()  # outwards
+        faces = [(a, s) for a in range(3) for s in (1.0, -1.0)] if only_face is None else [only_face]
+        want = sum(4 * np.prod(np.delete(half, a)) for a, _ in faces)
+        assert 0.5 * np.linalg.norm(cross, axis=1).sum() == pytest.approx(want, rel=1e-12)
+        assert set(zip(axis.tolist(), sign.tolist())) == set(faces)
+        # UVs: the world point along the face's two in-plane axes (either order), over the tile
+        w = (v + origin) / tile
+        for k in range(len(v)):
+            others = [i for i in range(3) if i != axis[k]]
+            assert sorted(uv[k].tolist()) == pytest.approx(sorted(w[k, others].tolist()), abs=1e-12)
+
+
+def test_a_client_built_without_visuals_has_the_same_bodies_and_rays(client):
+    from gatenav.perception.offline.datasets.domains import synthetic_scene
+
+    spec = synthetic_scene(np.random.default_rng(5)).world
+    full = build_world(client, spec)
+    c2 = p.connect(p.DIRECT)
+    try:
+        bare = build_world(c2, spec, visuals=False)
+        assert (bare.body_names, bare.body_kinds) == (full.body_names, full.body_kinds)
+        assert [g.body_ids for g in bare.gates] == [g.body_ids for g in full.gates]
+        # PyBullet shows a collision shape itself where there is no visual one: never a (textured) mesh
+        def geoms(c):
+            return {d[2] for b in full.body_names for d in p.getVisualShapeData(b, physicsClientId=c)}
+
+        assert p.GEOM_MESH in geoms(client) and p.GEOM_MESH not in geoms(c2)
+        rng = np.random.default_rng(0)
+        lo, hi = full.room_min + 0.1, full.room_max - 0.1
+        # from inside the room to points inside it or past its walls: gates, objects and walls are hit
+        bars = [0.5 * (g.inner_corners_world[k] + g.outer_corners_world[k]) for g in full.gates for k in range(4)]
+        ends = rng.uniform(lo - 1.0, hi + 1.0, (200, 3)).tolist() + [b.tolist() for b in bars] * 5
+        starts = rng.uniform(lo, hi, (len(ends), 3)).tolist()
+        hits = [p.rayTestBatch(starts, ends, physicsClientId=c) for c in (client, c2)]
+        assert [h[:3] for h in hits[0]] == [h[:3] for h in hits[1]]
+        kinds = {full.body_kinds[h[0]] for h in hits[0] if h[0] >= 0}
+        assert {"wall", "gate"} <= kinds
+    finally:
+        p.disconnect(physicsClientId=c2)
+
+
+def test_texture_pixels_are_the_pngs_and_in_memory_writes_no_file(tmp_path, monkeypatch):
+    from PIL import Image
+
+    from gatenav.sitl.world.textures import texture_name, texture_pixels, textures_in_memory
+
+    monkeypatch.setenv("GATENAV_CACHE", str(tmp_path))
+    for k, kind in enumerate(("noise", "bricks", "veins", "grid")):
+        s = Surface(color=(0.7, 0.5, 0.3), texture=kind, texture_scale_m=0.2)
+        with textures_in_memory():
+            mem = texture_pixels(s, f"gates.{k}", 3)
+        assert not list((tmp_path / "textures").glob("*.png"))  # nothing written
+        np.testing.assert_array_equal(mem, make_texture(s, f"gates.{k}", 3))
+        png = texture_file(s, f"gates.{k}", 3)
+        assert png.name == f"{texture_name(s, f'gates.{k}', 3, 128)}.png"
+        with Image.open(png) as im:
+            np.testing.assert_array_equal(mem, np.asarray(im.convert("RGB")))  # the file's pixels
+        np.testing.assert_array_equal(texture_pixels(s, f"gates.{k}", 3), mem)  # read back from it
+        png.unlink()

@@ -148,7 +148,9 @@ class Simulation:
             p.disconnect(physicsClientId=c)
             raise ConfigError(f"config error: sitl.start.position_m {list(sc.start.position_m)} is {blocked} "
                               f"in world {sc.world!r}")
-        self.world = build_world(c, self.world_spec)
+        # visual shapes only for the GUI: the camera's renderers build their own scenes (tiny in a client of
+        # its own), physics, contacts and rays see collision shapes
+        self.world = build_world(c, self.world_spec, visuals=sc.gui)
         from .world.motion import WorldMotion
 
         # the moving gates (none: a static world, and nothing of this runs)

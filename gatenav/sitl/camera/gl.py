@@ -1,8 +1,8 @@
 """GLRenderer: the world drawn with OpenGL 3.3 (``moderngl``) in a headless EGL context.
 
 ``GLRenderer`` is the ``"gl"`` renderer (``registry``): the same world description as TinyRenderer
-(``tiny``, the reference) -- the same meshes (``gatenav.sitl.world.meshes``), the same texture PNGs
-and UVs (``textures.texture_file``), the same body ids (the builder's order) -- drawn with a
+(``tiny``, the reference) -- the same meshes (``gatenav.sitl.world.meshes``), the same textures
+and UVs (``textures.texture_pixels``: the PNGs' pixels), the same body ids (the builder's order) -- drawn with a
 shader that reproduces TinyRenderer's (bullet3 examples/TinyRenderer/TinyRenderer.cpp,
 ``Shader::fragment``):
 
@@ -47,8 +47,8 @@ import numpy as np
 from gatenav.hal.types import CameraIntrinsics
 from gatenav.sitl.world import WorldSpec
 from gatenav.sitl.world.walk import walk_world
-from gatenav.sitl.world.meshes import box_mesh, cylinder_mesh
-from gatenav.sitl.world.textures import TEXTURE_PX, texture_file, texture_tile_m
+from gatenav.sitl.world.meshes import box_mesh_arrays, cylinder_mesh
+from gatenav.sitl.world.textures import TEXTURE_PX, texture_name, texture_pixels, texture_tile_m
 
 from .registry import RendererUnavailable
 from .renderer import DEFAULT_LIGHTING, FAR_M, NEAR_M, Lighting, Renderer
@@ -340,19 +340,19 @@ class _Scene:
         self.parts: list[_Part] = []
         self.names: dict[int, str] = {}
         self.kinds: dict[int, str] = {}
-        self.textures: dict[str, int] = {}  # PNG path -> layer
-        self.texture_paths: list[str] = []
+        self.textures: dict[str, int] = {}  # texture cache name -> layer
+        self.texture_images: list[np.ndarray] = []  # (px, px, 3) uint8 per layer
         # gate name -> [(part, (along the normal, to the left, up) from the opening's centre)], its centre z
         self.gate_parts: dict[str, list[tuple[_Part, tuple[float, float, float]]]] = {}
         self.gate_z: dict[str, float] = {}
         self._walk()
 
     def _layer(self, surface, key: str) -> int:
-        path = str(texture_file(surface, key, self.spec.seed))
-        if path not in self.textures:
-            self.textures[path] = len(self.texture_paths)
-            self.texture_paths.append(path)
-        return self.textures[path]
+        name = texture_name(surface, key, self.spec.seed, TEXTURE_PX)
+        if name not in self.textures:  # a gate's bars share one texture: generated (or read) once
+            self.textures[name] = len(self.texture_images)
+            self.texture_images.append(texture_pixels(surface, key, self.spec.seed))
+        return self.textures[name]
 
     def _add(self, kind, name, mesh, colour, layer, pos, yaw) -> _Part:
         v, idx, uv, nr = mesh
@@ -377,12 +377,12 @@ class _Scene:
         half = np.asarray(half, dtype=float)
         centre = np.asarray(centre, dtype=float)
         if surface.texture == "none" and only_face is None:  # a GEOM_BOX primitive: flat colour
-            return self._add(kind, name, box_mesh(half, 1.0, np.zeros(3)), surface.color, -1, centre, yaw)
+            return self._add(kind, name, box_mesh_arrays(half, 1.0, np.zeros(3)), surface.color, -1, centre, yaw)
         cy, sy = math.cos(yaw), math.sin(yaw)
         local_origin = np.array([cy * centre[0] + sy * centre[1], -sy * centre[0] + cy * centre[1], centre[2]])
         textured = surface.texture != "none"
         tile = texture_tile_m(surface) if textured else 1.0
-        mesh = box_mesh(half, tile, local_origin, only_face)
+        mesh = box_mesh_arrays(half, tile, local_origin, only_face)
         colour = (1.0, 1.0, 1.0) if textured else surface.color
         return self._add(kind, name, mesh, colour, self._layer(surface, key) if textured else -1, centre, yaw)
 
@@ -408,13 +408,6 @@ class _Scene:
             part.yaw = float(yaw)
             moved.append(part)
         return moved
-
-
-def _load_png(path: str) -> np.ndarray:
-    from PIL import Image
-
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"), dtype=np.uint8)
 
 
 class GLRenderer(Renderer):
@@ -492,8 +485,7 @@ class GLRenderer(Renderer):
             self._progs.append(prog)
             self._vaos.append((ctx.vertex_array(prog, [(self._vbo, *_VERTEX_FORMAT)]),
                                0 if not smooth else self._n_flat, count))
-        paths = self.scene.texture_paths
-        imgs = [_load_png(pth) for pth in paths] or [np.zeros((TEXTURE_PX, TEXTURE_PX, 3), np.uint8)]
+        imgs = self.scene.texture_images or [np.zeros((TEXTURE_PX, TEXTURE_PX, 3), np.uint8)]
         px = imgs[0].shape[0]
         if any(im.shape != (px, px, 3) for im in imgs):
             raise ValueError(f"GLRenderer: textures must all be {px}x{px} RGB")

@@ -68,9 +68,14 @@ class Renderer(ABC):
     caller that needs that client itself (the dataset generator casts its label rays there). A
     renderer that draws PyBullet's scene draws that client instead of building a copy, and does not
     disconnect it; any other renderer builds its own scene from ``world_spec``.
+
+    ``draws_client``: whether it draws a given client's visual shapes (TinyRenderer). Where none does, a
+    caller may build its client without them (``build_world(..., visuals=False)``: the same bodies, ids
+    and collision shapes, so the same rays).
     """
 
     name: ClassVar[str] = ""
+    draws_client: ClassVar[bool] = False
 
     @abstractmethod
     def render(self, intrinsics: CameraIntrinsics, cam_pos, R_world_from_cam, *, segmentation: bool = False):

@@ -96,6 +96,7 @@ class TinyRenderer(Renderer):
     """
 
     name = "tiny"
+    draws_client = True
 
     def __init__(self, world_spec: WorldSpec | None = None, *, shadows: bool = False,
                  lighting: Lighting = DEFAULT_LIGHTING, client: int | None = None) -> None:

@@ -59,9 +59,10 @@ class BuiltWorld:
 
 
 class _Builder:
-    def __init__(self, client: int, spec: WorldSpec):
+    def __init__(self, client: int, spec: WorldSpec, visuals: bool = True):
         self.client = client
         self.spec = spec
+        self.visuals = visuals
         self.textures: dict[Path, int] = {}
         self.kinds: dict[int, str] = {}
         self.names: dict[int, str] = {}
@@ -98,6 +99,8 @@ class _Builder:
         half = np.asarray(half, dtype=float)
         centre = np.asarray(centre, dtype=float)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
+        if not self.visuals:
+            return self._body(kind, name, -1, col, centre, yaw)
         if surface.texture == "none" and only_face is None:
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[*surface.color, 1.0], physicsClientId=c)
             return self._body(kind, name, vis, col, centre, yaw)
@@ -115,6 +118,8 @@ class _Builder:
     def cylinder(self, kind: str, name: str, surface: Surface, key: str, centre, radius: float, height: float, yaw: float) -> int:
         c = self.client
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+        if not self.visuals:
+            return self._body(kind, name, -1, col, centre, yaw)
         if surface.texture == "none":
             vis = p.createVisualShape(
                 p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=[*surface.color, 1.0], physicsClientId=c
@@ -129,14 +134,19 @@ class _Builder:
         return body
 
 
-def build_world(client: int, spec: WorldSpec) -> BuiltWorld:
+def build_world(client: int, spec: WorldSpec, *, visuals: bool = True) -> BuiltWorld:
     """Create the world's static bodies in PyBullet client ``client``.
 
     Bodies are created in ``walk.walk_world``'s fixed order (floor, walls +x -x +y -y, ceiling,
     gates, objects), so two clients built from the same spec have the same
     body ids and render the same images (and the gl renderer, walking the same, the same ids).
+
+    ``visuals=False``: collision shapes only (no meshes, no textures), for a client that nothing draws
+    with TinyRenderer (physics, contacts and rays see only the collision shapes): the same bodies and
+    ids. A random room of the dataset generator was built in ~80 ms with its visuals, most of it
+    textures written as PNGs for PyBullet to read back.
     """
-    b = _Builder(client, spec)
+    b = _Builder(client, spec, visuals)
     gates: list[GateInfo] = []
     gate_parts: dict[str, list] = {}
     for info, parts in walk_world(spec, b):

@@ -23,6 +23,7 @@ import math
 import os
 import tempfile
 import zlib
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -200,16 +201,19 @@ def make_texture(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
     return np.round(rgb * 255).astype(np.uint8)
 
 
+def texture_name(surface: Surface, key: str, seed: int, px: int) -> str:
+    """The cache name of a surface's texture: equal names, equal pixels."""
+    parts = (_TEXTURE_VERSION, surface.texture, tuple(surface.color), key, seed, px)
+    if surface.contrast != 1.0:  # only then: the names of the original textures stay as they were
+        parts = parts + (float(surface.contrast),)
+    return f"{surface.texture}_{hashlib.sha1(repr(parts).encode()).hexdigest()[:16]}"
+
+
 def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> Path:
     """Generate (or reuse from the cache) the PNG of a surface's texture."""
     from PIL import Image
 
-    parts = (_TEXTURE_VERSION, surface.texture, tuple(surface.color), key, seed, px)
-    if surface.contrast != 1.0:  # only then: the names of the original textures stay as they were
-        parts = parts + (float(surface.contrast),)
-    ident = repr(parts).encode()
-    digest = hashlib.sha1(ident).hexdigest()[:16]
-    path = texture_cache_dir() / f"{surface.texture}_{digest}.png"
+    path = texture_cache_dir() / f"{texture_name(surface, key, seed, px)}.png"
     if not path.exists():
         img = make_texture(surface, key, seed, px)
         fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
@@ -221,3 +225,33 @@ def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return path
+
+
+_files_for_pixels = [True]  # texture_pixels writes the PNG it generates (textures_in_memory: not)
+
+
+@contextmanager
+def textures_in_memory():
+    """Inside, ``texture_pixels`` generates what is not cached without writing its PNG: for scenes drawn once
+    and never again (the dataset generator's random rooms), where encoding it cost more than generating it."""
+    _files_for_pixels.append(False)
+    try:
+        yield
+    finally:
+        _files_for_pixels.pop()
+
+
+def texture_pixels(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> np.ndarray:
+    """The (px, px, 3) uint8 pixels of a surface's texture (its ``texture_name`` says which), the pixels of ``texture_file``'s PNG (PNG is
+    lossless): read from the cache where it is there, else generated (and, outside ``textures_in_memory``,
+    cached for the next process). For renderers that take pixels, not files."""
+    from PIL import Image
+
+    if _files_for_pixels[-1]:
+        path = texture_file(surface, key, seed, px)
+    else:
+        path = texture_cache_dir() / f"{texture_name(surface, key, seed, px)}.png"
+        if not path.exists():
+            return make_texture(surface, key, seed, px)
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)

@@ -51,10 +51,12 @@ from gatenav.sitl.camera import (
     crop_offset,
     make_renderer,
     postprocess,
+    renderer_class,
     vignetting_gain,
 )
 from gatenav.sitl.camera.registry import FALLBACKS
 from gatenav.sitl.world import build_world, load_world
+from gatenav.sitl.world.textures import textures_in_memory
 
 from . import format as fmt
 from .domains import HELD_OUT, RANDOM_SCENES, Scene, fixed_scene
@@ -178,10 +180,17 @@ class ShardGenerator:
             self._renderer.close()
             self._renderer = None
         p.resetSimulation(physicsClientId=self.client)
-        with nullcontext() if self._tex_dir is None else _env("GATENAV_CACHE", self._tex_dir):
-            world = build_world(self.client, scene.world)
+        # the label rays need only collision shapes: the visuals (meshes, textures as PNG files) only for a
+        # renderer that draws this client (tiny); a random room's textures are drawn once, kept in memory
+        visuals = renderer_class(self.renderer_name).draws_client
+        with nullcontext() if self._tex_dir is None else _env("GATENAV_CACHE", self._tex_dir), \
+                nullcontext() if self._fixed is not None else textures_in_memory():
+            world = build_world(self.client, scene.world, visuals=visuals)
             self._renderer = make_renderer(self.renderer_name, scene.world, shadows=self._shadows(scene),
                                            lighting=scene.lighting, client=self.client)
+            if self._renderer.draws_client and not visuals:  # fell back to one that draws the client
+                p.resetSimulation(physicsClientId=self.client)
+                world = build_world(self.client, scene.world)
         if self._tex_dir is not None:
             for f in Path(self._tex_dir, "textures").glob("*.png"):  # loaded by the renderer: not needed on disk
                 f.unlink()

@@ -148,7 +148,8 @@ def geometric_label(client: int, gate: GateInfo, intr: CameraIntrinsics, cam_pos
         hit_face, hit_mid = hit[: len(todo)], hit[len(todo):]
         face_uv, _ = project_points(intr, cam_pos, R, seen + 0.5 * gate.bar_m * towards_cam)
         apart = _row_norms(face_uv - uv[todo])
-        own = np.isin(hit_mid, list(gate.body_ids))
+        ids = gate.body_ids
+        own = np.array([h in ids for h in hit_mid.tolist()], dtype=bool)  # np.isin's sort, for <= 4 hits
         hidden = (hit_face >= 0) | ((hit_mid >= 0) & ~own & (apart > SELF_OCCLUSION_PX))
         self_hidden = ~hidden & own & (apart > SELF_OCCLUSION_PX)
         state[todo[hidden]] = STATE_HIDDEN
@@ -168,21 +169,25 @@ def confirm_with_mask(label: ViewLabel, seg: np.ndarray, gate: GateInfo, others:
                       cam_pos=None) -> ViewLabel:
     """Add the segmentation mask's verdict (state 4), the gate's pixel count and the ``others``' (every
     other gate of the world), and with ``cam_pos`` the distance to the nearest of them in view."""
-    # a gate is a handful of bodies: one comparison each beats np.isin's sort on a 160 x 160 mask
-    on_gate = np.zeros(seg.shape, dtype=bool)
-    for body in gate.body_ids:
-        on_gate |= seg == body
-    label.gate_pixels = int(on_gate.sum())
-    per_gate = [sum(int((seg == body).sum()) for body in g.body_ids) for g in others]
+    # every body's pixel count in one pass over the mask (ids from -1: nothing): a comparison per body
+    # cost a pass each, ~10 of them per view
+    counts = np.bincount(seg.ravel() + 1)
+    n_ids = len(counts)
+
+    def pixels(g: GateInfo) -> int:
+        return sum(int(counts[b + 1]) for b in g.body_ids if b + 1 < n_ids)
+
+    label.gate_pixels = pixels(gate)
+    per_gate = [pixels(g) for g in others]
     label.other_gate_pixels = sum(per_gate)
     if cam_pos is not None:
         cp = np.asarray(cam_pos, dtype=float)
         seen = [math.sqrt((g.centre - cp).dot(g.centre - cp)) for g, n in zip(others, per_gate)
                 if n >= GATE_PRESENT_MIN_PX]
         label.other_gate_distance = min(seen, default=math.inf)
-    h, w = seg.shape
+    ids = set(gate.body_ids)
     for k in np.flatnonzero(label.state == STATE_VISIBLE):
         iu, iv = int(round(label.corners[k, 0])), int(round(label.corners[k, 1]))
-        if not on_gate[max(0, iv - 1) : iv + 2, max(0, iu - 1) : iu + 2].any():
+        if ids.isdisjoint(seg[max(0, iv - 1) : iv + 2, max(0, iu - 1) : iu + 2].ravel().tolist()):
             label.state[k] = STATE_UNCONFIRMED
     return label

@@ -13,3 +13,14 @@ def exit_on_seed_1(task: dict) -> dict:
         os._exit(3)
     return {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],
             "run_dir": task["run_dir"], "status": "ok", "summary": {"pid": os.getpid()}, "wall_s": 0.01}
+
+
+def report_cores(task: dict) -> dict:
+    """An ok line saying what this flight's process was told of its cores, and what the camera's
+    ``aideck_worker: auto`` makes of it."""
+    from gatenav.sitl.sensors.config import CORES_ENV, CameraConfig, aideck_worker_on, usable_cores
+
+    return {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],
+            "run_dir": task["run_dir"], "status": "ok", "wall_s": 0.01,
+            "summary": {"env": os.environ.get(CORES_ENV), "cores": usable_cores(),
+                        "aideck_worker": aideck_worker_on(CameraConfig())}}

@@ -139,6 +139,33 @@ def test_a_worker_that_dies_is_crashed_and_the_others_complete(tmp_path):
     assert len({recs[(f"h{i}", i)]["summary"]["pid"] for i in (0, 2, 3)}) == 3
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_each_flight_is_told_its_share_of_the_cores_and_auto_starts_no_aideck_worker_without_one(
+        tmp_path, monkeypatch, workers):
+    import os
+
+    from experiment_workers import report_cores
+    from gatenav.config import ConfigError
+    from gatenav.sitl.sensors.config import CORES_ENV, usable_cores
+
+    monkeypatch.delenv(CORES_ENV, raising=False)
+    n = len(os.sched_getaffinity(0))
+    tasks = [{"index": i, "cell": "c", "seed": i, "config_hash": f"h{i}", "run_dir": ""} for i in range(2)]
+    run_flights(report_cores, tasks, tmp_path / "results.jsonl", workers=workers)
+    share = max(1, n // workers)
+    for rec in read_results(tmp_path / "results.jsonl").values():
+        assert rec["summary"] == {"env": str(share), "cores": share, "aideck_worker": share >= 2}
+    assert os.environ.get(CORES_ENV) is None  # this process is left as it was
+    monkeypatch.setenv(CORES_ENV, "1")
+    assert usable_cores() == 1
+    monkeypatch.setenv(CORES_ENV, "64")
+    assert usable_cores() == n  # a share, never more than the process may use
+    for bad in ("0", "two"):
+        monkeypatch.setenv(CORES_ENV, bad)
+        with pytest.raises(ConfigError, match=CORES_ENV):
+            usable_cores()
+
+
 def test_bootstrap_interval():
     assert bootstrap_ci([3.0] * 7, resamples=500, seed=1) == (3.0, 3.0)
     # the mean of two draws from {0, 1}: 0, 0.5, 1 with p = 1/4, 1/2, 1/4, so the 2.5 % and 97.5 %

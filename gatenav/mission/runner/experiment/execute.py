@@ -9,11 +9,14 @@ The local pool gives every flight its own spawned process (``max_tasks_per_child
 is the same whichever worker flies it, and one that kills its process takes no other with it. A
 dead worker breaks a ``ProcessPoolExecutor`` for every flight in it at that moment, so those are
 flown again one at a time, each in a fresh pool: the one that dies alone is ``crashed-process``.
+Each flight's process is told its share of the cores (``usable_cores() // workers``; a Ray task: 1), so
+that the camera's ``aideck_worker: auto`` starts no AI-deck worker where the flights already fill the cores.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Callable, TextIO
@@ -21,6 +24,17 @@ from typing import Callable, TextIO
 from gatenav.hal.config_base import ConfigError
 
 EXECUTORS = ("local", "ray")
+
+
+def _in_share(fly_one: Callable[[dict], dict], task: dict) -> dict:
+    """``fly_one(task)`` in a process of its own, told its share of the cores (``task["cores"]``, from
+    :func:`run_flights`) through ``CORES_ENV``, which the camera's ``aideck_worker: auto`` reads."""
+    cores = task.get("cores")
+    if cores:
+        from gatenav.sitl.sensors.config import CORES_ENV
+
+        os.environ[CORES_ENV] = str(int(cores))
+    return fly_one(task)
 
 
 def read_results(path: Path) -> dict[tuple[str, int], dict]:
@@ -83,7 +97,7 @@ def _local_pool(fly_one: Callable[[dict], dict], tasks: list[dict], workers: int
         if suspects:  # alone, each in a fresh pool: the one that breaks it is the one that crashed
             task = suspects.pop(0)
             with ProcessPoolExecutor(1, mp_context=ctx, max_tasks_per_child=1) as pool:
-                fut = pool.submit(fly_one, task)
+                fut = pool.submit(_in_share, fly_one, task)
                 try:
                     on_done(fut.result())
                 except BrokenProcessPool as err:
@@ -95,7 +109,7 @@ def _local_pool(fly_one: Callable[[dict], dict], tasks: list[dict], workers: int
             while pending or running:
                 while pending and len(running) < workers:
                     t = pending.popleft()
-                    running[pool.submit(fly_one, t)] = t
+                    running[pool.submit(_in_share, fly_one, t)] = t
                     on_start(t)
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken = False
@@ -123,11 +137,11 @@ def _ray(fly_one: Callable[[dict], dict], tasks: list[dict], workers: int, addre
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  **({} if address else {"num_cpus": workers}))
-    remote = ray.remote(num_cpus=1, max_retries=0)(fly_one)
+    remote = ray.remote(num_cpus=1, max_retries=0)(_in_share)
     try:
         refs = {}
         for t in tasks:
-            refs[remote.remote(t)] = t
+            refs[remote.remote(fly_one, t)] = t
             on_start(t)
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
@@ -169,6 +183,14 @@ def run_flights(fly_one: Callable[[dict], dict], tasks: list[dict], results: Pat
                 progress.walls.append(rec["wall_s"])
             progress.update(final=progress.done == progress.total)
 
+    # each flight's share of the cores (CORES_ENV, read by the camera's aideck_worker "auto"): with a flight
+    # per core an AI-deck worker per flight only takes turns with the flights (8 approach flights, 2 at once on
+    # 2 cores: 0.82x the wall time without it); the flights are the same bytes either way. A Ray task asks
+    # for one CPU; in this process (workers 0) nothing is set
+    from gatenav.sitl.sensors.config import usable_cores
+
+    share = 1 if executor == "ray" else max(1, usable_cores() // max(1, workers))
+    tasks = [{**t, "cores": share} for t in tasks]
     try:
         if executor == "ray":
             _ray(fly_one, tasks, max(1, workers), ray_address, on_start, on_done)

@@ -24,3 +24,18 @@ def report_cores(task: dict) -> dict:
             "run_dir": task["run_dir"], "status": "ok", "wall_s": 0.01,
             "summary": {"env": os.environ.get(CORES_ENV), "cores": usable_cores(),
                         "aideck_worker": aideck_worker_on(CameraConfig())}}
+
+
+def report_start(task: dict) -> dict:
+    """An ok line saying how this flight's process began: whether the pool's preload was already imported
+    (a forkserver's child), whose child it is, and what a module global held before this flight set it."""
+    import sys
+
+    import gatenav.hal.types as marked
+
+    seen = getattr(marked, "_experiment_test_mark", None)
+    marked._experiment_test_mark = task["seed"]
+    return {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],
+            "run_dir": task["run_dir"], "status": "ok", "wall_s": 0.01,
+            "summary": {"preloaded": all(m in sys.modules for m in ("gatenav.sitl.simulator", "numba", "onnxruntime")),
+                        "ppid": os.getppid(), "pid": os.getpid(), "mark_before": seen}}

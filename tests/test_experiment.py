@@ -166,6 +166,27 @@ def test_each_flight_is_told_its_share_of_the_cores_and_auto_starts_no_aideck_wo
             usable_cores()
 
 
+@pytest.mark.parametrize("start", ["forkserver", "spawn"])
+def test_flights_fork_from_a_preloaded_server_each_in_a_fresh_process(tmp_path, monkeypatch, start):
+    """The pool's processes are forked from a server that imported what a flight needs (``preload``), one
+    flight each, none seeing what another left behind; GATENAV_POOL_START=spawn starts them bare."""
+    import os
+
+    from experiment_workers import report_start
+
+    monkeypatch.setenv("GATENAV_POOL_START", start)
+    tasks = [{"index": i, "cell": "c", "seed": i, "config_hash": f"h{i}", "run_dir": ""} for i in range(4)]
+    run_flights(report_start, tasks, tmp_path / "results.jsonl", workers=2)
+    recs = [r["summary"] for r in read_results(tmp_path / "results.jsonl").values()]
+    assert len(recs) == 4 and len({r["pid"] for r in recs}) == 4
+    assert all(r["mark_before"] is None for r in recs)
+    if start == "forkserver":
+        assert all(r["preloaded"] for r in recs)
+        assert len({r["ppid"] for r in recs}) == 1 and recs[0]["ppid"] != os.getpid()  # the server's children
+    else:
+        assert not any(r["preloaded"] for r in recs)
+
+
 def test_bootstrap_interval():
     assert bootstrap_ci([3.0] * 7, resamples=500, seed=1) == (3.0, 3.0)
     # the mean of two draws from {0, 1}: 0, 0.5, 1 with p = 1/4, 1/2, 1/4, so the 2.5 % and 97.5 %

@@ -5,8 +5,10 @@ A flight's results line is keyed by (config hash, seed). A rerun skips every key
 ``ok`` or ``failed`` or ``crashed-process`` (a worker that died: a segfault, the OOM killer), unless
 ``retry_failed``, which flies the last two again (the newest line of a key wins).
 
-The local pool gives every flight its own spawned process (``max_tasks_per_child=1``): a flight
-is the same whichever worker flies it, and one that kills its process takes no other with it. A
+The local pool gives every flight its own process (``max_tasks_per_child=1``), forked from a forkserver
+that imported what a flight needs (``preload``; "spawn" where there is no forkserver, or with
+``GATENAV_POOL_START=spawn``): a flight is the same whichever worker flies it, and one that kills its
+process takes no other with it. A
 dead worker breaks a ``ProcessPoolExecutor`` for every flight in it at that moment, so those are
 flown again one at a time, each in a fresh pool: the one that dies alone is ``crashed-process``.
 Each flight's process is told its share of the cores (``usable_cores() // workers``; a Ray task: 1), so
@@ -78,13 +80,32 @@ class Progress:
             print(line, file=self.out, flush=True)
 
 
+# what a flight's process needs before it flies (imports, numba's set-up), done once in the forkserver
+PRELOAD = ("gatenav.mission.runner.experiment.preload",)
+
+
+def _pool_context():
+    """The start method of the flights' processes: "forkserver" where the OS has it (Linux, macOS), preloaded
+    with ``PRELOAD``, else "spawn". Either way no flight is a copy of this process (its PyBullet clients,
+    render workers, GL contexts): the server is a fresh interpreter that imports and nothing more, and each
+    flight's process is forked from it afresh, so every flight starts from the same state."""
+    import multiprocessing as mp
+    import os as _os
+
+    if _os.environ.get("GATENAV_POOL_START") == "spawn" or "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))
+    return ctx
+
+
 def _local_pool(fly_one: Callable[[dict], dict], tasks: list[dict], workers: int, on_start: Callable, on_done: Callable) -> None:
     import multiprocessing as mp
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ctx = mp.get_context("spawn")  # no forked copy of this process's state (PyBullet, render workers)
+    ctx = _pool_context()
 
     def crashed(task: dict, err: BaseException) -> dict:
         return {"index": task["index"], "cell": task["cell"], "seed": task["seed"], "config_hash": task["config_hash"],

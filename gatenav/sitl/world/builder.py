@@ -143,8 +143,8 @@ def build_world(client: int, spec: WorldSpec, *, visuals: bool = True) -> BuiltW
 
     ``visuals=False``: collision shapes only (no meshes, no textures), for a client that nothing draws
     with TinyRenderer (physics, contacts and rays see only the collision shapes): the same bodies and
-    ids. A random room of the dataset generator was built in ~80 ms with its visuals, most of it
-    textures written as PNGs for PyBullet to read back.
+    ids. A random room of the dataset generator builds in ~8 ms so, ~150 ms with its visuals (new
+    textures written as PNGs for PyBullet to read back; median of 6 synthetic rooms, this 2-core VM).
     """
     b = _Builder(client, spec, visuals)
     gates: list[GateInfo] = []

@@ -34,7 +34,7 @@ def box_mesh_arrays(half: np.ndarray, tile_m: float, origin: np.ndarray, only_fa
     """``box_mesh`` as arrays: vertices (N, 3), indices (M,), uvs (N, 2), normals (N, 3), the same numbers.
 
     Each face's tiles are computed at once; every element is the same IEEE operation as one
-    vertex at a time (a scene of random rooms built ~200 boxes a second this way, ~1.6 ms each so)."""
+    vertex at a time (0.44 ms a box against 1.12 ms for the loop, random boxes, this 2-core VM)."""
     half = np.asarray(half, dtype=float)
     origin = np.asarray(origin, dtype=float)
     verts, uvs, normals, idx = [], [], [], []

@@ -242,9 +242,9 @@ def textures_in_memory():
 
 
 def texture_pixels(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> np.ndarray:
-    """The (px, px, 3) uint8 pixels of a surface's texture (its ``texture_name`` says which), the pixels of ``texture_file``'s PNG (PNG is
-    lossless): read from the cache where it is there, else generated (and, outside ``textures_in_memory``,
-    cached for the next process). For renderers that take pixels, not files."""
+    """The (px, px, 3) uint8 pixels of a surface's texture (``texture_name`` says which): those of
+    ``texture_file``'s PNG (lossless), read from the cache where it is there, else generated (and, outside
+    ``textures_in_memory``, cached for the next process). For renderers that take pixels, not files."""
     from PIL import Image
 
     if _files_for_pixels[-1]:

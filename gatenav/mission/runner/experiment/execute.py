@@ -90,9 +90,8 @@ def _pool_context():
     render workers, GL contexts): the server is a fresh interpreter that imports and nothing more, and each
     flight's process is forked from it afresh, so every flight starts from the same state."""
     import multiprocessing as mp
-    import os as _os
 
-    if _os.environ.get("GATENAV_POOL_START") == "spawn" or "forkserver" not in mp.get_all_start_methods():
+    if os.environ.get("GATENAV_POOL_START") == "spawn" or "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(PRELOAD))

@@ -1,11 +1,11 @@
 """What every flight's process needs before it flies, done once: the experiment pool's forkserver imports
 this module, and each flight's process is forked from that server (``execute._pool_context``).
 
-Measured in one process on the 2-core VM (2026-12-25): the imports ~1.2 s, numba's one-off set-up
-~0.7 s (its first compile or cache load in a process loads every extension registry, and with them
-scipy.linalg for BLAS; after both, building a CNN flight's SITL took 0.45 s), and matplotlib's pyplot for
-the flight's trajectory.png. Nothing here holds a
-PyBullet client, a GL context, an onnxruntime session or a thread: a forked flight builds its own.
+Measured in one process on the 2-core VM (2026-12-25): the imports ~1.2 s, numba's one-off set-up ~0.7 s
+(its first compile or cache load in a process loads every extension registry, and with them scipy.linalg
+for BLAS; after both, building a CNN flight's SITL took 0.45 s), and matplotlib's pyplot for the flight's
+trajectory.png. Nothing here holds a PyBullet client, a GL context, an onnxruntime session or a thread: a
+forked flight builds its own.
 """
 
 from __future__ import annotations

@@ -10,6 +10,13 @@ Prints, at 160 x 160 (the network input):
 * images/s with 2 worker processes (wall clock, start-up included);
 * the visible-corner histogram of an ``--n``-image run against the requested mix.
 Datasets are written to a temporary directory and deleted.
+
+    python benchmarks/bench_dataset.py --a /tmp/before [--b .] [--pairs 2] [--domains lab synthetic unseen]
+
+compares two checkouts instead, in alternating pairs: per domain and side, one fresh process (``taskset -c
+--core``, gatenav from that checkout) generates the same ``--images``-image, one-shard dataset (the gl
+renderer) three times and reports the median of the last two runs' images/s (the first pays the process's
+one-off set-up) and the shard's sha256: the two sides must write the same bytes.
 """
 
 from __future__ import annotations
@@ -60,13 +67,82 @@ def render_only(domain: str, shadows: bool, n: int = 150) -> float:
     return n / dt
 
 
+_CHILD = """
+import json, sys, tempfile, time
+from gatenav.config import CameraConfig
+from gatenav.perception.offline.datasets.spec import DatasetConfig
+from gatenav.perception.offline.datasets.generate import generate_dataset
+import gatenav
+if __name__ == "__main__":
+    domain, n = sys.argv[1], int(sys.argv[2])
+    cfg = DatasetConfig(domain=domain, n=n, shard_size=n, seed=1, camera=CameraConfig(renderer="gl"))
+    rates, sha = [], None
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(3):
+            t = time.perf_counter()
+            m = generate_dataset(cfg, f"{tmp}/{k}", workers=1)
+            rates.append(n / (time.perf_counter() - t))
+            sha = sha or m["shards"][0]["sha256"]
+            assert m["shards"][0]["sha256"] == sha
+    print(json.dumps({"rates": rates, "sha": sha, "from": gatenav.__file__}))
+"""
+
+
+def compare(args) -> None:
+    """Two checkouts' images/s in alternating pairs, and whether they write the same shard bytes."""
+    import json
+    import statistics
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sides = (("A", Path(args.a)), ("B", Path(args.b)))
+    print(f"{args.images} images a run, one shard, gl, one process on core {args.core}; A: {args.a}, B: {args.b}; "
+          f"load {os.getloadavg()[0]:.2f}", flush=True)
+    ratios: dict[str, list] = {d: [] for d in args.domains}
+    same = True
+    for k in range(args.pairs):
+        for domain in args.domains:
+            got = {}
+            for name, checkout in sides:
+                env = {**os.environ, "PYTHONPATH": str(checkout.resolve())}
+                cmd = ["taskset", "-c", str(args.core), sys.executable, "-c", _CHILD, domain, str(args.images)]
+                out = subprocess.run(cmd, env=env, cwd=checkout, capture_output=True, text=True, check=False)
+                lines = [x for x in out.stdout.splitlines() if x.startswith("{")]
+                if out.returncode != 0 or not lines:
+                    raise SystemExit(f"{checkout} {domain} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
+                res = json.loads(lines[-1])
+                if not res["from"].startswith(str(checkout.resolve())):
+                    raise SystemExit(f"{checkout}: imported gatenav from {res['from']}, not the checkout")
+                got[name] = res
+            a, b = (statistics.median(got[x]["rates"][1:]) for x in ("A", "B"))
+            equal = got["A"]["sha"] == got["B"]["sha"]
+            same &= equal
+            ratios[domain].append(b / a)
+            print(f"  pair {k + 1} {domain:14s} A {a:6.1f}  B {b:6.1f} img/s  B/A {b / a:.3f}  same bytes: {equal}",
+                  flush=True)
+    for domain, r in ratios.items():
+        print(f"{domain:14s} median B/A {statistics.median(r):.3f} (range {min(r):.3f}-{max(r):.3f})")
+    print(f"every pair wrote the same shard bytes: {same}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--a", help="compare two checkouts: the 'before' one (see the module docstring)")
+    ap.add_argument("--b", default=".", help="with --a: the 'after' checkout (default: this one)")
+    ap.add_argument("--pairs", type=int, default=2, help="with --a: alternating pairs (default 2)")
+    ap.add_argument("--domains", nargs="+", default=["lab", "synthetic", "unseen"],
+                    choices=("synthetic", "synthetic_wide", "lab", "unseen"), help="with --a: the domains")
+    ap.add_argument("--images", type=int, default=256, help="with --a: images a run (default 256)")
+    ap.add_argument("--core", type=int, default=1, help="with --a: the core (default 1)")
     ap.add_argument("--n", type=int, default=2000, help="images in the histogram run (default 2000)")
     ap.add_argument("--rate-n", type=int, default=384, help="images per throughput run (default 384)")
     ap.add_argument("--domain", default="lab", choices=("synthetic", "synthetic_wide", "lab", "unseen"), help="domain of the histogram run")
     ap.add_argument("--workers", type=int, default=2, help="workers of the histogram run (default 2)")
     args = ap.parse_args()
+    if args.a:
+        compare(args)
+        return
 
     from gatenav.perception.offline.datasets.spec import DatasetConfig
 

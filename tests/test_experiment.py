@@ -187,6 +187,23 @@ def test_flights_fork_from_a_preloaded_server_each_in_a_fresh_process(tmp_path, 
         assert not any(r["preloaded"] for r in recs)
 
 
+def test_the_pools_preload_runs_whole():
+    """The forkserver's preload swallows errors (a broken one must not fail every flight), so run its body
+    here where an error shows: every module imports, every kernel warms up."""
+    import importlib
+    import sys
+
+    from gatenav.mission.runner.experiment import preload
+    from gatenav.sitl.camera.postprocess import noise_table
+
+    preload._warm()
+    assert all(m in sys.modules for m in preload.MODULES + preload.KERNELS)
+    for name in preload.KERNELS:
+        mod = importlib.import_module(name)
+        assert getattr(mod, "_warm", True) is True, name
+    assert noise_table.cache_info().currsize == 1
+
+
 def test_bootstrap_interval():
     assert bootstrap_ci([3.0] * 7, resamples=500, seed=1) == (3.0, 3.0)
     # the mean of two draws from {0, 1}: 0, 0.5, 1 with p = 1/4, 1/2, 1/4, so the 2.5 % and 97.5 %

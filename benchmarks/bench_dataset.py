@@ -74,7 +74,8 @@ from gatenav.perception.offline.datasets.spec import DatasetConfig
 from gatenav.perception.offline.datasets.generate import generate_dataset
 import gatenav
 if __name__ == "__main__":
-    domain, n = sys.argv[1], int(sys.argv[2])
+    job = json.loads(sys.argv[1])
+    domain, n = job["domain"], int(job["n"])
     cfg = DatasetConfig(domain=domain, n=n, shard_size=n, seed=1, camera=CameraConfig(renderer="gl"))
     rates, sha = [], None
     with tempfile.TemporaryDirectory() as tmp:
@@ -90,11 +91,12 @@ if __name__ == "__main__":
 
 def compare(args) -> None:
     """Two checkouts' images/s in alternating pairs, and whether they write the same shard bytes."""
-    import json
     import statistics
-    import subprocess
     import sys
     from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_ab import run_one  # a checkout's child in a fresh process, checked to import that checkout
 
     sides = (("A", Path(args.a)), ("B", Path(args.b)))
     print(f"{args.images} images a run, one shard, gl, one process on core {args.core}; A: {args.a}, B: {args.b}; "
@@ -105,16 +107,7 @@ def compare(args) -> None:
         for domain in args.domains:
             got = {}
             for name, checkout in sides:
-                env = {**os.environ, "PYTHONPATH": str(checkout.resolve())}
-                cmd = ["taskset", "-c", str(args.core), sys.executable, "-c", _CHILD, domain, str(args.images)]
-                out = subprocess.run(cmd, env=env, cwd=checkout, capture_output=True, text=True, check=False)
-                lines = [x for x in out.stdout.splitlines() if x.startswith("{")]
-                if out.returncode != 0 or not lines:
-                    raise SystemExit(f"{checkout} {domain} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
-                res = json.loads(lines[-1])
-                if not res["from"].startswith(str(checkout.resolve())):
-                    raise SystemExit(f"{checkout}: imported gatenav from {res['from']}, not the checkout")
-                got[name] = res
+                got[name] = run_one(checkout.resolve(), {"domain": domain, "n": args.images}, args.core, child=_CHILD)
             a, b = (statistics.median(got[x]["rates"][1:]) for x in ("A", "B"))
             equal = got["A"]["sha"] == got["B"]["sha"]
             same &= equal

@@ -79,7 +79,8 @@ class CameraConfig(_Section):
     # true: one process, the simulated AI-deck, draws each whole frame, adds its noise and runs the GAP8's
     # network on it while this one flies on (gatenav/sitl/camera/aideck.py; render_workers unused): the
     # same flight, byte for byte, as render_workers 0 without it. "auto": on where this process may use
-    # two or more cores (on one core the worker only takes turns with the loop); see aideck_worker_on
+    # two or more cores (on one core the worker only takes turns with the loop; an experiment's flight may
+    # use its share of them, CORES_ENV); see aideck_worker_on
     aideck_worker: bool | Literal["auto"] = "auto"
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster

@@ -93,3 +93,28 @@ def test_a_simulation_that_fails_after_its_camera_started_leaves_no_worker_runni
     assert len(started) == 1 and started[0] is not None  # the worker had started
     assert not started[0].alive
     assert [p for p in mp.active_children() if p.pid not in before] == []
+
+
+def test_the_physics_client_has_no_visual_meshes_unless_the_gui_draws_it():
+    """Only the GUI draws the simulation's own client (the renderers build their own scenes), so it is built
+    with collision shapes only: PyBullet then shows each collision shape itself, never a textured mesh, while
+    a client built for drawing has meshes (the room's textured faces)."""
+    import pybullet as p
+
+    from gatenav.sitl.simulator import Simulation
+    from gatenav.sitl.world import build_world
+
+    sim = Simulation(load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False}))
+    try:
+        c = sim.client
+        shapes = {d[2] for b in sim.world.body_names for d in p.getVisualShapeData(b, physicsClientId=c)}
+        assert shapes and p.GEOM_MESH not in shapes
+        drawn = p.connect(p.DIRECT)
+        try:
+            built = build_world(drawn, sim.world_spec)
+            assert built.body_names == sim.world.body_names
+            assert p.GEOM_MESH in {d[2] for b in built.body_names for d in p.getVisualShapeData(b, physicsClientId=drawn)}
+        finally:
+            p.disconnect(physicsClientId=drawn)
+    finally:
+        sim.close()

@@ -195,10 +195,11 @@ def test_the_pools_preload_runs_whole():
 
     from gatenav.mission.runner.experiment import preload
     from gatenav.sitl.camera.postprocess import noise_table
+    from gatenav.sitl.kernels import KERNELS
 
     preload._warm()
-    assert all(m in sys.modules for m in preload.MODULES + preload.KERNELS)
-    for name in preload.KERNELS:
+    assert all(m in sys.modules for m in preload.MODULES + KERNELS)
+    for name in KERNELS:
         mod = importlib.import_module(name)
         assert getattr(mod, "_warm", True) is True, name
     assert noise_table.cache_info().currsize == 1

@@ -209,21 +209,28 @@ def texture_name(surface: Surface, key: str, seed: int, px: int) -> str:
     return f"{surface.texture}_{hashlib.sha1(repr(parts).encode()).hexdigest()[:16]}"
 
 
-def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> Path:
-    """Generate (or reuse from the cache) the PNG of a surface's texture."""
+def _cached_path(surface: Surface, key: str, seed: int, px: int) -> Path:
+    return texture_cache_dir() / f"{texture_name(surface, key, seed, px)}.png"
+
+
+def _write_png(path: Path, img: np.ndarray) -> None:
     from PIL import Image
 
-    path = texture_cache_dir() / f"{texture_name(surface, key, seed, px)}.png"
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        Image.fromarray(img).save(tmp)
+        os.replace(tmp, path)  # atomic: a render worker may build the same world at once
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def texture_file(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_PX) -> Path:
+    """Generate (or reuse from the cache) the PNG of a surface's texture."""
+    path = _cached_path(surface, key, seed, px)
     if not path.exists():
-        img = make_texture(surface, key, seed, px)
-        fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-        os.close(fd)
-        try:
-            Image.fromarray(img).save(tmp)
-            os.replace(tmp, path)  # atomic: a render worker may build the same world at once
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        _write_png(path, make_texture(surface, key, seed, px))
     return path
 
 
@@ -247,11 +254,11 @@ def texture_pixels(surface: Surface, key: str, seed: int = 0, px: int = TEXTURE_
     ``textures_in_memory``, cached for the next process). For renderers that take pixels, not files."""
     from PIL import Image
 
+    path = _cached_path(surface, key, seed, px)
+    if path.exists():
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    img = make_texture(surface, key, seed, px)
     if _files_for_pixels[-1]:
-        path = texture_file(surface, key, seed, px)
-    else:
-        path = texture_cache_dir() / f"{texture_name(surface, key, seed, px)}.png"
-        if not path.exists():
-            return make_texture(surface, key, seed, px)
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+        _write_png(path, img)  # generated once: the pixels are returned, not read back from the file
+    return img

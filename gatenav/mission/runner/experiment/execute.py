@@ -33,7 +33,7 @@ def _in_share(fly_one: Callable[[dict], dict], task: dict) -> dict:
     :func:`run_flights`) through ``CORES_ENV``, which the camera's ``aideck_worker: auto`` reads."""
     cores = task.get("cores")
     if cores:
-        from gatenav.sitl.sensors.config import CORES_ENV
+        from gatenav.hal.cores import CORES_ENV
 
         os.environ[CORES_ENV] = str(int(cores))
     return fly_one(task)
@@ -207,7 +207,7 @@ def run_flights(fly_one: Callable[[dict], dict], tasks: list[dict], results: Pat
     # per core an AI-deck worker per flight only takes turns with the flights (8 approach flights, 2 at once on
     # 2 cores: 0.82x the wall time without it); the flights are the same bytes either way. A Ray task asks
     # for one CPU; in this process (workers 0) nothing is set
-    from gatenav.sitl.sensors.config import usable_cores
+    from gatenav.hal.cores import usable_cores
 
     share = 1 if executor == "ray" else max(1, usable_cores() // max(1, workers))
     tasks = [{**t, "cores": share} for t in tasks]

@@ -13,10 +13,7 @@ from __future__ import annotations
 import importlib
 
 MODULES = ("gatenav.experiment", "gatenav.mission.runner.run", "gatenav.sitl.simulator", "gatenav.sitl.camera",
-           "gatenav.perception.runtime", "gatenav.perception.registry", "onnxruntime")
-# the modules of the compiled kernels a flight calls, each with its warm_up()
-KERNELS = ("gatenav.sitl.vehicle_kernel", "gatenav.sitl.firmware.pid_kernel", "gatenav.sitl.estimator.kalman_kernel",
-           "gatenav.sitl.oracle_kernel", "gatenav.sitl.camera.postprocess")
+           "gatenav.perception.runtime", "gatenav.perception.registry", "onnxruntime", "gatenav.sitl.kernels")
 
 
 def warm() -> None:
@@ -37,11 +34,8 @@ def _warm() -> None:
         import matplotlib.pyplot  # noqa: F401
     except ImportError:
         pass
-    # every compiled kernel a flight calls, loaded from numba's cache (or compiled) on throwaway arrays: their
-    # own warm_up()s, which a flight's set-up calls anyway (no-ops once done). The first of them also sets
-    # numba up for the process; the camera's also builds its read-noise table (cached, read-only use)
-    for name in KERNELS:
-        importlib.import_module(name).warm_up()
+    # every compiled kernel a flight calls, loaded on throwaway arrays (the SITL's own list and warm_up()s)
+    importlib.import_module("gatenav.sitl.kernels").warm_up_all()
 
 
 warm()

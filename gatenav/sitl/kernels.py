@@ -1,0 +1,18 @@
+"""The SITL's compiled (numba) kernels, by module: each module has a ``warm_up()`` that loads its kernels
+from numba's cache (or compiles them) on throwaway arrays, which a simulation's set-up calls anyway. A new
+kernel module goes into ``KERNELS``, so that whoever prepares processes ahead of flights (the experiment
+pool's forkserver) loads it too."""
+
+from __future__ import annotations
+
+import importlib
+
+KERNELS = ("gatenav.sitl.vehicle_kernel", "gatenav.sitl.firmware.pid_kernel", "gatenav.sitl.estimator.kalman_kernel",
+           "gatenav.sitl.oracle_kernel", "gatenav.sitl.camera.postprocess")
+
+
+def warm_up_all() -> None:
+    """Every kernel module's ``warm_up()`` (no-ops once done). The first also sets numba up for the process
+    (its registries, ~0.7 s once); the camera's also builds its read-noise table (cached, used read-only)."""
+    for name in KERNELS:
+        importlib.import_module(name).warm_up()

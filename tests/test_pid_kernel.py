@@ -156,7 +156,11 @@ def test_attitude_kernel_matches_the_python_cascade_bit_for_bit():
         rpy = tuple(float(x) for x in rng.normal(0, [0.3, 0.3, 3.0]))
         rates = tuple(float(x) for x in rng.normal(0, 4.0, 3))
         want = _ref_attitude(ref, state, sp, rpy, rates, dt)
-        got = c.attitude_step(sp, rpy, rates)
+        if k % 2:
+            got = c.attitude_step(sp, rpy, rates)
+        else:  # the simulation's path: the estimator's arrays
+            views = np.array(rpy + rates)
+            got = c.attitude_step_arrays(sp, views[0:3], views[3:6])
         assert got == want, k
         assert (c.thrust, c.roll_des, c.pitch_des, c.yaw_des) == tuple(state[n] for n in
                                                                        ("thrust", "roll_des", "pitch_des", "yaw_des"))

@@ -8,7 +8,8 @@ from __future__ import annotations
 import importlib
 
 KERNELS = ("gatenav.sitl.vehicle_kernel", "gatenav.sitl.firmware.pid_kernel", "gatenav.sitl.estimator.kalman_kernel",
-           "gatenav.sitl.oracle_kernel", "gatenav.sitl.camera.postprocess")
+           "gatenav.sitl.estimator.front_kernel", "gatenav.sitl.sensors.imu_kernel", "gatenav.sitl.oracle_kernel",
+           "gatenav.sitl.camera.postprocess")
 
 
 def warm_up_all() -> None:

@@ -233,7 +233,11 @@ class Simulation:
         self.tick = 0
         self.t = 0.0
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
-        self.last_imu: ImuSample | None = None
+        # the latest IMU sample, gyro and accelerometer, and its time (None: none yet); last_imu makes its object
+        self._imu_out = np.zeros(6)
+        self._imu_t: float | None = None
+        self._last_imu: ImuSample | None = None
+        self._inv_dt = 1.0 / self.dt
         self.last_range: RangeSample | None = None
         self.last_flow: FlowSample | None = None
         self.crashed = False
@@ -382,17 +386,29 @@ class Simulation:
         self.schedule.run(self.tick, self.t)
 
     # ------------------------------------------------------------------ devices (one schedule entry each)
+    @property
+    def last_imu(self) -> ImuSample | None:
+        """The latest IMU sample (None before the first), made from the sample's array when asked."""
+        if self._last_imu is None and self._imu_t is not None:
+            v = self._imu_out.tolist()
+            self._last_imu = ImuSample(self._imu_t, (v[0], v[1], v[2]), (v[3], v[4], v[5]))
+        return self._last_imu
+
     def _imu_tick(self) -> None:
         # specific force: the acceleration over the last step, plus gravity, in the body frame
         vel, R = self._state[2], self._state[4]
         vp = self._v_prev
-        inv_dt = 1.0 / self.dt
+        inv_dt = self._inv_dt
         ax = (vel[0] - vp[0]) * inv_dt
         ay = (vel[1] - vp[1]) * inv_dt
         az = (vel[2] - vp[2]) * inv_dt + GRAVITY
-        acc_body = to_body(R, (ax, ay, az))
-        self.last_imu = s = self.imu.sample(self.t, self._w_body, acc_body)
-        self.estimator.on_imu(s)
+        w = self._w_body
+        out = self._imu_out
+        t = self._imu_t = self.t
+        self._last_imu = None
+        self.imu.sample_into(t, w[0], w[1], w[2], R[0] * ax + R[3] * ay + R[6] * az,
+                             R[1] * ax + R[4] * ay + R[7] * az, R[2] * ax + R[5] * ay + R[8] * az, out)
+        self.estimator.on_imu_array(t, out)
 
     def _predict_tick(self) -> None:
         est = self.estimator
@@ -452,7 +468,7 @@ class Simulation:
 
     def _attitude_tick(self) -> None:
         est = self.estimator
-        pwm = self.cascade.attitude_step(self._sp, est.attitude_rpy(), est.rates())
+        pwm = self.cascade.attitude_step_arrays(self._sp, est.rpy_view, est.rates_view)
         self.pwm = self.motor_override if self.motor_override is not None else pwm
 
     def _camera_tick(self) -> None:

@@ -27,8 +27,10 @@ are the world position and 3..5 the velocity in every filter; any further ones a
 fills in the hooks below (``_propagate``, the Jacobians, ``_stop_at_floor``, the velocity frame); it
 sets up its own constants before calling ``super().__init__``, which ends with :meth:`reset`.
 
-Per-IMU-sample math is plain Python floats; numpy (or, for the kalman filter, its compiled kernel) only
-inside the predictions and updates. A NaN
+Per-IMU-sample math, once the gyro is calibrated, is :mod:`.front_kernel`'s (compiled; the attitude,
+the rates, the sums and the calibration's bias and scale live in its array ``_fe``, which the
+filters read and write too); the predictions and updates are numpy (or, for the kalman filter, its
+compiled kernel). A NaN
 or inf in any input is ignored and counted in :attr:`OnboardEstimator.dropped`; invalid,
 too-tilted and gated samples are counted in :attr:`OnboardEstimator.rejected`.
 """
@@ -43,7 +45,12 @@ import numpy as np
 from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
 
-from . import ekf_step
+from . import ekf_step, front_kernel
+from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_MAHONY, FEEDBACK_NONE, FG_N, FG_SUM,
+                           IMU_DT, PG_SUM, QW, QX, RATE_P, RATE_R, ROLL, T, YAW)
+
+_front_on_imu = front_kernel.on_imu
+_front_on_imu_array = front_kernel.on_imu_array
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
@@ -117,6 +124,9 @@ class OnboardEstimator:
     # symmetrise P on every conditioning, not only when a bound is hit (an error-state filter's
     # finalize rotation leaves P slightly asymmetric after every update)
     _symmetrize_always: ClassVar[bool] = False
+    # the attitude feedback front_kernel computes for this filter (_gyro_feedback's), or None: a filter
+    # whose _gyro_feedback is its own, run in Python
+    _feedback_kind: ClassVar[float | None] = FEEDBACK_NONE
 
     def __new__(cls, cfg: EstimatorConfig | None = None, *args, **kwargs):
         if cls is OnboardEstimator:
@@ -133,6 +143,15 @@ class OnboardEstimator:
         self.flow_cfg = flow_cfg
         self.imu_rate_hz = float(imu_rate_hz)
         self._imu_dt = 1.0 / self.imu_rate_hz
+        fe = self._fe = np.zeros(front_kernel.N_FE)  # the IMU front end's state (front_kernel's layout)
+        fe[QW] = fe[ACC_SCALE] = 1.0
+        fe[IMU_DT] = self._imu_dt
+        fe[FEEDBACK] = FEEDBACK_NONE if self._feedback_kind is None else self._feedback_kind
+        # the attitude loop's inputs, read by the compiled cascade without a copy
+        self.rpy_view = fe[ROLL:YAW + 1]
+        self.rates_view = fe[RATE_P:RATE_R + 1]
+        self._fast = False  # calibrated and the feedback compiled: on_imu is front_kernel's
+        front_kernel.warm_up()
         self._flow_k = flow_cfg.npix / flow_cfg.thetapix
         self._flow_r = (cfg.flow_std_counts * FLOW_RESOLUTION) ** 2
         self._tof_scale = cfg.tof_std_scale
@@ -148,8 +167,6 @@ class OnboardEstimator:
 
         # gyro calibration
         self.calibrated = False
-        self.gyro_bias: Vec3 = (0.0, 0.0, 0.0)
-        self.acc_scale = 1.0
         self._cal_n = 0
         self._cal = [0.0] * 6  # gyro sums, acc sums
         self._cal_acc_norm = 0.0
@@ -171,6 +188,46 @@ class OnboardEstimator:
         self.reset((0.0, 0.0, cfg.initial_height_m), 0.0)
         if self._n_cal <= 0:
             self._finish_calibration()
+
+    # ------------------------------------------------------------------ the front end's state
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the gyro calibration is done (the samples then go to the filter)."""
+        return self._calibrated
+
+    @calibrated.setter
+    def calibrated(self, flag: bool) -> None:
+        self._calibrated = bool(flag)
+        self._fast = self._calibrated and self._feedback_kind is not None
+
+    @property
+    def gyro_bias(self) -> Vec3:
+        """The gyro bias the calibration found, rad/s, subtracted from every sample."""
+        return tuple(self._fe[BIAS:BIAS + 3].tolist())
+
+    @gyro_bias.setter
+    def gyro_bias(self, value: Vec3) -> None:
+        self._fe[BIAS:BIAS + 3] = (float(value[0]), float(value[1]), float(value[2]))
+
+    @property
+    def acc_scale(self) -> float:
+        """The accelerometer scale from the calibration (|acc| at rest reads g)."""
+        return float(self._fe[ACC_SCALE])
+
+    @acc_scale.setter
+    def acc_scale(self, value: float) -> None:
+        self._fe[ACC_SCALE] = float(value)
+
+    def _quat(self) -> tuple[float, float, float, float]:
+        """The attitude quaternion (x, y, z, w), body -> world."""
+        return tuple(self._fe[QX:QW + 1].tolist())
+
+    def _set_quat(self, qx: float, qy: float, qz: float, qw: float) -> None:
+        """A new attitude (a filter's update); its roll, pitch and yaw follow."""
+        fe = self._fe
+        fe[QX:QW + 1] = (qx, qy, qz, qw)
+        front_kernel.rpy_into(fe)
 
     # ------------------------------------------------------------------ the filter's hooks
 
@@ -250,15 +307,14 @@ class OnboardEstimator:
         ekf.P = np.diag(self._initial_variances()).astype(float)
         self._healthy = True
         self._t_predict: float | None = None
-        self._t = 0.0
-        self._acc_sum = [0.0, 0.0, 0.0]
-        self._acc_n = 0
+        fe = self._fe
+        fe[T] = 0.0
+        fe[ACC_SUM:ACC_N + 1] = 0.0  # accelerometer sums and their count, since the last prediction
         self._acc_last = (0.0, 0.0, GRAVITY)
-        self._pg_sum = [0.0, 0.0, 0.0]  # gyro sums for the prediction
+        fe[PG_SUM:PG_SUM + 3] = 0.0  # gyro sums for the prediction
         self._gyro_last = (0.0, 0.0, 0.0)
-        self._fg_sum = [0.0, 0.0, 0.0]  # gyro sums for the flow update
-        self._fg_n = 0
-        self._p = self._q_rate = self._r = 0.0
+        fe[FG_SUM:FG_N + 1] = 0.0  # gyro sums for the flow update, their count
+        fe[RATE_P:RATE_R + 1] = 0.0
         self._height = _NAN
         # the height (world z) of the surface under the drone that the ToF and flow see: the take-off
         # floor (0) until the ToF gate gives up refusing a surface step (on_range), then that surface's
@@ -276,8 +332,7 @@ class OnboardEstimator:
         self._lost = ""
 
     def _set_attitude(self, roll: float, pitch: float, yaw: float) -> None:
-        self._qx, self._qy, self._qz, self._qw = quat_from_rpy(roll, pitch, yaw)
-        self._rpy = None
+        self._set_quat(*quat_from_rpy(roll, pitch, yaw))
 
     def _finish_calibration(self) -> None:
         n = self._cal_n
@@ -310,14 +365,32 @@ class OnboardEstimator:
     # ------------------------------------------------------------------ IMU
 
     def on_imu(self, s: ImuSample) -> None:
+        """One IMU sample (gyro rad/s, accelerometer m/s^2, body frame): the calibration's, or bias- and
+        scale-corrected into the sums, the rates and the attitude."""
         gx, gy, gz = s.gyro
         ax, ay, az = s.acc
+        self._on_imu(float(s.timestamp), float(gx), float(gy), float(gz), float(ax), float(ay), float(az))
+
+    def on_imu_array(self, t: float, s: np.ndarray) -> None:
+        """:meth:`on_imu` of a sample at ``t`` held in an array (gyro x3, accelerometer x3, float64):
+        the simulation's 500 Hz path, which makes no objects."""
+        if self._fast:
+            if _front_on_imu_array(self._fe, t, s):
+                self.dropped["imu"] += 1
+            return
+        self._on_imu(t, *s.tolist())
+
+    def _on_imu(self, t: float, gx: float, gy: float, gz: float, ax: float, ay: float, az: float) -> None:
+        fe = self._fe
+        if self._fast:
+            if _front_on_imu(fe, t, gx, gy, gz, ax, ay, az):
+                self.dropped["imu"] += 1
+            return
         chk = gx + gy + gz + ax + ay + az
         if chk - chk != 0.0:  # NaN or inf somewhere
             self.dropped["imu"] += 1
             return
-        self._t = s.timestamp
-
+        fe[T] = t
         if not self.calibrated:
             c = self._cal
             c[0] += gx
@@ -328,11 +401,11 @@ class OnboardEstimator:
             c[5] += az
             self._cal_acc_norm += math.sqrt(ax * ax + ay * ay + az * az)
             self._cal_n += 1
-            self._p, self._q_rate, self._r = gx, gy, gz
+            fe[RATE_P:RATE_R + 1] = (gx, gy, gz)
             if self._cal_n >= self._n_cal:
                 self._finish_calibration()
             return
-
+        # a filter whose feedback front_kernel does not know: front_kernel.on_imu's steps, in Python
         b = self.gyro_bias
         gx -= b[0]
         gy -= b[1]
@@ -341,29 +414,16 @@ class OnboardEstimator:
         ax *= k
         ay *= k
         az *= k
-        self._p, self._q_rate, self._r = gx, gy, gz
-
-        # accumulate for the EKF prediction and the flow update
-        a = self._acc_sum
-        a[0] += ax
-        a[1] += ay
-        a[2] += az
-        self._acc_n += 1
-        f = self._pg_sum
-        f[0] += gx
-        f[1] += gy
-        f[2] += gz
-        f = self._fg_sum
-        f[0] += gx
-        f[1] += gy
-        f[2] += gz
-        self._fg_n += 1
-
+        fe[RATE_P:RATE_R + 1] = (gx, gy, gz)
+        fe[ACC_SUM:ACC_SUM + 3] += (ax, ay, az)
+        fe[ACC_N] += 1.0
+        fe[PG_SUM:PG_SUM + 3] += (gx, gy, gz)
+        fe[FG_SUM:FG_SUM + 3] += (gx, gy, gz)
+        fe[FG_N] += 1.0
         gx, gy, gz = self._gyro_feedback(gx, gy, gz, ax, ay, az)
         # q <- q (x) (1, omega dt / 2), normalised (kalman: the nominal attitude between predictions)
-        dt = self._imu_dt
-        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
-        hd = 0.5 * dt
+        qx, qy, qz, qw = self._quat()
+        hd = 0.5 * self._imu_dt
         gx *= hd
         gy *= hd
         gz *= hd
@@ -372,8 +432,7 @@ class OnboardEstimator:
         ny = qy + qw * gy - qx * gz + qz * gx
         nz = qz + qw * gz + qx * gy - qy * gx
         rn = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self._qx, self._qy, self._qz, self._qw = nx * rn, ny * rn, nz * rn, nw * rn
-        self._rpy = None
+        self._set_quat(nx * rn, ny * rn, nz * rn, nw * rn)
 
     # ------------------------------------------------------------------ prediction
 
@@ -387,17 +446,14 @@ class OnboardEstimator:
         if tl is not None and dt <= 0.0:
             return
         self._t_predict = t
-        n = self._acc_n
+        fe = self._fe
+        a0, a1, a2, n, g0, g1, g2 = fe[ACC_SUM:PG_SUM + 3].tolist()  # the sums, their count, the gyro sums
         fresh = n > 0
         if fresh:
             inv = 1.0 / n
-            a = self._acc_sum
-            self._acc_last = (a[0] * inv, a[1] * inv, a[2] * inv)
-            a[0] = a[1] = a[2] = 0.0
-            g = self._pg_sum
-            self._gyro_last = (g[0] * inv, g[1] * inv, g[2] * inv)
-            g[0] = g[1] = g[2] = 0.0
-            self._acc_n = 0
+            self._acc_last = (a0 * inv, a1 * inv, a2 * inv)
+            self._gyro_last = (g0 * inv, g1 * inv, g2 * inv)
+            fe[ACC_SUM:PG_SUM + 3] = 0.0
         if not self.calibrated:
             return
         if dt > MAX_PREDICT_DT_S:
@@ -493,7 +549,7 @@ class OnboardEstimator:
 
     def _rot_row2(self) -> tuple[float, float, float]:
         """(R20, R21, R22): the world z axis in the body frame."""
-        qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+        qx, qy, qz, qw = self._fe[QX:QW + 1].tolist()
         return (2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
 
     # ------------------------------------------------------------------ ToF
@@ -561,15 +617,14 @@ class OnboardEstimator:
 
     def on_flow(self, s: FlowSample) -> None:
         """A flow sample: both axes in one update (``mm_flow.c`` model)."""
-        n = self._fg_n
+        fe = self._fe
+        f0, f1, _, n = fe[FG_SUM:FG_N + 1].tolist()
         if n > 0:
-            f = self._fg_sum
             inv = 1.0 / n
-            wx, wy = f[0] * inv, f[1] * inv
-            f[0] = f[1] = f[2] = 0.0
-            self._fg_n = 0
+            wx, wy = f0 * inv, f1 * inv
+            fe[FG_SUM:FG_N + 1] = 0.0
         else:
-            wx, wy = self._p, self._q_rate
+            wx, wy = fe[RATE_P:RATE_P + 2].tolist()
         if not s.valid:
             self.rejected["flow"] += 1
             q, qmin = s.squal, self.flow_cfg.squal_threshold
@@ -585,7 +640,7 @@ class OnboardEstimator:
             self.rejected["flow"] += 1
             self._flow_problem = "no interval"
             return
-        R = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
+        R = rowmajor_from_quat(*self._fe[QX:QW + 1].tolist())
         r22 = R[8]
         if r22 < MIN_R22:
             self.rejected["flow"] += 1
@@ -618,32 +673,17 @@ class OnboardEstimator:
     # ------------------------------------------------------------------ output
 
     def attitude_rpy(self) -> tuple[float, float, float]:
-        """(roll, pitch, yaw) in rad, the types.py convention (pitch positive nose down)."""
-        rpy = self._rpy
-        if rpy is None:
-            qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
-            gx = 2.0 * (qx * qz - qw * qy)
-            gy = 2.0 * (qw * qx + qy * qz)
-            gz = qw * qw - qx * qx - qy * qy + qz * qz
-            if gx > 1.0:
-                gx = 1.0
-            elif gx < -1.0:
-                gx = -1.0
-            rpy = (
-                math.atan2(gy, gz),
-                -math.asin(gx),
-                math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz),
-            )
-            self._rpy = rpy
-        return rpy
+        """(roll, pitch, yaw) in rad, the types.py convention (pitch positive nose down); kept current
+        with the quaternion (``front_kernel.rpy_into``)."""
+        return tuple(self.rpy_view.tolist())
 
     def quaternion(self) -> tuple[float, float, float, float]:
         """Attitude as (x, y, z, w), body -> world."""
-        return (self._qx, self._qy, self._qz, self._qw)
+        return self._quat()
 
     def rates(self) -> Vec3:
         """The latest bias-corrected gyro (p, q, r), rad/s, body frame."""
-        return (self._p, self._q_rate, self._r)
+        return tuple(self.rates_view.tolist())
 
     @property
     def covariance(self) -> np.ndarray:
@@ -668,7 +708,7 @@ class OnboardEstimator:
     def estimate(self) -> StateEstimate:
         x = self._ekf.x[0:6, 0].tolist()
         return StateEstimate(
-            timestamp=self._t,
+            timestamp=float(self._fe[T]),
             position=(x[0], x[1], x[2]),
             velocity=self._world_velocity((x[3], x[4], x[5])),
             attitude=self.attitude_rpy(),

@@ -39,7 +39,8 @@ import numpy as np
 from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_world
 from gatenav.hal.types import Vec3
 
-from . import kalman_kernel
+from . import front_kernel, kalman_kernel
+from .front_kernel import QW, QX
 from .base import ADMITTED, MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS, REFUSED, SURFACE_STEP, OnboardEstimator
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
@@ -155,10 +156,10 @@ class KalmanEstimator(OnboardEstimator):
         self._R3 = np.eye(3) * ZUPT_STD_MPS**2
         self._R_noflow = np.eye(2) * FLOW_LOSS_STD_MPS**2
         self._z_zero2 = np.zeros((2, 1))
-        self._q4 = np.zeros(4)  # the quaternion handed to the kernel (x, y, z, w)
         self._tof_gate = InnovationGate(TOF_GATE_SIGMA, TOF_GATE_MAX_REJECTS)
         kalman_kernel.warm_up()
         super().__init__(cfg, flow_cfg, imu_rate_hz)
+        self._q4 = self._fe[QX:QW + 1]  # the quaternion the kernels update in place (x, y, z, w): a view
 
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         super().reset(position, yaw)
@@ -196,7 +197,8 @@ class KalmanEstimator(OnboardEstimator):
             ax = ay = 0.0
         kd = ROTOR_DRAG_PER_S if flying else 0.0
         ekf = self._ekf
-        kalman_kernel.propagate(ekf.x, ekf.P, self._F, self._qdiag, self._qx, self._qy, self._qz, self._qw,
+        qx, qy, qz, qw = self._quat()
+        kalman_kernel.propagate(ekf.x, ekf.P, self._F, self._qdiag, qx, qy, qz, qw,
                                 ax, ay, az, wx, wy, wz, dt, kd, fresh)
 
         if self._flying is False:
@@ -233,21 +235,16 @@ class KalmanEstimator(OnboardEstimator):
     def _measure(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray) -> None:
         """Update, finalize (kalman_core.c kalmanCoreFinalize: the attitude error into the quaternion,
         P rotated with it) and condition, in one :func:`kalman_kernel.measure` call."""
-        q = self._q4
-        q[0], q[1], q[2], q[3] = self._qx, self._qy, self._qz, self._qw
         ekf = self._ekf
-        status = kalman_kernel.measure(ekf.x, ekf.P, np.ascontiguousarray(H), hx, z, R, q, self._min_cov,
+        status = kalman_kernel.measure(ekf.x, ekf.P, np.ascontiguousarray(H), hx, z, R, self._q4, self._min_cov,
                                        MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS)
-        self._qx, self._qy, self._qz, self._qw = q.tolist()
-        self._rpy = None
+        front_kernel.rpy_into(self._fe)  # the quaternion moved (finalize)
         self._healthy = status == kalman_kernel.HEALTHY
 
     def _condition(self) -> None:
         """base.OnboardEstimator._condition, in :func:`kalman_kernel.condition`."""
-        q = self._q4
-        q[0], q[1], q[2], q[3] = self._qx, self._qy, self._qz, self._qw
         ekf = self._ekf
-        status = kalman_kernel.condition(ekf.x, ekf.P, q, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
+        status = kalman_kernel.condition(ekf.x, ekf.P, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
                                          MAX_VELOCITY_MPS)
         self._healthy = status == kalman_kernel.HEALTHY
 
@@ -308,7 +305,7 @@ class KalmanEstimator(OnboardEstimator):
     # ------------------------------------------------------------------ output
 
     def _world_velocity(self, v: Vec3) -> Vec3:
-        return to_world(rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw), v)
+        return to_world(rowmajor_from_quat(*self._quat()), v)
 
     def _body_velocity(self, v: Vec3) -> Vec3:
         return v

@@ -20,6 +20,7 @@ from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_body
 from gatenav.hal.types import Vec3
 
 from .base import OnboardEstimator
+from .front_kernel import FEEDBACK_MAHONY, INTEG, TWO_KI, TWO_KP
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
@@ -30,6 +31,7 @@ class MahonyEstimator(OnboardEstimator):
 
     mode = "mahony"
     n_states = 6
+    _feedback_kind = FEEDBACK_MAHONY  # front_kernel's copy of _gyro_feedback below
 
     def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):
         self._two_kp = 2.0 * cfg.mahony_kp
@@ -37,18 +39,20 @@ class MahonyEstimator(OnboardEstimator):
         self._sigma_a2 = cfg.acc_process_std_mps2**2
         self._u = np.zeros((3, 1))
         super().__init__(cfg, flow_cfg, imu_rate_hz)
+        self._fe[TWO_KP], self._fe[TWO_KI] = self._two_kp, self._two_ki
 
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         super().reset(position, yaw)
-        self._ifx = self._ify = self._ifz = 0.0  # integral feedback
+        self._fe[INTEG:INTEG + 3] = 0.0  # integral feedback
 
     # ------------------------------------------------------------------ attitude
 
     def _gyro_feedback(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float) -> Vec3:
-        """sensfusion6.c sensfusion6UpdateQImpl's feedback (gyro already in rad/s)."""
+        """sensfusion6.c sensfusion6UpdateQImpl's feedback (gyro already in rad/s). The flights run
+        ``front_kernel``'s compiled copy; this one is its reference (and a subclass's starting point)."""
         nrm2 = ax * ax + ay * ay + az * az
         if nrm2 > 0.0:
-            qx, qy, qz, qw = self._qx, self._qy, self._qz, self._qw
+            qx, qy, qz, qw = self._quat()
             rn = 1.0 / math.sqrt(nrm2)
             ax *= rn
             ay *= rn
@@ -60,17 +64,20 @@ class MahonyEstimator(OnboardEstimator):
             ex = ay * hvz - az * hvy
             ey = az * hvx - ax * hvz
             ez = ax * hvy - ay * hvx
+            fe = self._fe
             tki = self._two_ki
             if tki > 0.0:
                 kd = tki * self._imu_dt
-                self._ifx += kd * ex
-                self._ify += kd * ey
-                self._ifz += kd * ez
-                gx += self._ifx
-                gy += self._ify
-                gz += self._ifz
+                ix, iy, iz = fe[INTEG:INTEG + 3].tolist()
+                ix += kd * ex
+                iy += kd * ey
+                iz += kd * ez
+                fe[INTEG:INTEG + 3] = (ix, iy, iz)
+                gx += ix
+                gy += iy
+                gz += iz
             else:
-                self._ifx = self._ify = self._ifz = 0.0
+                fe[INTEG:INTEG + 3] = 0.0
             tkp = self._two_kp
             gx += tkp * ex
             gy += tkp * ey
@@ -96,7 +103,7 @@ class MahonyEstimator(OnboardEstimator):
         if abs(dt - self._dt) > 1e-9:
             self._build_model(dt)
         bx, by, bz = self._acc_last
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rowmajor_from_quat(*self._quat())
         u = self._u
         u[0, 0] = r00 * bx + r01 * by + r02 * bz
         u[1, 0] = r10 * bx + r11 * by + r12 * bz
@@ -136,4 +143,4 @@ class MahonyEstimator(OnboardEstimator):
         return v
 
     def _body_velocity(self, v: Vec3) -> Vec3:
-        return to_body(rowmajor_from_quat(self._qx, self._qy, self._qz, self._qw), v)
+        return to_body(rowmajor_from_quat(*self._quat()), v)

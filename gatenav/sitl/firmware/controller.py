@@ -26,6 +26,7 @@ from .config import FirmwareConfig
 from .pid import Pid
 
 _attitude_step = pid_kernel.attitude_step
+_attitude_step_arrays = pid_kernel.attitude_step_arrays
 
 if TYPE_CHECKING:
     from .log_table import LogVariable
@@ -158,6 +159,13 @@ class PidCascade:
         return _attitude_step(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE, sp.mode_yaw == ABS,
                               sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.yaw_rate_dps,
                               rpy_rad[0], rpy_rad[1], rpy_rad[2], rates_rad[0], rates_rad[1], rates_rad[2])
+
+    def attitude_step_arrays(self, sp: ControlSetpoint, rpy_rad: np.ndarray, rates_rad: np.ndarray) -> tuple[int, int, int, int]:
+        """:meth:`attitude_step` with the attitude and the rates in float64 arrays of three (the
+        estimator's views: the simulation's 500 Hz path)."""
+        return _attitude_step_arrays(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE,
+                                     sp.mode_yaw == ABS, sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.yaw_rate_dps,
+                                     rpy_rad, rates_rad)
 
     # ------------------------------------------------------------------ the firmware's tables
     def parameters(self) -> list[Parameter]:

@@ -159,6 +159,14 @@ def attitude_step(bank, c, z_disabled, xy_disabled, yaw_abs, sp_roll, sp_pitch, 
     return mix_legacy(c[C_THRUST], out_r, out_p, out_y)
 
 
+
+@njit(cache=True)
+def attitude_step_arrays(bank, c, z_disabled, xy_disabled, yaw_abs, sp_roll, sp_pitch, sp_yaw, sp_yaw_rate, rpy, rates):
+    """:func:`attitude_step` with the attitude (roll, pitch, yaw, rad) and the rates (p, q, r, rad/s) read
+    from arrays: the estimator's own (``OnboardEstimator.rpy_view`` / ``rates_view``), no copies."""
+    return attitude_step(bank, c, z_disabled, xy_disabled, yaw_abs, sp_roll, sp_pitch, sp_yaw, sp_yaw_rate,
+                         rpy[0], rpy[1], rpy[2], rates[0], rates[1], rates[2])
+
 def new_bank(rows: int) -> np.ndarray:
     return np.zeros((rows, ROW))
 
@@ -181,5 +189,6 @@ def warm_up() -> None:
     c[C_THRUST] = 30000.0
     attitude_step(bank, c, False, False, True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     attitude_step(bank, c, True, True, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    attitude_step_arrays(bank, c, False, False, True, 0.0, 0.0, 0.0, 0.0, np.zeros(6)[0:3], np.zeros(6)[3:6])
     mix_legacy(30000.0, 0.0, 0.0, 0.0)
     _warm = True

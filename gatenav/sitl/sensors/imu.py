@@ -2,8 +2,9 @@
 
 The caller gives the true body rates (rad/s) and the true specific force in the
 body frame (m/s^2, +g on z at rest); :meth:`ImuModel.sample` returns what the
-firmware's sensor task would read. Per-sample math is plain Python floats, and
-the Gaussian noise is pre-drawn in blocks from the given generator.
+firmware's sensor task would read (:meth:`ImuModel.sample_into` writes it into an
+array). The per-sample math is ``imu_kernel``'s, compiled; the Gaussian noise is
+pre-drawn in blocks from the given generator.
 """
 
 from __future__ import annotations
@@ -12,92 +13,74 @@ import math
 
 import numpy as np
 
+from . import imu_kernel
 from .config import ImuConfig
 from gatenav.hal.types import ImuSample, Vec3
 
 NOISE_BLOCK = 4096  # rows of pre-drawn noise per rng call
 _DEG = math.pi / 180.0
+_sample = imu_kernel.sample
 
 
 class ImuModel:
-    """Simulated BMI088 (gyro + accelerometer) of the Crazyflie 2.1."""
+    """Simulated BMI088 (gyro + accelerometer) of the Crazyflie 2.1; the arithmetic is ``imu_kernel``'s."""
 
-    __slots__ = (
-        "cfg",
-        "rng",
-        "_gstd",
-        "_astd",
-        "_walk",
-        "_default_dt",
-        "_bgx",
-        "_bgy",
-        "_bgz",
-        "_bax",
-        "_bay",
-        "_baz",
-        "_rows",
-        "_i",
-        "_t_last",
-    )
+    __slots__ = ("cfg", "rng", "_st", "_rows", "_spent", "_out")
 
     def __init__(self, cfg: ImuConfig, rng: np.random.Generator):
         self.cfg = cfg
         self.rng = rng
-        self._gstd = cfg.gyro_noise_std_dps * _DEG
-        self._astd = cfg.acc_noise_std_mps2
-        self._walk = cfg.gyro_bias_walk_dps_sqrt_s * _DEG  # rad/s per sqrt(s)
-        self._default_dt = 1.0 / cfg.rate_hz
+        K = imu_kernel
+        st = self._st = np.zeros(K.N_ST)
+        st[K.GSTD] = cfg.gyro_noise_std_dps * _DEG
+        st[K.ASTD] = cfg.acc_noise_std_mps2
+        st[K.WALK] = cfg.gyro_bias_walk_dps_sqrt_s * _DEG  # rad/s per sqrt(s)
+        st[K.DEFAULT_DT] = 1.0 / cfg.rate_hz
         # turn-on biases, drawn once (first draw from the rng, then the noise blocks)
         b = rng.standard_normal(6).tolist()
         gb = cfg.gyro_bias_std_dps * _DEG
         ab = cfg.acc_bias_std_mps2
-        self._bgx, self._bgy, self._bgz = b[0] * gb, b[1] * gb, b[2] * gb
-        self._bax, self._bay, self._baz = b[3] * ab, b[4] * ab, b[5] * ab
-        self._rows: list = rng.standard_normal((NOISE_BLOCK, 9)).tolist()
-        self._i = 0
-        self._t_last: float | None = None
+        st[K.BGX], st[K.BGY], st[K.BGZ] = b[0] * gb, b[1] * gb, b[2] * gb
+        st[K.BAX], st[K.BAY], st[K.BAZ] = b[3] * ab, b[4] * ab, b[5] * ab
+        self._rows = rng.standard_normal((NOISE_BLOCK, 9))
+        self._spent = False  # the block is used up: the next sample draws the next one first
+        self._out = np.zeros(6)
+        K.warm_up()
 
     @property
     def gyro_bias(self) -> Vec3:
         """The current true gyro bias, rad/s (for tests and logs; the firmware cannot see it)."""
-        return (self._bgx, self._bgy, self._bgz)
+        K = imu_kernel
+        return tuple(self._st[K.BGX:K.BGZ + 1].tolist())
 
     @gyro_bias.setter
     def gyro_bias(self, value: Vec3) -> None:
-        self._bgx, self._bgy, self._bgz = (float(value[0]), float(value[1]), float(value[2]))
+        K = imu_kernel
+        self._st[K.BGX:K.BGZ + 1] = (float(value[0]), float(value[1]), float(value[2]))
 
     @property
     def acc_bias(self) -> Vec3:
-        return (self._bax, self._bay, self._baz)
+        K = imu_kernel
+        return tuple(self._st[K.BAX:K.BAZ + 1].tolist())
 
     @acc_bias.setter
     def acc_bias(self, value: Vec3) -> None:
-        self._bax, self._bay, self._baz = (float(value[0]), float(value[1]), float(value[2]))
+        K = imu_kernel
+        self._st[K.BAX:K.BAZ + 1] = (float(value[0]), float(value[1]), float(value[2]))
+
+    def sample_into(self, t: float, wx: float, wy: float, wz: float, fx: float, fy: float, fz: float,
+                    out: np.ndarray) -> None:
+        """:meth:`sample` written into ``out`` (6 float64: gyro, accelerometer), no objects made: the
+        simulation's 500 Hz path."""
+        if self._spent:
+            self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
+            self._st[imu_kernel.I] = 0.0
+        self._spent = _sample(self._st, self._rows, t, wx, wy, wz, fx, fy, fz, out)
 
     def sample(self, t: float, gyro_true: Vec3, acc_true: Vec3) -> ImuSample:
-        i = self._i
-        if i >= NOISE_BLOCK:
-            self._rows = self.rng.standard_normal((NOISE_BLOCK, 9)).tolist()
-            i = 0
-        n0, n1, n2, n3, n4, n5, n6, n7, n8 = self._rows[i]
-        self._i = i + 1
-
-        # gyro bias random walk over the time since the previous sample
-        tl = self._t_last
-        self._t_last = t
-        dt = self._default_dt if tl is None else t - tl
-        if dt > 0.0:
-            if dt > 1.0:
-                dt = 1.0
-            w = self._walk * math.sqrt(dt)
-            self._bgx += w * n6
-            self._bgy += w * n7
-            self._bgz += w * n8
-
-        gs = self._gstd
-        as_ = self._astd
-        return ImuSample(
-            t,
-            (gyro_true[0] + self._bgx + gs * n0, gyro_true[1] + self._bgy + gs * n1, gyro_true[2] + self._bgz + gs * n2),
-            (acc_true[0] + self._bax + as_ * n3, acc_true[1] + self._bay + as_ * n4, acc_true[2] + self._baz + as_ * n5),
-        )
+        """What the sensor reads at ``t`` for true body rates (rad/s) and specific force (m/s^2, body)."""
+        out = self._out
+        self.sample_into(t, float(gyro_true[0]), float(gyro_true[1]), float(gyro_true[2]),
+                         float(acc_true[0]), float(acc_true[1]), float(acc_true[2]), out)
+        v = out.tolist()
+        return ImuSample(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]))

@@ -278,3 +278,31 @@ def test_estimator_outputs_are_plain_floats_and_views_follow_the_state():
     assert tuple(est.rpy_view.tolist()) == est.attitude_rpy() and tuple(est.rates_view.tolist()) == est.rates()
     est.reset((0.0, 0.0, 0.5), 1.0)
     assert est.attitude_rpy()[2] == pytest.approx(1.0) and est.rpy_view[2] == est.attitude_rpy()[2]
+
+
+@pytest.mark.parametrize("attitude", ["kalman", "mahony"])
+def test_the_estimate_is_one_object_until_the_state_changes_and_always_the_current_one(attitude):
+    est = OnboardEstimator(EstimatorConfig(attitude=attitude, gyro_calibration_s=0.2), FlowConfig(), IMU_HZ)
+    rng = np.random.default_rng(8)
+    changed = 0
+    for k in range(1500):
+        e = est.estimate()
+        assert est.estimate() is e  # asked again, nothing changed: the same object
+        assert e == est._make_estimate()  # and it is the state's
+        t = k / IMU_HZ
+        step = k % 7
+        if step < 3:
+            est.on_imu_array(t, np.array([*rng.normal(0, 0.2, 3), *rng.normal(0, 0.5, 2), GRAVITY]))
+        elif step == 3:
+            est.on_imu(ImuSample(t, tuple(rng.normal(0, 0.2, 3).tolist()), (0.1, -0.1, GRAVITY)))
+        elif step == 4:
+            est.set_flying(k > 600)
+            est.predict(t)
+        elif step == 5:
+            est.on_range(RangeSample(t, float(rng.uniform(0.2, 1.0)), 0.003, True))
+        else:
+            est.on_flow(FlowSample(t, 0.01, float(rng.normal(0, 3)), float(rng.normal(0, 3)), 80, True))
+        if k == 1000:
+            est.reset((0.5, -0.5, 0.3), 0.7)
+        changed += est.estimate() != e
+    assert changed > 1000  # the mutations moved the estimate: the check above could fail

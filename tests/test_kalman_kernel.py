@@ -254,3 +254,40 @@ def test_condition_bounds_the_covariance_and_the_floor():
     assert kk.condition(x, P, q, mc, MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS) == kk.OUT_OF_BOUNDS
     P[1, 1] = np.inf
     assert kk.condition(x, P, q, mc, MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS) == kk.NOT_FINITE
+
+
+# -------------------------------------------------------------------------- the flow update in one call
+
+
+@pytest.mark.parametrize("floored", [False, True])
+def test_flow_measure_is_the_jacobian_hook_and_measure_bit_for_bit(floored):
+    """kalman_kernel.flow_measure builds KalmanEstimator._flow_jacobian's H and base's predicted flow and
+    measures them: the same numbers as the Python hook followed by measure, bit for bit."""
+    from gatenav.config import EstimatorConfig, FlowConfig
+    from gatenav.sitl.estimator import KalmanEstimator
+
+    est = KalmanEstimator(EstimatorConfig(), FlowConfig(), 500.0)
+    rng = np.random.default_rng(21 + floored)
+    H_s, hx_s = np.full((2, N), np.nan), np.full((2, 1), np.nan)  # scratch: every entry must be written
+    for _ in range(200):
+        x = rng.normal(0.0, 0.5, size=(N, 1))
+        x[6:9, 0] *= 0.01
+        P = _spd(rng, scale=1e-3)
+        q = _quat(rng)
+        R = rowmajor_from_quat(*q.tolist())
+        z = 0.1 if floored else float(rng.uniform(0.2, 2.0))
+        c, wx, wy = float(rng.uniform(0.01, 0.05)), float(rng.normal()), float(rng.normal())
+        g = c * R[8] / z
+        zm = rng.normal(0.0, 0.2, size=(2, 1))
+        R2 = np.eye(2) * 0.01
+        args = (np.full(N, 1e-10), MAX_COVARIANCE, MAX_POSITION_M, MAX_VELOCITY_MPS)
+        H, vbx, vby = est._flow_jacobian(x, R, z, floored, c, g)
+        hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
+        xa, Pa, qa = x.copy(), P.copy(), q.copy()
+        want = kk.measure(xa, Pa, np.ascontiguousarray(H), hx, zm, R2, qa, *args)
+        xb, Pb, qb = x.copy(), P.copy(), q.copy()
+        got = kk.flow_measure(xb, Pb, zm, R2, qb, *args, z, floored, c, g, wx, wy, R[6], R[7], H_s, hx_s)
+        assert got == want
+        assert np.array_equal(H_s, H) and np.array_equal(hx_s, hx)
+        assert np.array_equal(xa, xb) and np.array_equal(Pa, Pb) and np.array_equal(qa, qb)
+        assert not np.array_equal(xb, x)  # the update moved the state

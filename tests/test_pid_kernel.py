@@ -168,6 +168,71 @@ def test_attitude_kernel_matches_the_python_cascade_bit_for_bit():
     assert 0 < saturated < 3000  # the clamps were exercised, and so was the linear range
 
 
+
+def _ref_position(ref, fw, sp, pos, vel, yaw_rad, thrust_base):
+    """position_controller_pid.c's position and velocity loops as the Python cascade wrote them: (thrust,
+    roll_des, pitch_des, body), or None with the motors off."""
+    if sp.mode_z == DISABLE:
+        return None
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    bx = pos[0] * cy + pos[1] * sy
+    by = -pos[0] * sy + pos[1] * cy
+    if sp.mode_xy == ABS:
+        vbx_sp = ref["x"].update(sp.x * cy + sp.y * sy, bx)
+        vby_sp = ref["y"].update(-sp.x * sy + sp.y * cy, by)
+    elif sp.velocity_body:
+        vbx_sp, vby_sp = sp.vx, sp.vy
+    else:
+        vbx_sp = sp.vx * cy + sp.vy * sy
+        vby_sp = -sp.vx * sy + sp.vy * cy
+    vz_sp = ref["z"].update(sp.z, pos[2]) if sp.mode_z == ABS else sp.vz
+    vbx = vel[0] * cy + vel[1] * sy
+    vby = -vel[0] * sy + vel[1] * cy
+    lim = fw.roll_pitch_limit_deg
+    if sp.mode_xy != DISABLE:
+        pitch = _clamp(ref["vx"].update(vbx_sp, vbx), -lim, lim)
+        roll = _clamp(-ref["vy"].update(vby_sp, vby), -lim, lim)
+    else:
+        roll, pitch = sp.roll_deg, sp.pitch_deg
+    thrust = ref["vz"].update(vz_sp, vel[2]) * fw.thrust_scale + thrust_base
+    return _clamp(max(thrust, fw.thrust_min), 0.0, 65535.0), roll, pitch, (bx, by, vbx, vby)
+
+
+def test_position_kernel_matches_the_python_position_loops_bit_for_bit():
+    fw = FirmwareConfig()
+    dt = 1.0 / fw.position_rate_hz
+    c = PidCascade(fw, thrust_base=44000)
+    rp = fw.roll_pitch_limit_deg
+    ref = {}
+    for k in ("x", "y", "z", "vx", "vy", "vz"):  # the cascade's own gains and limits
+        pid = getattr(c, f"pid_{k}")
+        ref[k] = RefPid(pid.kp, pid.ki, pid.kd, pid.i_limit, dt, pid.output_limit, kff=pid.kff)
+        assert pid.dt == dt
+    rng = np.random.default_rng(12)
+    modes = [(ABS, ABS, True), (VELOCITY, VELOCITY, True), (VELOCITY, ABS, False), (DISABLE, VELOCITY, True),
+             (ABS, DISABLE, True)]
+    clamped = linear = 0
+    for k in range(3000):
+        mxy, mz, body = modes[(k // 300) % len(modes)]
+        spread = 0.05 if k % 2 else 1.0  # small errors (the loops' linear range) and large ones (their clamps)
+        sp = ControlSetpoint(mode_xy=mxy, mode_z=mz, velocity_body=body, x=float(rng.normal(0, spread)),
+                             y=float(rng.normal(0, spread)), z=float(rng.normal(0.5, spread)),
+                             vx=float(rng.normal(0, spread)), vy=float(rng.normal(0, spread)),
+                             vz=float(rng.normal(0, spread)), roll_deg=float(rng.normal(0, 10)),
+                             pitch_deg=float(rng.normal(0, 10)))
+        pos = tuple(rng.normal([0.0, 0.0, 0.5], spread).tolist())
+        vel = tuple(rng.normal(0, spread, 3).tolist())
+        yaw = float(rng.uniform(-4, 4))
+        want = _ref_position(ref, fw, sp, pos, vel, yaw, 44000)
+        c.position_step(sp, pos, vel, yaw)
+        if want is None:
+            assert c.thrust == 0.0
+            continue
+        assert (c.thrust, c.roll_des, c.pitch_des, c.body) == want, k
+        clamped += c.thrust in (0.0, 65535.0, fw.thrust_min) or abs(c.roll_des) == rp
+        linear += fw.thrust_min < c.thrust < 65535.0 and abs(c.roll_des) < rp and abs(c.pitch_des) < rp
+    assert clamped > 100 and linear > 100  # the clamps were exercised, and so was the linear range
+
 def test_mixer_kernel_matches_the_python_mixer():
     rng = np.random.default_rng(5)
     for _ in range(2000):

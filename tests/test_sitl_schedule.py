@@ -102,13 +102,13 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
                 return self._call if attr == self._method else getattr(self._inner, attr)
 
         # the devices look their parts up on the simulation at each call
-        for part, method, name in [("imu", "sample", "imu"), ("estimator", "predict", "predict"),
+        for part, method, name in [("imu", "sample_into", "imu"), ("estimator", "predict", "predict"),
                                    ("tof", "sample", "tof"), ("flow", "sample", "flow"),
                                    ("commander", "current", "commander"), ("camera", "on_tick", "camera"),
                                    ("gap8", "on_tick", "gap8"), ("vehicle", "actuate", "actuate"),
                                    ("judge", "update", "gates")]:
             setattr(sim, part, Spy(getattr(sim, part), method, name))
-        sim.cascade = Spy(Spy(sim.cascade, "position_step", "position"), "attitude_step", "attitude")
+        sim.cascade = Spy(Spy(sim.cascade, "position_step", "position"), "attitude_step_arrays", "attitude")
         sim._range_down = spy(sim._range_down, "ray")
         hal.clock.sleep(1.0)
         assert sim.tick == 500

@@ -198,6 +198,7 @@ class OnboardEstimator:
 
     @calibrated.setter
     def calibrated(self, flag: bool) -> None:
+        self._est = None
         self._calibrated = bool(flag)
         self._fast = self._calibrated and self._feedback_kind is not None
 
@@ -225,6 +226,7 @@ class OnboardEstimator:
 
     def _set_quat(self, qx: float, qy: float, qz: float, qw: float) -> None:
         """A new attitude (a filter's update); its roll, pitch and yaw follow."""
+        self._est = None
         fe = self._fe
         fe[QX:QW + 1] = (qx, qy, qz, qw)
         front_kernel.rpy_into(fe)
@@ -269,6 +271,15 @@ class OnboardEstimator:
         FLOW_MIN_Z_M; ``c`` = dt npix / thetapix, ``g`` = c R22 / z = d(h)/d(v_body))."""
         raise NotImplementedError
 
+    def _flow_update(self, zm: np.ndarray, x: np.ndarray, R: tuple, z: float, floored: bool, c: float, g: float,
+                     wx: float, wy: float) -> None:
+        """The flow measurement ``zm`` (2, 1) into the filter: the Jacobian (:meth:`_flow_jacobian`), the
+        predicted measurement (body velocity x g less the rotation's flow, c times the mean gyro ``wx``,
+        ``wy``), :meth:`_measure`. A filter may do all of it in one compiled call (kalman)."""
+        H, vbx, vby = self._flow_jacobian(x, R, z, floored, c, g)
+        hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
+        self._measure(zm, H, hx, self._R2)
+
     def _finalize(self) -> None:
         """After a measurement update: move an error state into the nominal one; nothing by default."""
 
@@ -295,6 +306,7 @@ class OnboardEstimator:
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         """Position (m, world) and yaw (rad); zero velocity; level attitude (or roll/pitch from the
         calibration window, if calibrated). Keeps the gyro calibration."""
+        self._est = None
         self._yaw0 = float(yaw)
         roll = pitch = 0.0
         if self.calibrated:
@@ -355,6 +367,7 @@ class OnboardEstimator:
         Until the first call the state is unknown (an IMU cannot tell rest from steady flight). What a
         filter does with it is in its module (kalman: thrust-only prediction in flight, a zero-velocity
         update on the ground; mahony: nothing)."""
+        self._est = None
         self._flying = bool(flag)
 
     @property
@@ -374,6 +387,7 @@ class OnboardEstimator:
     def on_imu_array(self, t: float, s: np.ndarray) -> None:
         """:meth:`on_imu` of a sample at ``t`` held in an array (gyro x3, accelerometer x3, float64):
         the simulation's 500 Hz path, which makes no objects."""
+        self._est = None
         if self._fast:
             if _front_on_imu_array(self._fe, t, s):
                 self.dropped["imu"] += 1
@@ -381,6 +395,7 @@ class OnboardEstimator:
         self._on_imu(t, *s.tolist())
 
     def _on_imu(self, t: float, gx: float, gy: float, gz: float, ax: float, ay: float, az: float) -> None:
+        self._est = None
         fe = self._fe
         if self._fast:
             if _front_on_imu(fe, t, gx, gy, gz, ax, ay, az):
@@ -438,6 +453,7 @@ class OnboardEstimator:
 
     def predict(self, t: float) -> None:
         """Propagate the EKF to time ``t`` (call at ``cfg.rate_hz``)."""
+        self._est = None
         if t - t != 0.0:
             self.dropped["predict"] += 1
             return
@@ -556,6 +572,7 @@ class OnboardEstimator:
 
     def on_range(self, s: RangeSample) -> None:
         """A ToF sample: h = z / R22 (``mm_tof.c``)."""
+        self._est = None
         if not s.valid:
             self.rejected["range"] += 1
             self._range_problem = "out of range"
@@ -617,6 +634,7 @@ class OnboardEstimator:
 
     def on_flow(self, s: FlowSample) -> None:
         """A flow sample: both axes in one update (``mm_flow.c`` model)."""
+        self._est = None
         fe = self._fe
         f0, f1, _, n = fe[FG_SUM:FG_N + 1].tolist()
         if n > 0:
@@ -660,12 +678,10 @@ class OnboardEstimator:
             z = FLOW_MIN_Z_M
         c = dt * self._flow_k
         g = c * r22 / z  # d(h)/d(v_body)
-        H, vbx, vby = self._flow_jacobian(x, R, z, floored, c, g)
-        hx = np.array([[g * vbx - c * wy], [g * vby + c * wx]])
         zm = self._z2
         zm[0, 0] = dpx * FLOW_RESOLUTION
         zm[1, 0] = dpy * FLOW_RESOLUTION
-        self._measure(zm, H, hx, self._R2)
+        self._flow_update(zm, x, R, z, floored, c, g, wx, wy)
         self._t_flow = s.timestamp
         self.updates["flow"] += 1
         self._t_flow_ok = s.timestamp
@@ -706,6 +722,15 @@ class OnboardEstimator:
         return self._body_velocity((x[0], x[1], x[2]))
 
     def estimate(self) -> StateEstimate:
+        """The current estimate. One object until the state changes (every mutating method clears it):
+        the firmware's loops, the high-level commander and the HAL ask 3-4 times a control step, and an
+        estimate costs ~7 us to make (a frozen dataclass, the velocity rotated to the world)."""
+        e = self._est
+        if e is None:
+            e = self._est = self._make_estimate()
+        return e
+
+    def _make_estimate(self) -> StateEstimate:
         x = self._ekf.x[0:6, 0].tolist()
         return StateEstimate(
             timestamp=float(self._fe[T]),

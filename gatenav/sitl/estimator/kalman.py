@@ -156,6 +156,7 @@ class KalmanEstimator(OnboardEstimator):
         self._R3 = np.eye(3) * ZUPT_STD_MPS**2
         self._R_noflow = np.eye(2) * FLOW_LOSS_STD_MPS**2
         self._z_zero2 = np.zeros((2, 1))
+        self._H_flow, self._hx_flow = np.zeros((2, 9)), np.zeros((2, 1))  # flow_measure's scratch
         self._tof_gate = InnovationGate(TOF_GATE_SIGMA, TOF_GATE_MAX_REJECTS)
         kalman_kernel.warm_up()
         super().__init__(cfg, flow_cfg, imu_rate_hz)
@@ -303,6 +304,15 @@ class KalmanEstimator(OnboardEstimator):
         return H, vbx, vby
 
     # ------------------------------------------------------------------ output
+
+    def _flow_update(self, zm: np.ndarray, x: np.ndarray, R: tuple, z: float, floored: bool, c: float, g: float,
+                     wx: float, wy: float) -> None:
+        """base's flow update with :meth:`_flow_jacobian`'s H, in one :func:`kalman_kernel.flow_measure` call."""
+        status = kalman_kernel.flow_measure(x, self._ekf.P, zm, self._R2, self._q4, self._min_cov, MAX_COVARIANCE,
+                                            MAX_POSITION_M, MAX_VELOCITY_MPS, z, floored, c, g, wx, wy, R[6], R[7],
+                                            self._H_flow, self._hx_flow)
+        front_kernel.rpy_into(self._fe)  # the quaternion moved (finalize)
+        self._healthy = status == kalman_kernel.HEALTHY
 
     def _world_velocity(self, v: Vec3) -> Vec3:
         return to_world(rowmajor_from_quat(*self._quat()), v)

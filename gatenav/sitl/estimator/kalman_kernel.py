@@ -384,6 +384,34 @@ def measure(x, P, H, hx, z, R, q, min_cov, max_cov, max_pos, max_vel):
     return condition(x, P, q, min_cov, max_cov, max_pos, max_vel)
 
 
+
+@njit(cache=True)
+def flow_measure(x, P, zm, R2, q, min_cov, max_cov, max_pos, max_vel, z, floored, c, g, wx, wy, r20, r21, H, hx):
+    """The flow update (``mm_flow.c``'s model, both axes) in one call: :mod:`kalman`'s Jacobian and
+    :mod:`base`'s predicted measurement written into the (2, 9) ``H`` and (2, 1) ``hx`` scratch arrays,
+    then :func:`measure`. ``z``: the height over the surface, floored (``floored``) at mm_flow.c's
+    0.1 m; ``c`` = dt npix / thetapix; ``g`` = c R22 / z; ``wx``, ``wy`` the mean gyro over the sample;
+    ``r20``, ``r21`` the attitude's R[2, 0], R[2, 1]."""
+    vbx, vby = x[3, 0], x[4, 0]
+    for i in range(2):
+        for j in range(N):
+            H[i, j] = 0.0
+    H[0, 3] = g
+    H[1, 4] = g
+    if not floored:
+        H[0, 2] = -g * vbx / z
+        H[1, 2] = -g * vby / z
+    # d(R22)/dD0 = -R21, d(R22)/dD1 = R20
+    cz = c / z
+    H[0, 6] = -cz * vbx * r21
+    H[0, 7] = cz * vbx * r20
+    H[1, 6] = -cz * vby * r21
+    H[1, 7] = cz * vby * r20
+    hx[0, 0] = g * vbx - c * wy
+    hx[1, 0] = g * vby + c * wx
+    return measure(x, P, H, hx, zm, R2, q, min_cov, max_cov, max_pos, max_vel)
+
+
 _warm = False
 
 
@@ -410,4 +438,8 @@ def warm_up() -> None:
     H3[0, 3] = H3[1, 4] = H3[2, 5] = 1.0
     measure(x, P, H3, np.zeros((3, 1)), np.zeros((3, 1)), np.eye(3), q, np.full(N, 1e-10), 100.0, 100.0, 10.0)
     condition(x, P, q, np.full(N, 1e-10), 100.0, 100.0, 10.0)
+    x[2, 0] = 0.5
+    for floored in (False, True):
+        flow_measure(x, P, np.zeros((2, 1)), np.eye(2), q, np.full(N, 1e-10), 100.0, 100.0, 10.0, x[2, 0], floored,
+                     0.1, 0.2, 0.0, 0.0, 0.0, 0.0, np.zeros((2, N)), np.zeros((2, 1)))
     _warm = True

@@ -27,6 +27,7 @@ from .pid import Pid
 
 _attitude_step = pid_kernel.attitude_step
 _attitude_step_arrays = pid_kernel.attitude_step_arrays
+_position_step = pid_kernel.position_step
 
 if TYPE_CHECKING:
     from .log_table import LogVariable
@@ -118,38 +119,18 @@ class PidCascade:
     def position_step(
         self, sp: ControlSetpoint, pos: tuple[float, float, float], vel: tuple[float, float, float], yaw_rad: float
     ) -> None:
-        """``positionController`` + ``velocityController``: writes roll/pitch/thrust desired."""
+        """``positionController`` + ``velocityController``: writes roll/pitch/thrust desired
+        (``pid_kernel.position_step``)."""
         if sp.mode_z == DISABLE:
             self.thrust = 0.0
             return
-        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-        # desired velocity, yaw-aligned body frame
-        bx = pos[0] * cy + pos[1] * sy  # position_controller_pid.c: state_body_x/y, logged as posCtl.bodyX/Y
-        by = -pos[0] * sy + pos[1] * cy
-        if sp.mode_xy == ABS:
-            bx_sp = sp.x * cy + sp.y * sy
-            by_sp = -sp.x * sy + sp.y * cy
-            vbx_sp = self.pid_x.update(bx_sp, bx)
-            vby_sp = self.pid_y.update(by_sp, by)
-        elif sp.velocity_body:
-            vbx_sp, vby_sp = sp.vx, sp.vy
-        else:
-            vbx_sp = sp.vx * cy + sp.vy * sy
-            vby_sp = -sp.vx * sy + sp.vy * cy
-        vz_sp = self.pid_z.update(sp.z, pos[2]) if sp.mode_z == ABS else sp.vz
-
-        vbx = vel[0] * cy + vel[1] * sy
-        vby = -vel[0] * sy + vel[1] * cy
-        self.body = (bx, by, vbx, vby)
-        if sp.mode_xy != DISABLE:
-            # forward needs nose down (positive FLU pitch); left needs right side up (negative roll)
-            plim, rlim = self.p_limit, self.r_limit
-            self.pitch_des = _clamp(self.pid_vx.update(vbx_sp, vbx), -plim, plim)
-            self.roll_des = _clamp(-self.pid_vy.update(vby_sp, vby), -rlim, rlim)
-        else:
-            self.roll_des, self.pitch_des = sp.roll_deg, sp.pitch_deg
-        thrust = self.pid_vz.update(vz_sp, vel[2]) * self.fw.thrust_scale + self.thrust_base
-        self.thrust = _clamp(max(thrust, self.thrust_min), 0.0, _UINT16_MAX)
+        mode_xy = sp.mode_xy
+        self.body = _position_step(
+            self._bank, self._c, mode_xy == ABS, mode_xy == DISABLE, bool(sp.velocity_body), sp.mode_z == ABS,
+            float(sp.x), float(sp.y), float(sp.z), float(sp.vx), float(sp.vy), float(sp.vz),
+            float(sp.roll_deg), float(sp.pitch_deg), float(pos[0]), float(pos[1]), float(pos[2]),
+            float(vel[0]), float(vel[1]), float(vel[2]), float(yaw_rad), float(self.p_limit), float(self.r_limit),
+            float(self.fw.thrust_scale), float(self.thrust_base), float(self.thrust_min))
 
     # ------------------------------------------------------------------ 500 Hz
     def attitude_step(

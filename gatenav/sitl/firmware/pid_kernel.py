@@ -160,6 +160,44 @@ def attitude_step(bank, c, z_disabled, xy_disabled, yaw_abs, sp_roll, sp_pitch, 
 
 
 
+
+@njit(cache=True)
+def position_step(bank, c, xy_abs, xy_disabled, velocity_body, z_abs, sp_x, sp_y, sp_z, sp_vx, sp_vy, sp_vz,
+                  sp_roll, sp_pitch, px, py, pz, vx, vy, vz, yaw_rad, p_limit, r_limit, thrust_scale, thrust_base,
+                  thrust_min):
+    """``position_controller_pid.c``'s positionController + velocityController (the motors on: the caller
+    handles a disabled z): roll, pitch and thrust desired into ``c``; returns the body-frame x, y, vx, vy
+    (posCtl.bodyX...)."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    # desired velocity, yaw-aligned body frame
+    bx = px * cy + py * sy
+    by = -px * sy + py * cy
+    if xy_abs:
+        bx_sp = sp_x * cy + sp_y * sy
+        by_sp = -sp_x * sy + sp_y * cy
+        vbx_sp = pid_update(bank, X, bx_sp, bx)
+        vby_sp = pid_update(bank, Y, by_sp, by)
+    elif velocity_body:
+        vbx_sp, vby_sp = sp_vx, sp_vy
+    else:
+        vbx_sp = sp_vx * cy + sp_vy * sy
+        vby_sp = -sp_vx * sy + sp_vy * cy
+    vz_sp = pid_update(bank, Z, sp_z, pz) if z_abs else sp_vz
+    vbx = vx * cy + vy * sy
+    vby = -vx * sy + vy * cy
+    if not xy_disabled:
+        # forward needs nose down (positive FLU pitch); left needs right side up (negative roll)
+        c[C_PITCH_DES] = _clamp(pid_update(bank, VX, vbx_sp, vbx), -p_limit, p_limit)
+        c[C_ROLL_DES] = _clamp(-pid_update(bank, VY, vby_sp, vby), -r_limit, r_limit)
+    else:
+        c[C_ROLL_DES] = sp_roll
+        c[C_PITCH_DES] = sp_pitch
+    thrust = pid_update(bank, VZ, vz_sp, vz) * thrust_scale + thrust_base
+    if thrust_min > thrust:  # Python's max(thrust, thrust_min)
+        thrust = thrust_min
+    c[C_THRUST] = _clamp(thrust, 0.0, _UINT16_MAX)
+    return bx, by, vbx, vby
+
 @njit(cache=True)
 def attitude_step_arrays(bank, c, z_disabled, xy_disabled, yaw_abs, sp_roll, sp_pitch, sp_yaw, sp_yaw_rate, rpy, rates):
     """:func:`attitude_step` with the attitude (roll, pitch, yaw, rad) and the rates (p, q, r, rad/s) read
@@ -189,6 +227,9 @@ def warm_up() -> None:
     c[C_THRUST] = 30000.0
     attitude_step(bank, c, False, False, True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     attitude_step(bank, c, True, True, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for flags in ((True, False, True, True), (False, False, True, False), (False, True, False, True)):
+        position_step(bank, c, *flags, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0,
+                      20.0, 20.0, 1000.0, 36000.0, 20000.0)
     attitude_step_arrays(bank, c, False, False, True, 0.0, 0.0, 0.0, 0.0, np.zeros(6)[0:3], np.zeros(6)[3:6])
     mix_legacy(30000.0, 0.0, 0.0, 0.0)
     _warm = True

@@ -103,6 +103,29 @@ def test_imu_sample_into_writes_what_sample_returns_and_biases_can_be_set():
     assert s.gyro == (1.01, 2.02, 3.03) and s.acc == (0.1, 0.2, GRAVITY + 0.3)
 
 
+
+def test_sample_motion_is_the_sample_of_the_specific_force_in_the_body_frame():
+    """The simulation's path: the velocity change over the step plus gravity, turned into the body frame
+    (hal.geometry.to_body), then the sample; the same floats as the two steps apart."""
+    from gatenav.hal.geometry import rowmajor_from_quat, to_body
+
+    cfg, dt = ImuConfig(), 1.0 / IMU_HZ
+    a, b = ImuModel(cfg, np.random.default_rng(9)), ImuModel(cfg, np.random.default_rng(9))
+    rng = np.random.default_rng(1)
+    out_a, out_b = np.zeros(6), np.zeros(6)
+    vp = (0.0, 0.0, 0.0)
+    for k in range(NOISE_BLOCK + 50):
+        q = rng.standard_normal(4)
+        R = rowmajor_from_quat(*(q / np.linalg.norm(q)).tolist())
+        vel = tuple(rng.normal(0.0, 1.0, 3).tolist())
+        w = tuple(rng.normal(0.0, 2.0, 3).tolist())
+        f = ((vel[0] - vp[0]) * (1.0 / dt), (vel[1] - vp[1]) * (1.0 / dt), (vel[2] - vp[2]) * (1.0 / dt) + GRAVITY)
+        fb = to_body(R, f)
+        a.sample_into(k * dt, *w, *fb, out_a)
+        b.sample_motion(k * dt, w, vel, vp, 1.0 / dt, R, out_b)
+        assert out_a.tolist() == out_b.tolist(), k
+        vp = vel
+
 class RefFrontEnd:
     """OnboardEstimator.on_imu after the calibration, as it was in Python (kalman: the gyro itself as the
     feedback; mahony: sensfusion6.c's), and attitude_rpy."""

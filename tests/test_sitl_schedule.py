@@ -102,7 +102,7 @@ def test_the_simulation_runs_its_devices_at_their_rates_in_the_firmware_order():
                 return self._call if attr == self._method else getattr(self._inner, attr)
 
         # the devices look their parts up on the simulation at each call
-        for part, method, name in [("imu", "sample_into", "imu"), ("estimator", "predict", "predict"),
+        for part, method, name in [("imu", "sample_motion", "imu"), ("estimator", "predict", "predict"),
                                    ("tof", "sample", "tof"), ("flow", "sample", "flow"),
                                    ("commander", "current", "commander"), ("camera", "on_tick", "camera"),
                                    ("gap8", "on_tick", "gap8"), ("vehicle", "actuate", "actuate"),

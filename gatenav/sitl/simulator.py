@@ -396,18 +396,11 @@ class Simulation:
 
     def _imu_tick(self) -> None:
         # specific force: the acceleration over the last step, plus gravity, in the body frame
-        vel, R = self._state[2], self._state[4]
-        vp = self._v_prev
-        inv_dt = self._inv_dt
-        ax = (vel[0] - vp[0]) * inv_dt
-        ay = (vel[1] - vp[1]) * inv_dt
-        az = (vel[2] - vp[2]) * inv_dt + GRAVITY
-        w = self._w_body
+        state = self._state
         out = self._imu_out
         t = self._imu_t = self.t
         self._last_imu = None
-        self.imu.sample_into(t, w[0], w[1], w[2], R[0] * ax + R[3] * ay + R[6] * az,
-                             R[1] * ax + R[4] * ay + R[7] * az, R[2] * ax + R[5] * ay + R[8] * az, out)
+        self.imu.sample_motion(t, self._w_body, state[2], self._v_prev, self._inv_dt, state[4], out)
         self.estimator.on_imu_array(t, out)
 
     def _predict_tick(self) -> None:

@@ -15,11 +15,13 @@ import numpy as np
 
 from . import imu_kernel
 from .config import ImuConfig
+from gatenav.hal.geometry import GRAVITY
 from gatenav.hal.types import ImuSample, Vec3
 
 NOISE_BLOCK = 4096  # rows of pre-drawn noise per rng call
 _DEG = math.pi / 180.0
 _sample = imu_kernel.sample
+_sample_motion = imu_kernel.sample_motion
 
 
 class ImuModel:
@@ -76,6 +78,16 @@ class ImuModel:
             self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
             self._st[imu_kernel.I] = 0.0
         self._spent = _sample(self._st, self._rows, t, wx, wy, wz, fx, fy, fz, out)
+
+    def sample_motion(self, t: float, w_body: Vec3, vel: Vec3, v_prev: Vec3, inv_dt: float, R: tuple,
+                      out: np.ndarray) -> None:
+        """:meth:`sample_into` of the motion over the last physics step (``imu_kernel.sample_motion``): body
+        rates ``w_body``, the specific force from the world velocity's change (``vel`` - ``v_prev``) x
+        ``inv_dt`` plus gravity, in the body frame of ``R`` (row-major, body -> world)."""
+        if self._spent:
+            self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
+            self._st[imu_kernel.I] = 0.0
+        self._spent = _sample_motion(self._st, self._rows, t, w_body, vel, v_prev, inv_dt, GRAVITY, R, out)
 
     def sample(self, t: float, gyro_true: Vec3, acc_true: Vec3) -> ImuSample:
         """What the sensor reads at ``t`` for true body rates (rad/s) and specific force (m/s^2, body)."""

@@ -52,6 +52,19 @@ def sample(st, rows, t, wx, wy, wz, fx, fy, fz, out):
     return i + 1 >= rows.shape[0]
 
 
+
+@njit(cache=True)
+def sample_motion(st, rows, t, w, vel, v_prev, inv_dt, g, R, out):
+    """:func:`sample` of the motion over the last physics step: body rates ``w`` (rad/s, body), the specific
+    force from the world velocity's change ``(vel - v_prev) inv_dt`` plus gravity ``g`` on z, turned into the
+    body frame by ``R`` (row-major, body -> world; hal.geometry.to_body's sums)."""
+    ax = (vel[0] - v_prev[0]) * inv_dt
+    ay = (vel[1] - v_prev[1]) * inv_dt
+    az = (vel[2] - v_prev[2]) * inv_dt + g
+    return sample(st, rows, t, w[0], w[1], w[2], R[0] * ax + R[3] * ay + R[6] * az,
+                  R[1] * ax + R[4] * ay + R[7] * az, R[2] * ax + R[5] * ay + R[8] * az, out)
+
+
 _warm = False
 
 
@@ -62,4 +75,6 @@ def warm_up() -> None:
         return
     st = np.zeros(N_ST)
     sample(st, np.zeros((2, 9)), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81, np.zeros(6))
+    sample_motion(st, np.zeros((2, 9)), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0, 9.81,
+                  (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), np.zeros(6))
     _warm = True

@@ -329,3 +329,15 @@ def test_the_estimate_is_one_object_until_the_state_changes_and_always_the_curre
             est.reset((0.5, -0.5, 0.3), 0.7)
         changed += est.estimate() != e
     assert changed > 1000  # the mutations moved the estimate: the check above could fail
+
+
+def test_the_compiled_world_velocity_is_hal_geometry_bit_for_bit():
+    from gatenav.hal.geometry import rowmajor_from_quat, to_world
+
+    rng = np.random.default_rng(6)
+    fe = np.zeros(FK.N_FE)
+    for _ in range(2000):
+        q = rng.standard_normal(4)
+        fe[FK.QX:FK.QW + 1] = q / np.linalg.norm(q)
+        v = tuple(rng.normal(0.0, 2.0, 3).tolist())
+        assert FK.to_world(fe, *v) == to_world(rowmajor_from_quat(*fe[FK.QX:FK.QW + 1].tolist()), v)

@@ -46,7 +46,7 @@ from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
 
 from . import ekf_step, front_kernel
-from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_MAHONY, FEEDBACK_NONE, FG_N, FG_SUM,
+from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_NONE, FG_N, FG_SUM,
                            IMU_DT, PG_SUM, QW, QX, RATE_P, RATE_R, ROLL, T, YAW)
 
 _front_on_imu = front_kernel.on_imu

@@ -59,6 +59,20 @@ def rpy_into(fe):
     fe[YAW] = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
 
 
+
+@njit(cache=True)
+def to_world(fe, vx, vy, vz):
+    """R v for the attitude's R (body -> world): hal.geometry.to_world(rowmajor_from_quat(q), v), its
+    products and sums in its order (the kalman filter's body velocity in the world frame)."""
+    qx, qy, qz, qw = fe[QX], fe[QY], fe[QZ], fe[QW]
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+    r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+    r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
+    return (r00 * vx + r01 * vy + r02 * vz, r10 * vx + r11 * vy + r12 * vz, r20 * vx + r21 * vy + r22 * vz)
+
 @njit(cache=True)
 def _mahony_feedback(fe, gx, gy, gz, ax, ay, az):
     nrm2 = ax * ax + ay * ay + az * az
@@ -167,4 +181,5 @@ def warm_up() -> None:
         on_imu(fe, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81)
         on_imu_array(fe, 0.0, np.zeros(6))
     rpy_into(fe)
+    to_world(fe, 0.0, 0.0, 0.0)
     _warm = True

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gatenav.hal.geometry import GRAVITY, rowmajor_from_quat, to_world
+from gatenav.hal.geometry import GRAVITY
 from gatenav.hal.types import Vec3
 
 from . import front_kernel, kalman_kernel
@@ -315,7 +315,8 @@ class KalmanEstimator(OnboardEstimator):
         self._healthy = status == kalman_kernel.HEALTHY
 
     def _world_velocity(self, v: Vec3) -> Vec3:
-        return to_world(rowmajor_from_quat(*self._quat()), v)
+        # to_world(rowmajor_from_quat(q), v), compiled: every estimate asks
+        return front_kernel.to_world(self._fe, float(v[0]), float(v[1]), float(v[2]))
 
     def _body_velocity(self, v: Vec3) -> Vec3:
         return v

@@ -15,13 +15,12 @@ the firmware's pitch command is our -pitch and its yaw command our -yaw.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import pid_kernel
-from .commander import ABS, DISABLE, VELOCITY, ControlSetpoint
+from .commander import ABS, DISABLE, ControlSetpoint
 from .config import FirmwareConfig
 from .pid import Pid
 

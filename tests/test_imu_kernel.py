@@ -341,3 +341,21 @@ def test_the_compiled_world_velocity_is_hal_geometry_bit_for_bit():
         fe[FK.QX:FK.QW + 1] = q / np.linalg.norm(q)
         v = tuple(rng.normal(0.0, 2.0, 3).tolist())
         assert FK.to_world(fe, *v) == to_world(rowmajor_from_quat(*fe[FK.QX:FK.QW + 1].tolist()), v)
+
+
+def test_the_sums_are_handed_over_once_and_cleared():
+    fe = np.zeros(FK.N_FE)
+    fe[FK.QW] = fe[FK.ACC_SCALE] = 1.0
+    fe[FK.IMU_DT] = 1.0 / IMU_HZ
+    samples = [(0.1, -0.2, 0.3, 0.5, 0.0, GRAVITY), (0.2, 0.1, -0.1, 0.0, 0.4, GRAVITY + 0.1)]
+    for k, s in enumerate(samples):
+        FK.on_imu(fe, k / IMU_HZ, *s)
+    n, *sums = FK.take_prediction_sums(fe)
+    assert n == 2.0
+    assert sums == [samples[0][3] + samples[1][3], samples[0][4] + samples[1][4], samples[0][5] + samples[1][5],
+                    samples[0][0] + samples[1][0], samples[0][1] + samples[1][1], samples[0][2] + samples[1][2]]
+    assert FK.take_prediction_sums(fe) == (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # taken: cleared
+    n, fx, fy, p, q = FK.take_flow_sums(fe)
+    assert (n, fx, fy, p, q) == (2.0, 0.1 + 0.2, -0.2 + 0.1, 0.2, 0.1)
+    # none since: the count says so and the latest rates stand in
+    assert FK.take_flow_sums(fe) == (0.0, 0.0, 0.0, 0.2, 0.1)

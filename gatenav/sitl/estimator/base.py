@@ -51,6 +51,8 @@ from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_N
 
 _front_on_imu = front_kernel.on_imu
 _front_on_imu_array = front_kernel.on_imu_array
+_take_prediction_sums = front_kernel.take_prediction_sums
+_take_flow_sums = front_kernel.take_flow_sums
 
 if TYPE_CHECKING:  # annotations only: gatenav.sitl imports this package, not the other way round
     from gatenav.sitl.config import EstimatorConfig, FlowConfig
@@ -462,14 +464,12 @@ class OnboardEstimator:
         if tl is not None and dt <= 0.0:
             return
         self._t_predict = t
-        fe = self._fe
-        a0, a1, a2, n, g0, g1, g2 = fe[ACC_SUM:PG_SUM + 3].tolist()  # the sums, their count, the gyro sums
+        n, a0, a1, a2, g0, g1, g2 = _take_prediction_sums(self._fe)  # cleared there when n > 0
         fresh = n > 0
         if fresh:
             inv = 1.0 / n
             self._acc_last = (a0 * inv, a1 * inv, a2 * inv)
             self._gyro_last = (g0 * inv, g1 * inv, g2 * inv)
-            fe[ACC_SUM:PG_SUM + 3] = 0.0
         if not self.calibrated:
             return
         if dt > MAX_PREDICT_DT_S:
@@ -635,14 +635,10 @@ class OnboardEstimator:
     def on_flow(self, s: FlowSample) -> None:
         """A flow sample: both axes in one update (``mm_flow.c`` model)."""
         self._est = None
-        fe = self._fe
-        f0, f1, _, n = fe[FG_SUM:FG_N + 1].tolist()
+        n, f0, f1, wx, wy = _take_flow_sums(self._fe)  # cleared there when n > 0
         if n > 0:
             inv = 1.0 / n
             wx, wy = f0 * inv, f1 * inv
-            fe[FG_SUM:FG_N + 1] = 0.0
-        else:
-            wx, wy = fe[RATE_P:RATE_P + 2].tolist()
         if not s.valid:
             self.rejected["flow"] += 1
             q, qmin = s.squal, self.flow_cfg.squal_threshold

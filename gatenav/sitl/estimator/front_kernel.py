@@ -158,6 +158,29 @@ def on_imu(fe, t, gx, gy, gz, ax, ay, az):
     return OK
 
 
+
+@njit(cache=True)
+def take_prediction_sums(fe):
+    """The prediction's sums since the last one: (count, accelerometer x3, gyro x3), cleared when there were any."""
+    n = fe[ACC_N]
+    out = (n, fe[ACC_SUM], fe[ACC_SUM + 1], fe[ACC_SUM + 2], fe[PG_SUM], fe[PG_SUM + 1], fe[PG_SUM + 2])
+    if n > 0.0:
+        for i in range(ACC_SUM, PG_SUM + 3):
+            fe[i] = 0.0
+    return out
+
+
+@njit(cache=True)
+def take_flow_sums(fe):
+    """The flow update's gyro sums since the last one: (count, x, y), cleared when there were any, and the
+    latest rates p, q (the flow's rates when there were none)."""
+    n = fe[FG_N]
+    out = (n, fe[FG_SUM], fe[FG_SUM + 1], fe[RATE_P], fe[RATE_Q])
+    if n > 0.0:
+        for i in range(FG_SUM, FG_N + 1):
+            fe[i] = 0.0
+    return out
+
 @njit(cache=True)
 def on_imu_array(fe, t, s):
     """:func:`on_imu` with the sample as an array (gyro x3, accelerometer x3): the simulation's path."""
@@ -182,4 +205,6 @@ def warm_up() -> None:
         on_imu_array(fe, 0.0, np.zeros(6))
     rpy_into(fe)
     to_world(fe, 0.0, 0.0, 0.0)
+    take_prediction_sums(fe)
+    take_flow_sums(fe)
     _warm = True

@@ -198,7 +198,7 @@ class KalmanEstimator(OnboardEstimator):
             ax = ay = 0.0
         kd = ROTOR_DRAG_PER_S if flying else 0.0
         ekf = self._ekf
-        qx, qy, qz, qw = self._quat()
+        qx, qy, qz, qw = self._q4.tolist()
         kalman_kernel.propagate(ekf.x, ekf.P, self._F, self._qdiag, qx, qy, qz, qw,
                                 ax, ay, az, wx, wy, wz, dt, kd, fresh)
 

@@ -34,12 +34,11 @@ class MahonyEstimator(OnboardEstimator):
     _feedback_kind = FEEDBACK_MAHONY  # front_kernel's copy of _gyro_feedback below
 
     def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):
-        self._two_kp = 2.0 * cfg.mahony_kp
-        self._two_ki = 2.0 * cfg.mahony_ki
         self._sigma_a2 = cfg.acc_process_std_mps2**2
         self._u = np.zeros((3, 1))
         super().__init__(cfg, flow_cfg, imu_rate_hz)
-        self._fe[TWO_KP], self._fe[TWO_KI] = self._two_kp, self._two_ki
+        # the gains live in the front end's array, where the kernel and _gyro_feedback read them
+        self._fe[TWO_KP], self._fe[TWO_KI] = 2.0 * cfg.mahony_kp, 2.0 * cfg.mahony_ki
 
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         super().reset(position, yaw)
@@ -65,7 +64,7 @@ class MahonyEstimator(OnboardEstimator):
             ey = az * hvx - ax * hvz
             ez = ax * hvy - ay * hvx
             fe = self._fe
-            tki = self._two_ki
+            tki = float(fe[TWO_KI])
             if tki > 0.0:
                 kd = tki * self._imu_dt
                 ix, iy, iz = fe[INTEG:INTEG + 3].tolist()
@@ -78,7 +77,7 @@ class MahonyEstimator(OnboardEstimator):
                 gz += iz
             else:
                 fe[INTEG:INTEG + 3] = 0.0
-            tkp = self._two_kp
+            tkp = float(fe[TWO_KP])
             gx += tkp * ex
             gy += tkp * ey
             gz += tkp * ez

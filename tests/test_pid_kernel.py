@@ -324,3 +324,25 @@ def test_one_actuate_call_is_the_motors_the_battery_step_and_the_world_wrench(wo
         assert [list(v) for v in got] == [list(v) for v in want]
         assert b_fused.used == b_parts.used
     assert b_fused.used > 0.0
+
+
+def test_the_tuple_calls_are_the_scalar_kernels_bit_for_bit(world):
+    """What the physics tick calls with the tuples it holds: actuate_tuples is actuate with them unpacked,
+    body_frame is hal.geometry.to_body of the velocity and of the angular velocity."""
+    from gatenav.hal.geometry import to_body
+
+    cfg = VehicleConfig()
+    a, b = Vehicle(cfg, world, 0.002), Vehicle(cfg, world, 0.002)
+    rng = np.random.default_rng(8)
+    draw_a, draw_b = np.zeros(1), np.zeros(1)
+    for _ in range(300):
+        pwm = tuple(int(x) for x in rng.integers(0, 65536, 4))
+        R = tuple(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rng.normal(0, 0.5, 3).tolist())))
+        pos = tuple(rng.uniform(0.0, 0.5, 3).tolist())
+        vb = tuple(rng.normal(0, 1, 3).tolist())
+        got = VK.actuate_tuples(a._prm, a.rpm, pwm, draw_a, 0.002, R, pos, vb)
+        want = VK.actuate(b._prm, b.rpm, *pwm, draw_b, 0.002, R, pos[2], *vb)
+        assert got == want and a.rpm.tolist() == b.rpm.tolist() and draw_a[0] == draw_b[0]
+        vel, omega = tuple(rng.normal(0, 2, 3).tolist()), tuple(rng.normal(0, 5, 3).tolist())
+        assert VK.body_frame(R, vel, omega) == (to_body(R, vel), to_body(R, omega))
+    assert draw_a[0] > 0.0

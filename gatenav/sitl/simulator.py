@@ -56,7 +56,7 @@ import numpy as np
 import pybullet as p
 
 from gatenav.hal.config_base import ConfigError
-from gatenav.hal.geometry import GRAVITY, rpy_from_rowmajor, to_body
+from gatenav.hal.geometry import GRAVITY, rpy_from_rowmajor
 from gatenav.hal.interfaces import ByteStream
 from gatenav.hal.types import FlowSample, Frame, ImuSample, RangeSample, StateEstimate, TruthState, VehicleEvent
 
@@ -74,6 +74,7 @@ from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
 from .schedule import Schedule
 from .vehicle import Vehicle
+from .vehicle_kernel import body_frame as _body_frame
 from .world import build_world, load_world, start_blocked_by
 
 if TYPE_CHECKING:
@@ -359,13 +360,12 @@ class Simulation:
         vel, omega = p.getBaseVelocity(self.body, physicsClientId=c)
         R = p.getMatrixFromQuaternion(quat)
         self._state = (pos, quat, vel, omega, R)
-        self._v_body = to_body(R, vel)
-        self._w_body = to_body(R, omega)
+        self._v_body, self._w_body = _body_frame(R, vel, omega)
         return self._state
 
     def truth(self) -> TruthState:
         pos, quat, vel, omega, R = self._state
-        return TruthState(self.t, tuple(pos), tuple(vel), rpy_from_rowmajor(R), to_body(R, omega))
+        return TruthState(self.t, tuple(pos), tuple(vel), rpy_from_rowmajor(R), self._w_body)
 
     def estimate(self) -> StateEstimate:
         return self.estimator.estimate()

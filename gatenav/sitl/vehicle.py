@@ -22,7 +22,7 @@ from . import vehicle_kernel
 
 _step_motors = vehicle_kernel.step_motors
 _wrench_world = vehicle_kernel.wrench_world
-_actuate = vehicle_kernel.actuate
+_actuate_tuples = vehicle_kernel.actuate_tuples
 _NO_BATTERY = np.zeros(0)
 
 # Deck placement used for the inertia budget (Bitcraze mechanical drawings, rounded): the AI-deck
@@ -135,8 +135,7 @@ class Vehicle:
     def actuate(self, pwm, pos, R: tuple, v_body, draw: np.ndarray = _NO_BATTERY) -> None:
         """One tick's :meth:`step_motors`, the battery's draw (``draw``: ``BatteryModel.draw``) and
         :meth:`apply`, in one compiled call."""
-        force, torque = _actuate(self._prm, self.rpm, pwm[0], pwm[1], pwm[2], pwm[3], draw, self.dt, R, pos[2],
-                                 v_body[0], v_body[1], v_body[2])
+        force, torque = _actuate_tuples(self._prm, self.rpm, pwm, draw, self.dt, R, pos, v_body)
         c = self.client
         p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
         p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)

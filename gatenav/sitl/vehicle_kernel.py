@@ -110,6 +110,24 @@ def actuate(prm, rpm, pwm0, pwm1, pwm2, pwm3, draw, dt, R, z, vbx, vby, vbz):
     return wrench_world(prm, rpm, R, z, vbx, vby, vbz)
 
 
+
+@njit(cache=True)
+def actuate_tuples(prm, rpm, pwm, draw, dt, R, pos, v_body):
+    """:func:`actuate` with the PWMs, the position and the body velocity as the tuples the simulation holds
+    (one call from Python without unpacking them there)."""
+    return actuate(prm, rpm, pwm[0], pwm[1], pwm[2], pwm[3], draw, dt, R, pos[2], v_body[0], v_body[1], v_body[2])
+
+
+@njit(cache=True)
+def body_frame(R, vel, omega):
+    """(R^T vel, R^T omega): the world velocity and angular velocity in the body frame (R row-major, body ->
+    world; hal.geometry.to_body's products, summed in its order)."""
+    return ((R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2], R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2],
+             R[2] * vel[0] + R[5] * vel[1] + R[8] * vel[2]),
+            (R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2], R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
+             R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2]))
+
+
 _warm = False
 
 
@@ -129,4 +147,6 @@ def warm_up() -> None:
     wrench_world(prm, rpm, R, 0.1, 0.0, 0.0, 0.0)
     for draw in (np.zeros(0), np.zeros(1)):
         actuate(prm, rpm, 0, 0, 0, 0, draw, 0.002, R, 0.1, 0.0, 0.0, 0.0)
+        actuate_tuples(prm, rpm, (0, 0, 0, 0), draw, 0.002, R, (0.0, 0.0, 0.1), (0.0, 0.0, 0.0))
+    body_frame(R, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     _warm = True

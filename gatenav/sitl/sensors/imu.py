@@ -72,22 +72,25 @@ class ImuModel:
 
     def sample_into(self, t: float, wx: float, wy: float, wz: float, fx: float, fy: float, fz: float,
                     out: np.ndarray) -> None:
-        """:meth:`sample` written into ``out`` (6 float64: gyro, accelerometer), no objects made: the
-        simulation's 500 Hz path."""
+        """:meth:`sample` written into ``out`` (6 float64: gyro, accelerometer), no objects made."""
         if self._spent:
-            self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
-            self._st[imu_kernel.I] = 0.0
+            self._next_block()
         self._spent = _sample(self._st, self._rows, t, wx, wy, wz, fx, fy, fz, out)
 
     def sample_motion(self, t: float, w_body: Vec3, vel: Vec3, v_prev: Vec3, inv_dt: float, R: tuple,
                       out: np.ndarray) -> None:
         """:meth:`sample_into` of the motion over the last physics step (``imu_kernel.sample_motion``): body
         rates ``w_body``, the specific force from the world velocity's change (``vel`` - ``v_prev``) x
-        ``inv_dt`` plus gravity, in the body frame of ``R`` (row-major, body -> world)."""
+        ``inv_dt`` plus gravity, in the body frame of ``R`` (row-major, body -> world): the simulation's 500 Hz
+        path."""
         if self._spent:
-            self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
-            self._st[imu_kernel.I] = 0.0
+            self._next_block()
         self._spent = _sample_motion(self._st, self._rows, t, w_body, vel, v_prev, inv_dt, GRAVITY, R, out)
+
+    def _next_block(self) -> None:
+        """The next block of noise rows, drawn when the last one is used up (as late as the Python model drew it)."""
+        self._rows = self.rng.standard_normal((NOISE_BLOCK, 9))
+        self._st[imu_kernel.I] = 0.0
 
     def sample(self, t: float, gyro_true: Vec3, acc_true: Vec3) -> ImuSample:
         """What the sensor reads at ``t`` for true body rates (rad/s) and specific force (m/s^2, body)."""

@@ -250,10 +250,19 @@ def test_front_kernel_is_the_python_front_end_bit_for_bit(mahony):
 
 
 class PythonMahony(MahonyEstimator):
-    """Mahony with its feedback left to Python (as a filter whose feedback the kernel does not know)."""
+    """Mahony with its feedback in Python (the reference's), as a filter whose feedback the kernel does not
+    know: the estimator runs it between the kernel's two halves."""
 
     mode = "mahony_python"
     _feedback_kind = None
+
+    def _gyro_feedback(self, gx, gy, gz, ax, ay, az):
+        fe = self._fe
+        ref = RefFrontEnd(self._quat(), None, None, self._imu_dt, (float(fe[FK.TWO_KP]), float(fe[FK.TWO_KI])))
+        ref.ifx, ref.ify, ref.ifz = fe[FK.INTEG:FK.INTEG + 3].tolist()
+        out = ref.feedback(gx, gy, gz, ax, ay, az)
+        fe[FK.INTEG:FK.INTEG + 3] = (ref.ifx, ref.ify, ref.ifz)
+        return out
 
 
 def _fly(est: OnboardEstimator, seed: int) -> list:

@@ -422,34 +422,9 @@ class OnboardEstimator:
             if self._cal_n >= self._n_cal:
                 self._finish_calibration()
             return
-        # a filter whose feedback front_kernel does not know: front_kernel.on_imu's steps, in Python
-        b = self.gyro_bias
-        gx -= b[0]
-        gy -= b[1]
-        gz -= b[2]
-        k = self.acc_scale
-        ax *= k
-        ay *= k
-        az *= k
-        fe[RATE_P:RATE_R + 1] = (gx, gy, gz)
-        fe[ACC_SUM:ACC_SUM + 3] += (ax, ay, az)
-        fe[ACC_N] += 1.0
-        fe[PG_SUM:PG_SUM + 3] += (gx, gy, gz)
-        fe[FG_SUM:FG_SUM + 3] += (gx, gy, gz)
-        fe[FG_N] += 1.0
-        gx, gy, gz = self._gyro_feedback(gx, gy, gz, ax, ay, az)
-        # q <- q (x) (1, omega dt / 2), normalised (kalman: the nominal attitude between predictions)
-        qx, qy, qz, qw = self._quat()
-        hd = 0.5 * self._imu_dt
-        gx *= hd
-        gy *= hd
-        gz *= hd
-        nw = qw - qx * gx - qy * gy - qz * gz
-        nx = qx + qw * gx + qy * gz - qz * gy
-        ny = qy + qw * gy - qx * gz + qz * gx
-        nz = qz + qw * gz + qx * gy - qy * gx
-        rn = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self._set_quat(nx * rn, ny * rn, nz * rn, nw * rn)
+        # a filter whose feedback front_kernel does not know: its feedback between the kernel's two halves
+        gx, gy, gz, ax, ay, az = front_kernel.correct_and_sum(fe, t, gx, gy, gz, ax, ay, az)
+        front_kernel.integrate(fe, *self._gyro_feedback(gx, gy, gz, ax, ay, az))
 
     # ------------------------------------------------------------------ prediction
 

@@ -108,12 +108,9 @@ def _mahony_feedback(fe, gx, gy, gz, ax, ay, az):
 
 
 @njit(cache=True)
-def on_imu(fe, t, gx, gy, gz, ax, ay, az):
-    """One calibrated IMU sample (gyro rad/s, accelerometer m/s^2, body frame) into the front end; the
-    attitude read-out follows. DROPPED (nothing changed) for a NaN or inf in it."""
-    chk = gx + gy + gz + ax + ay + az
-    if chk - chk != 0.0:  # NaN or inf somewhere
-        return DROPPED
+def correct_and_sum(fe, t, gx, gy, gz, ax, ay, az):
+    """A calibrated sample's first half: its time, the bias and scale taken off, the rates and the sums for
+    the prediction and the flow update; returns the corrected gyro and accelerometer."""
     fe[T] = t
     gx -= fe[BIAS]
     gy -= fe[BIAS + 1]
@@ -137,9 +134,14 @@ def on_imu(fe, t, gx, gy, gz, ax, ay, az):
     fe[FG_SUM + 1] += gy
     fe[FG_SUM + 2] += gz
     fe[FG_N] += 1.0
-    if fe[FEEDBACK] == FEEDBACK_MAHONY:
-        gx, gy, gz = _mahony_feedback(fe, gx, gy, gz, ax, ay, az)
-    # q <- q (x) (1, omega dt / 2), normalised (kalman: the nominal attitude between predictions)
+    return gx, gy, gz, ax, ay, az
+
+
+@njit(cache=True)
+def integrate(fe, gx, gy, gz):
+    """A sample's second half: the attitude turned by the fed-back rate over one IMU step, and its
+    roll/pitch/yaw. q <- q (x) (1, omega dt / 2), normalised (kalman: the nominal attitude between
+    predictions)."""
     qx, qy, qz, qw = fe[QX], fe[QY], fe[QZ], fe[QW]
     hd = 0.5 * fe[IMU_DT]
     gx *= hd
@@ -155,8 +157,21 @@ def on_imu(fe, t, gx, gy, gz, ax, ay, az):
     fe[QZ] = nz * rn
     fe[QW] = nw * rn
     rpy_into(fe)
-    return OK
 
+
+@njit(cache=True)
+def on_imu(fe, t, gx, gy, gz, ax, ay, az):
+    """One calibrated IMU sample (gyro rad/s, accelerometer m/s^2, body frame) into the front end: its
+    correction and sums, the feedback ``fe[FEEDBACK]`` names, the attitude and its read-out. DROPPED
+    (nothing changed) for a NaN or inf in it."""
+    chk = gx + gy + gz + ax + ay + az
+    if chk - chk != 0.0:  # NaN or inf somewhere
+        return DROPPED
+    gx, gy, gz, ax, ay, az = correct_and_sum(fe, t, gx, gy, gz, ax, ay, az)
+    if fe[FEEDBACK] == FEEDBACK_MAHONY:
+        gx, gy, gz = _mahony_feedback(fe, gx, gy, gz, ax, ay, az)
+    integrate(fe, gx, gy, gz)
+    return OK
 
 
 @njit(cache=True)
@@ -205,6 +220,7 @@ def warm_up() -> None:
         on_imu_array(fe, 0.0, np.zeros(6))
     rpy_into(fe)
     to_world(fe, 0.0, 0.0, 0.0)
+    integrate(fe, *correct_and_sum(fe, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81)[:3])
     take_prediction_sums(fe)
     take_flow_sums(fe)
     _warm = True

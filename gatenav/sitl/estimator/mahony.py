@@ -11,7 +11,6 @@ terms and without the ToF gate; :meth:`set_flying` changes nothing here.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,7 +30,7 @@ class MahonyEstimator(OnboardEstimator):
 
     mode = "mahony"
     n_states = 6
-    _feedback_kind = FEEDBACK_MAHONY  # front_kernel's copy of _gyro_feedback below
+    _feedback_kind = FEEDBACK_MAHONY  # sensfusion6.c sensfusion6UpdateQImpl's feedback: front_kernel._mahony_feedback
 
     def __init__(self, cfg: EstimatorConfig, flow_cfg: FlowConfig, imu_rate_hz: float):
         self._sigma_a2 = cfg.acc_process_std_mps2**2
@@ -45,43 +44,6 @@ class MahonyEstimator(OnboardEstimator):
         self._fe[INTEG:INTEG + 3] = 0.0  # integral feedback
 
     # ------------------------------------------------------------------ attitude
-
-    def _gyro_feedback(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float) -> Vec3:
-        """sensfusion6.c sensfusion6UpdateQImpl's feedback (gyro already in rad/s). The flights run
-        ``front_kernel``'s compiled copy; this one is its reference (and a subclass's starting point)."""
-        nrm2 = ax * ax + ay * ay + az * az
-        if nrm2 > 0.0:
-            qx, qy, qz, qw = self._quat()
-            rn = 1.0 / math.sqrt(nrm2)
-            ax *= rn
-            ay *= rn
-            az *= rn
-            # half the estimated gravity direction in the body frame
-            hvx = qx * qz - qw * qy
-            hvy = qw * qx + qy * qz
-            hvz = qw * qw - 0.5 + qz * qz
-            ex = ay * hvz - az * hvy
-            ey = az * hvx - ax * hvz
-            ez = ax * hvy - ay * hvx
-            fe = self._fe
-            tki = float(fe[TWO_KI])
-            if tki > 0.0:
-                kd = tki * self._imu_dt
-                ix, iy, iz = fe[INTEG:INTEG + 3].tolist()
-                ix += kd * ex
-                iy += kd * ey
-                iz += kd * ez
-                fe[INTEG:INTEG + 3] = (ix, iy, iz)
-                gx += ix
-                gy += iy
-                gz += iz
-            else:
-                fe[INTEG:INTEG + 3] = 0.0
-            tkp = float(fe[TWO_KP])
-            gx += tkp * ex
-            gy += tkp * ey
-            gz += tkp * ez
-        return gx, gy, gz
 
     # ------------------------------------------------------------------ prediction
 

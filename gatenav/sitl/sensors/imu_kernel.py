@@ -5,6 +5,9 @@ and an ``ImuSample``); here it is one call that writes six floats into an array.
 the plain-float code it replaced, operation for operation and in the same order (a flight stays bit
 for bit the one it flew; ``tests/test_imu_kernel.py`` keeps that code as the reference).
 
+The R^T v sums in :func:`sample_motion` are hal.geometry.to_body's, written out here: a kernel calls only
+kernels of its own file (``gatenav/sitl/kernels.py`` says why).
+
 ``st`` is a float64 array indexed by the constants below; ``rows`` the (NOISE_BLOCK, 9) block of
 standard normal draws (gyro x3, accelerometer x3, gyro bias walk x3), refilled by the caller when
 :func:`sample` says the block is used up.

@@ -9,7 +9,8 @@ prints, per device, its calls, its per-call median and median x calls per simula
 median is what a burst on a shared VM moves least; the mean beside it shows the bursts and, for
 the GAP8, the waits for the AI-deck worker). The wrapper adds ~0.1 us a call; the real-time factor
 printed is the instrumented run's. What the devices leave out (the mission, IBVS, the HAL reads
-and the flight log, between the loop's calls) is the rest of the wall time.
+and the flight log, between the loop's calls) is the rest of the wall time: the last line, the
+instrumented wall time less the devices' means.
 """
 
 from __future__ import annotations
@@ -76,6 +77,12 @@ def main(argv: list[str] | None = None) -> None:
         total += est
         print(f"{name:34s} {n:7d} {med:10.2f} {est:13.2f} {mean:8.2f}")
     print(f"{'sum of the medians':34s} {'':7s} {'':10s} {total:13.2f}")
+    # the rest of the wall time: the mission, IBVS, the HAL's reads and the flight log between the loop's
+    # calls, plus the loop's own dispatch (the instrumented run's: the wrapper's ~0.1 us a call is in it)
+    wall = 1e3 / summary["real_time_factor"]
+    means = sum(r[4] for r in rows)
+    print(f"{'the devices (their means)':34s} {'':7s} {'':10s} {means:13.2f}")
+    print(f"{'everything else':34s} {'':7s} {'':10s} {wall - means:13.2f}   (of {wall:.1f} ms per sim s)")
 
 
 if __name__ == "__main__":

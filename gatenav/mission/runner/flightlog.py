@@ -12,9 +12,9 @@ the end, each flush one ``write`` of whole rows, so a killed process leaves
 every row up to its last flush. The rows are also kept in memory for the
 summary and the plot; the runner's mission time limit bounds them (600 s:
 60,000 rows at 100 Hz, ~1.2 kB each as Python objects, ~70 MB). ``write_csv``
-and the stream format rows the same way (``csv.writer``, ``repr`` floats,
-``\r\n``), so the streamed file is byte-identical to one written after the
-flight.
+and the stream format rows the same way (:class:`RowFormatter`: CSV as
+``csv.writer`` writes it, ``\r\n``, floats with 9 significant digits), so the
+streamed file is byte-identical to one written after the flight.
 """
 
 from __future__ import annotations
@@ -45,6 +45,75 @@ HOVER_SETTLE_S = 1.0
 # a streamed log reaches the disk at least this often (vehicle time): a kill loses at most this much
 FLUSH_EVERY_S = 1.0
 
+# Floats are written with 9 significant digits (nm on a position, 1e-9 s on the clock: finer than any sensor the
+# log records), not Python's shortest round-trip repr: repr's 17-digit decimals were ~60 us of a 40-column row,
+# ~6 ms per simulated second at 100 Hz, 15 % of an oracle flight (docs/sitl.md, "The flight log's rows").
+# The summary is computed from the rows in memory, at full precision.
+FLOAT_FORMAT = "%.9g"
+# csv.writer (QUOTE_MINIMAL) quotes a field holding one of these
+_QUOTE_CHARS = frozenset(',"\r\n')
+_SAFE_STRINGS_MAX = 4096  # strings remembered as needing no quotes (phase and setpoint names repeat)
+
+
+class RowFormatter:
+    """Rows -> CSV lines, the bytes ``csv.writer`` (default dialect) would write for the same fields with
+    every float (and numpy float) given as ``FLOAT_FORMAT`` first.
+
+    A row's field types pick a format string, made once per type signature (a flight's rows have one or
+    two); a row whose strings need quotes, or a field of a type the fast path does not know, goes through
+    ``csv.writer`` itself. ``tests/test_flightlog.py`` compares the two on random rows."""
+
+    def __init__(self) -> None:
+        self._formats: dict[tuple, tuple[str | None, tuple[int, ...]]] = {}
+        self._safe: set[str] = set()
+        self._buf = io.StringIO(newline="")
+        self._csv = csv.writer(self._buf)
+
+    def line(self, row) -> str:
+        if type(row) is not tuple:
+            row = tuple(row)
+        key = tuple(map(type, row))
+        entry = self._formats.get(key)
+        if entry is None:
+            entry = self._formats[key] = self._compile(key)
+        fmt, strings = entry
+        if fmt is not None:
+            safe = self._safe
+            for i in strings:
+                s = row[i]
+                if s not in safe:
+                    if not _QUOTE_CHARS.isdisjoint(s):
+                        return self.slow_line(row)
+                    if len(safe) < _SAFE_STRINGS_MAX:
+                        safe.add(s)
+            return fmt % row
+        return self.slow_line(row)
+
+    def slow_line(self, row) -> str:
+        """The reference: ``csv.writer`` on the row with its floats formatted first."""
+        self._csv.writerow([FLOAT_FORMAT % v if isinstance(v, (float, np.floating)) else v for v in row])
+        out = self._buf.getvalue()
+        self._buf.seek(0)
+        self._buf.truncate()
+        return out
+
+    @staticmethod
+    def _compile(types: tuple) -> tuple[str | None, tuple[int, ...]]:
+        if len(types) < 2:  # csv.writer quotes a row's only field when it is empty
+            return None, ()
+        parts, strings = [], []
+        for i, t in enumerate(types):
+            if issubclass(t, (float, np.floating)):
+                parts.append(FLOAT_FORMAT)
+            elif t is str:
+                parts.append("%s")
+                strings.append(i)
+            elif t is int or (issubclass(t, np.integer) and not issubclass(t, np.bool_)):
+                parts.append("%d")
+            else:  # bools, None and anything else: csv.writer's own rules
+                return None, ()
+        return ",".join(parts) + "\r\n", tuple(strings)
+
 
 class CsvStream:
     """CSV rows to one or more files, buffered in memory and written as whole rows.
@@ -58,8 +127,8 @@ class CsvStream:
 
     def __init__(self, paths: list[Path], columns: tuple[str, ...], flush_every_s: float = FLUSH_EVERY_S,
                  keep_going: bool = False) -> None:
-        self._buf = io.StringIO(newline="")
-        self._writer = csv.writer(self._buf)
+        self._lines: list[str] = []
+        self._format = RowFormatter()
         self.flush_every_s = flush_every_s
         self.keep_going = keep_going
         self.paths = list(paths)
@@ -72,23 +141,23 @@ class CsvStream:
             self.close()
             raise
         self._last_flush_t = -math.inf
-        self._writer.writerow(columns)
+        self._lines.append(self._format.slow_line(columns))
         self.flush()
 
     def write(self, row: tuple) -> None:
-        self._writer.writerow(row)
+        self._lines.append(self._format.line(row))
         t = row[0]
         if not t - self._last_flush_t < self.flush_every_s:  # NaN time flushes too
             self.flush()
             self._last_flush_t = t
 
     def writerows(self, rows) -> None:
-        self._writer.writerows(rows)
+        line = self._format.line
+        self._lines.extend(line(r) for r in rows)
 
     def flush(self) -> None:
-        data = self._buf.getvalue().encode("utf-8")
-        self._buf.seek(0)
-        self._buf.truncate()
+        data = "".join(self._lines).encode("utf-8")
+        self._lines.clear()
         for path, fh in list(self._files.items()):
             try:
                 view = memoryview(data)

@@ -109,7 +109,7 @@ LOG_GZ = LOG + ".gz"
 def compress_log(run_dir: str | Path) -> Path | None:
     """Replace ``run_dir``/flightlog.csv by flightlog.csv.gz (gzip level 6, no name or time in the
     header: the same log gives the same bytes); None when there is no log. A full-battery log is
-    ~13 MB of 17-digit decimals at 100 Hz and gzips ~2.8x; the .gz is written beside it and
+    ~9 MB of 9-digit decimals at 100 Hz and gzips ~3x; the .gz is written beside it and
     renamed, so a kill leaves one whole file or the other."""
     src = Path(run_dir) / LOG
     if not src.exists():

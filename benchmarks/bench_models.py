@@ -4,7 +4,9 @@
     python benchmarks/bench_models.py --json out.json
 
 For frontnet, fcnn and crupi: median and p90 latency of one 160x160 frame in
-float torch, float onnxruntime and int8 onnxruntime (the shipped weights when
+float torch, float onnxruntime and int8 onnxruntime (as the detectors run it: the
+layers that sum few products as float sums, ``float_sums.py``; and the file's
+graph as it is, the same bits) (the shipped weights when
 present, else a freshly exported untrained net: same cost), one intra-op
 thread; the dummy in torch. Then training throughput (images/s, batch 64,
 forward + backward + Adam step, with and without the batched augmentation) on
@@ -71,7 +73,8 @@ def main(argv=None) -> int:
                     f = export_onnx(dt.model, Path(td) / f"{name}.onnx", name)
                     q = quantize_onnx(f, Path(td) / f"{name}_int8.onnx", calib)
                 cases["float onnxruntime"] = OnnxDetector(f, threads=1)
-                cases["int8 onnxruntime"] = OnnxDetector(q, threads=1)
+                cases["int8 onnxruntime"] = OnnxDetector(q, threads=1)  # few-product layers as float sums
+                cases["int8 file graph"] = OnnxDetector(q, threads=1, float_sums=False)  # the same bits, slower
             for case, det in cases.items():
                 med, p90 = _lat(lambda: det.raw(frame), args.n)
                 rows.append({"model": name, "backend": case, "median_ms": med, "p90_ms": p90,
@@ -103,11 +106,12 @@ def main(argv=None) -> int:
             train_rows.append({"model": name, "augment": with_aug, "images_per_s": ips, "threads": args.train_threads})
             print(f"train {name:9s} augment={with_aug!s:5s} {ips:6.0f} images/s ({args.train_threads} threads)",
                   flush=True)
-    print("\n| model | float torch (ms) | float onnxruntime (ms) | int8 onnxruntime (ms) |\n| --- | --- | --- | --- |")
+    print("\n| model | float torch (ms) | float onnxruntime (ms) | int8 onnxruntime (ms) | int8, the file's graph (ms) |"
+          "\n| --- | --- | --- | --- | --- |")
     for name in ("frontnet", "fcnn", "crupi", "dummy"):
         r = {x["backend"]: x for x in rows if x["model"] == name}
         cells = [f"{r[b]['median_ms']:.3f}" if b in r else "-" for b in ("float torch", "float onnxruntime",
-                                                                          "int8 onnxruntime")]
+                                                                          "int8 onnxruntime", "int8 file graph")]
         print(f"| {name} | " + " | ".join(cells) + " |")
     if args.json:
         Path(args.json).write_text(json.dumps({"latency": rows, "training": train_rows}, indent=1))

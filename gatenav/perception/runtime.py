@@ -9,7 +9,10 @@ and, for tools, ``predict(images)`` on a uint8 batch. Runtimes:
   would);
 * ``onnxruntime`` (``OnnxDetector``): a float or int8 (QDQ) ``.onnx`` file,
   one intra-op thread by default (the benchmark's setting). int8 is computed
-  exactly, as the GAP8 computes it (:func:`session_options`).
+  exactly, as the GAP8 computes it (:func:`session_options`); the layers that
+  sum few products run as float32 sums of the same integers, bit for bit the
+  same and ~30 % faster for Frontnet, 3-4x for the FCNN and Crupi
+  (``float_sums.py``; checked on probe images as the session is built).
 
 This module holds the implementations only and knows no names: the registry
 (``registry.shipped_weights``, model ids) tells them which file and which id.
@@ -141,21 +144,61 @@ def session_options(threads: int = 1, exact_int8: bool = True):
     return so
 
 
+def _probe_images(shape) -> list[np.ndarray]:
+    """Fixed inputs on which a rewritten graph must give the original's bits: uniform pixels (bright
+    neighbours under large weights), the same doubled (saturated input), black and white."""
+    dims = [d if isinstance(d, int) and d > 0 else 1 for d in shape] if shape else [1, 1, 160, 160]
+    rng = np.random.default_rng(0)
+    u = rng.random(dims, dtype=np.float32)
+    return [u, 2.0 * u, np.zeros(dims, np.float32), np.ones(dims, np.float32)]
+
+
+def _float_sums_session(ort, data: bytes, original, options):
+    """(session, layers moved) of ``data`` with its few-product int8 layers as float sums (``float_sums``),
+    or (None, 0) where nothing moves or the rewritten graph's bits differ from ``original``'s on the probes."""
+    from . import float_sums
+
+    try:
+        fast, moved = float_sums.rewrite(data)
+        if not moved:
+            return None, 0
+        session = ort.InferenceSession(fast, options, providers=["CPUExecutionProvider"],
+                                       disabled_optimizers=list(float_sums.DISABLED_OPTIMIZERS))
+    except Exception:  # a graph the rewrite does not understand, an onnxruntime without the option: as it is
+        return None, 0
+    inp = original.get_inputs()[0]
+    for x in _probe_images(inp.shape):
+        want = original.run(None, {inp.name: x})
+        got = session.run(None, {inp.name: x})
+        if len(want) != len(got) or not all(np.array_equal(a, b) for a, b in zip(want, got)):
+            return None, 0
+    return session, moved
+
+
 class OnnxDetector(_NetworkDetector):
     def __init__(self, path: str | Path, threads: int = 1, fallback_model_id: int = 0, what: str = "detector",
-                 exact_int8: bool = True) -> None:
+                 exact_int8: bool = True, float_sums: bool = True) -> None:
         """``fallback_model_id``: for a file written before the id was in its metadata; ``what``
-        starts the error message (``"<what> error: <path>: ..."``); ``exact_int8``: :func:`session_options`."""
+        starts the error message (``"<what> error: <path>: ..."``); ``exact_int8``: :func:`session_options`;
+        ``float_sums``: with ``exact_int8``, run the int8 layers that sum few products as float32 sums
+        (``float_sums.py``; the same bits, checked on probe images, else the file's graph as it is).
+        ``float_sum_layers`` says how many layers moved."""
         import onnxruntime as ort
 
         # the verified bytes; the session is built from these, not re-read. Not parsed with the onnx
         # package: its import (ml_dtypes) is ~1.2 s of every AI-deck worker's start-up, and onnxruntime
         # reads the same file and its metadata (a file that does not parse fails in the session)
         data = read_verified(path, what)
+        options = session_options(threads, exact_int8)
         try:
-            self.session = ort.InferenceSession(data, session_options(threads, exact_int8), providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
         except Exception as err:  # not a protobuf, or a graph that parses as one but is no valid model
             raise unreadable(path, "ONNX", err, what) from None
+        self.float_sum_layers = 0
+        if exact_int8 and float_sums:
+            fast, self.float_sum_layers = _float_sums_session(ort, data, self.session, options)
+            if fast is not None:
+                self.session = fast
         meta = {k.removeprefix(META_PREFIX): v for k, v in self.session.get_modelmeta().custom_metadata_map.items()
                 if k.startswith(META_PREFIX)}
         name = meta.get("model", "network")

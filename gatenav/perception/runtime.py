@@ -166,12 +166,17 @@ def _float_sums_session(ort, data: bytes, original, options):
                                        disabled_optimizers=list(float_sums.DISABLED_OPTIMIZERS))
     except Exception:  # a graph the rewrite does not understand, an onnxruntime without the option: as it is
         return None, 0
-    inp = original.get_inputs()[0]
-    for x in _probe_images(inp.shape):
-        want = original.run(None, {inp.name: x})
-        got = session.run(None, {inp.name: x})
-        if len(want) != len(got) or not all(np.array_equal(a, b) for a, b in zip(want, got)):
+    try:
+        inputs = original.get_inputs()
+        if len(inputs) != 1:
             return None, 0
+        for x in _probe_images(inputs[0].shape):
+            want = original.run(None, {inputs[0].name: x})
+            got = session.run(None, {inputs[0].name: x})
+            if len(want) != len(got) or not all(np.array_equal(a, b) for a, b in zip(want, got)):
+                return None, 0
+    except Exception:  # an input the probes do not fit: the file's graph as it is
+        return None, 0
     return session, moved
 
 

@@ -54,10 +54,10 @@ def test_frontnet_moves_its_stem_and_pool_and_keeps_the_rest_int8():
     fast, moved = float_sums.rewrite((WEIGHTS_DIR / "frontnet_int8.onnx").read_bytes())
     g = onnx.ModelProto.FromString(fast).graph
     ops = [n.op_type for n in g.node]
-    # the stem (5x5x1) and the three 3x3x32 layers; the 3x3x64 and 3x3x128 ones stay int8 (slower as floats)
-    assert moved == 4
+    # the stem (5x5x1, 25 products an output); the 3x3 layers (288 and more) stay int8
+    assert moved == 1
     float_convs = [n for n in g.node if n.op_type == "Conv" and n.input[1].startswith("gatenav_float_sums")]
-    assert len(float_convs) == 4 and ops.count("Conv") == 7
+    assert len(float_convs) == 1 and ops.count("Conv") == 7  # the other six still DQ -> Conv -> Q
     first = ops.index("Conv")
     assert ops[first:first + 4] == ["Conv", "MaxPool", "Mul", "QuantizeLinear"]  # the pool on the integer sums
     assert ops.count("MaxPool") == 1
@@ -91,7 +91,7 @@ def _one_conv_model(w: np.ndarray, bias: np.ndarray) -> bytes:
 
 def test_a_layer_whose_sums_could_pass_2_to_the_24_stays_int8():
     rng = np.random.default_rng(0)
-    w = rng.integers(-127, 128, (4, 8, 3, 3))
+    w = rng.integers(-127, 128, (4, 8, 3, 3))  # 72 products an output
     small = _one_conv_model(w, np.zeros(4))
     assert float_sums.rewrite(small)[1] == 1
     # the bound by hand: 255 * sum |w| of the worst channel, plus its bias
@@ -99,7 +99,7 @@ def test_a_layer_whose_sums_could_pass_2_to_the_24_stays_int8():
     big_bias = np.array([0, 0, 2 ** 24 - 100, 0])  # |b| alone nearly at the limit: the sum may not be exact
     assert float_sums.rewrite(_one_conv_model(w, big_bias))[1] == 0
     # more products per output than MAX_SUM_TERMS: left as it is (slower as a float convolution)
-    wide = rng.integers(-3, 4, (4, float_sums.MAX_SUM_TERMS // 9 + 1, 3, 3))
+    wide = rng.integers(-3, 4, (4, float_sums.MAX_SUM_TERMS // 9 + 1, 3, 3))  # 81 products an output
     assert float_sums.rewrite(_one_conv_model(wide, np.zeros(4)))[1] == 0
 
 

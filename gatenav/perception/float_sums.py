@@ -24,8 +24,9 @@ which are then no longer integers (a first version of this rewrite, on onnxrunti
 Frontnet's stem outputs so).
 
 Only layers that sum at most ``MAX_SUM_TERMS`` products are moved (measured, docs/models.md, "int8 run as
-float sums": Frontnet's 5x5x1 stem and 3x3x32 layers, 1.09 -> 0.80 ms; moving its 3x3x64 and 3x3x128 layers too
-made it slower, 0.91 ms). ``runtime.OnnxDetector`` builds the rewritten graph next to the original and uses it
+float sums"): with the caches cold, as in flight, Frontnet with its 5x5x1 stem moved ran 0.90-1.02 ms against
+0.95-1.13 with its 3x3x32 layers moved too and 1.21-1.29 for the file's graph; the FCNN and Crupi gain most from
+their layers of up to 72 products, and nothing more from the larger ones. ``runtime.OnnxDetector`` builds the rewritten graph next to the original and uses it
 only if both give the same bits on fixed probe images, so an onnxruntime whose optimiser fuses differently
 falls back to the original graph; ``tests/test_float_sums.py`` compares every shipped int8 file on real images.
 
@@ -40,7 +41,7 @@ import os
 
 import numpy as np
 
-MAX_SUM_TERMS = 288  # products per output (C_in x kh x kw) up to which a layer runs as float sums
+MAX_SUM_TERMS = 72  # products per output (C_in x kh x kw) up to which a layer runs as float sums
 EXACT_LIMIT = 2 ** 24  # float32 represents every integer below this
 DISABLED_OPTIMIZERS = ("ConvMulFusion",)
 _ONE = "gatenav_float_sums_one"

@@ -11,8 +11,8 @@ and, for tools, ``predict(images)`` on a uint8 batch. Runtimes:
   one intra-op thread by default (the benchmark's setting). int8 is computed
   exactly, as the GAP8 computes it (:func:`session_options`); the layers that
   sum few products run as float32 sums of the same integers, bit for bit the
-  same and ~30 % faster for Frontnet, 3-4x for the FCNN and Crupi
-  (``float_sums.py``; checked on probe images as the session is built).
+  same in ~30 % fewer instructions for Frontnet, 2-3x fewer for the FCNN and
+  Crupi (``float_sums.py``; checked on probe images as the session is built).
 
 This module holds the implementations only and knows no names: the registry
 (``registry.shipped_weights``, model ids) tells them which file and which id.
@@ -200,7 +200,7 @@ class OnnxDetector(_NetworkDetector):
         except Exception as err:  # not a protobuf, or a graph that parses as one but is no valid model
             raise unreadable(path, "ONNX", err, what) from None
         self.float_sum_layers = 0
-        if exact_int8 and float_sums:
+        if exact_int8 and float_sums and b"DequantizeLinear" in data:  # a QDQ (int8) graph: float files skip the parse
             fast, self.float_sum_layers = _float_sums_session(ort, data, self.session, options)
             if fast is not None:
                 self.session = fast

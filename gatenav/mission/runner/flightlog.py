@@ -46,8 +46,8 @@ HOVER_SETTLE_S = 1.0
 FLUSH_EVERY_S = 1.0
 
 # Floats are written with 9 significant digits (nm on a position, 1e-9 s on the clock: finer than any sensor the
-# log records), not Python's shortest round-trip repr: repr's 17-digit decimals were ~60 us of a 40-column row,
-# ~6 ms per simulated second at 100 Hz, 15 % of an oracle flight (docs/sitl.md, "The flight log's rows").
+# log records), not Python's shortest round-trip repr: repr's 17-digit decimals made a 34-column row 53 us, ~5 ms
+# per simulated second at 100 Hz, 14 % of an oracle flight's instructions (docs/sitl.md, "The flight log's rows").
 # The summary is computed from the rows in memory, at full precision.
 FLOAT_FORMAT = "%.9g"
 # csv.writer (QUOTE_MINIMAL) quotes a field holding one of these

@@ -155,7 +155,7 @@ def rewrite(data: bytes, max_terms: int = MAX_SUM_TERMS) -> tuple[bytes, int]:
             mult = mult.reshape(1, -1, 1, 1)
         p = f"gatenav_float_sums_{moved}"
         new_inits += [from_array(pb, w_q.astype(np.float32), p + "_w"), from_array(pb, b_q.astype(np.float32), p + "_b"),
-                      from_array(pb, mult.reshape(mult.shape), p + "_m")]
+                      from_array(pb, mult, p + "_m")]
         nodes = [_node(pb, "DequantizeLinear", [dqx.input[0], _ONE, dqx.input[2]], [p + "_x"]),
                  _node(pb, "Conv", [p + "_x", p + "_w", p + "_b"], [p + "_acc"], conv.attribute)]
         last, out = p + "_acc", q.output[0]

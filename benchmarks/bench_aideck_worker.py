@@ -1,12 +1,14 @@
 """Real-time factor of a CNN flight with the simulated AI-deck in-process or in its worker process.
 
     python benchmarks/bench_aideck_worker.py [--duration 30] [--repeat 2] [--renderer gl]
-        [--modes inprocess,worker,inprocess_1core,bands]
+        [--modes inprocess,worker,worker:0,worker:3,inprocess_1core,bands]
 
 Flies ``gatenav fly`` (the default gate mission with the shipped int8 CNN) for ``--duration`` seconds
 airborne, once per mode per round, the modes alternating so that a machine's changing load falls on
 all of them; each run in a fresh process. Modes: ``inprocess`` (``render_workers: 0``: the frame, its
-noise and the network in the loop's process), ``worker`` (``aideck_worker: true``), ``inprocess_1core``
+noise and the network in the loop's process), ``worker`` (``aideck_worker: true``, every second frame's
+network in the loop's process: ``main_network_every``'s default), ``worker:N`` (the worker with
+``main_network_every`` N; ``worker:0``: every network in the worker), ``inprocess_1core``
 (as inprocess, under ``taskset -c 0``), ``bands`` (``render_workers: 1``). Prints, per run, the
 real-time factor, the wall and CPU time the simulation loop (``Simulation.run_until``) took per
 simulated second in the main process, the workers' CPU per simulated second, and the loop's wait for
@@ -31,9 +33,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's gatenav, also in the flights' processes (PYTHONPATH below)
 MODES = {
-    "inprocess": ([], {"sitl.sensors.camera.render_workers": 0}),
+    # aideck_worker false: "auto" would start the worker on two cores
+    "inprocess": ([], {"sitl.sensors.camera.render_workers": 0, "sitl.sensors.camera.aideck_worker": "false"}),
     "worker": ([], {"sitl.sensors.camera.render_workers": 0, "sitl.sensors.camera.aideck_worker": "true"}),
-    "inprocess_1core": (["taskset", "-c", "0"], {"sitl.sensors.camera.render_workers": 0}),
+    "inprocess_1core": (["taskset", "-c", "0"], {"sitl.sensors.camera.render_workers": 0,
+                                                  "sitl.sensors.camera.aideck_worker": "false"}),
     "bands": ([], {"sitl.sensors.camera.render_workers": 1}),
 }
 
@@ -82,8 +86,12 @@ def main() -> None:
         one(args.one)
         return
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    for m in modes:  # worker:N: the worker with main_network_every N (worker:0, every network in the worker)
+        if m.startswith("worker:") and m[7:].isdigit():
+            MODES[m] = ([], {**MODES["worker"][1], "sitl.sensors.camera.main_network_every": int(m[7:])})
     if set(modes) - set(MODES):
-        ap.error(f"unknown mode(s) {', '.join(sorted(set(modes) - set(MODES)))}; choose from {', '.join(MODES)}")
+        ap.error(f"unknown mode(s) {', '.join(sorted(set(modes) - set(MODES)))}; choose from {', '.join(MODES)}"
+                 ", worker:N")
     tmp = Path(tempfile.mkdtemp(prefix="bench_aideck_"))
     rtfs: dict[str, list[float]] = {m: [] for m in modes}
     print(f"machine: {os.cpu_count()} cores; renderer {args.renderer}; {args.duration:.0f} s airborne per flight")

@@ -28,9 +28,10 @@ NETWORK = ("cnn", None, "int8", "onnxruntime")
 GL = {"sitl.sensors.camera.renderer": "gl", "sitl.sensors.camera.render_workers": 0}
 
 
-def _frames(aideck: bool, n_ticks: int = 300):
+def _frames(aideck: bool, n_ticks: int = 300, main_network_every: int = 2):
     """A made-up 0.6 s path past two_gates' first gate, blurred: each new frame and the worker's estimate."""
-    cfg = CameraConfig(renderer="gl", render_workers=0, aideck_worker=aideck, motion_blur=True)
+    cfg = CameraConfig(renderer="gl", render_workers=0, aideck_worker=aideck, motion_blur=True,
+                       main_network_every=main_network_every)
     pipe = CameraPipeline(cfg, np.random.default_rng(np.random.SeedSequence(5)), load_world("two_gates"),
                           renderer="gl", network=NETWORK)
     out = []
@@ -41,15 +42,16 @@ def _frames(aideck: bool, n_ticks: int = 300):
                          (1.0, 0.2, 0.0), (0.0, 0.3, 1.5))
             f = pipe.latest()
             if f is not None and (not out or out[-1][0].seq != f.seq):
-                out.append((f, pipe.estimate(f.seq) if aideck else None))
+                out.append((f, pipe.estimate(f) if aideck else None))
         return out, pipe.report()
     finally:
         pipe.close()
 
 
-def test_the_workers_frames_and_estimates_are_the_in_process_ones():
+@pytest.mark.parametrize("main_network_every", [2, 0])
+def test_the_workers_frames_and_estimates_are_the_in_process_ones(main_network_every):
     here, _ = _frames(False)
-    there, report = _frames(True)
+    there, report = _frames(True, main_network_every=main_network_every)
     assert len(here) == len(there) == 18
     net = build_detector(*NETWORK, threads=1)
     for (a, _), (b, est) in zip(here, there):
@@ -62,6 +64,10 @@ def test_the_workers_frames_and_estimates_are_the_in_process_ones():
     assert any(e.n_visible for _, e in there) and np.mean([f.image.std() for f, _ in there]) > 5
     assert report["aideck_worker"] is True and report["bands"] == [[0, 160]]
     assert set(report["worker_ms_per_frame"]) == {"render", "postprocess", "network"}
+    # main_network_every 2 (the default): the odd frames' networks ran here, the even ones' in the worker
+    split = report["network_split"]
+    want = (2, 9, 9) if main_network_every == 2 else (0, 18, 0)
+    assert (split["main_network_every"], split["in_worker"], split["here"]) == want
 
 
 def _ground_run(aideck: bool, seconds: float = 2.0):

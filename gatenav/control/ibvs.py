@@ -58,12 +58,20 @@ def pinv(a: np.ndarray) -> np.ndarray:
     if _svd_s is None:
         return np.linalg.pinv(a)
     u, s, vt = _svd_s(a, signature="d->ddd")
-    if not np.isfinite(s).all():
-        raise np.linalg.LinAlgError("SVD did not converge")
-    large = s > 1e-15 * s.max()
-    s = np.divide(1, s, where=large, out=s)
-    s[~large] = 0
-    return np.matmul(vt.T, np.multiply(s[:, None], u.T))
+    # the (at most four) singular values as floats: numpy's isfinite / amax / divide-where on them cost
+    # more than the SVD; the same comparisons and IEEE divisions, so the same bits
+    sv = s.tolist()
+    for x in sv:
+        if not math.isfinite(x):
+            raise np.linalg.LinAlgError("SVD did not converge")
+    cutoff = 1e-15 * max(sv)
+    s_inv = np.array([1.0 / x if x > cutoff else 0.0 for x in sv])
+    return np.matmul(vt.T, np.multiply(s_inv[:, None], u.T))
+
+
+def _is_scalar(x) -> bool:
+    """``np.ndim(x) == 0``, a float or an int answered without numpy's call."""
+    return type(x) is float or type(x) is int or np.ndim(x) == 0
 
 
 def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +87,7 @@ def interaction_matrix(uv: np.ndarray, depth_m, fx: float, fy: float, cx: float,
     # overhead for at most eight rows; the same operations in the same order, so the same bits
     pts = np.asarray(uv, dtype=float).reshape(-1, 2).tolist()
     n = len(pts)
-    if np.ndim(depth_m) == 0:
+    if _is_scalar(depth_m):
         izs = [1.0 / float(depth_m)] * n
     else:
         izs = [1.0 / z for z in np.asarray(depth_m, dtype=float).reshape(n).tolist()]
@@ -160,7 +168,7 @@ class Ibvs:
         f = self.cam.focal_px
         cx, cy = self.cam.principal_point_px
         z = self.cfg.depth_m if depth_m is None else depth_m
-        L = interaction_matrix(uv, float(z) if np.ndim(z) == 0 else z, f, f, cx, cy)
+        L = interaction_matrix(uv, float(z) if _is_scalar(z) else z, f, f, cx, cy)
         return (L @ self.W)[:, _COMMAND_COLUMNS]
 
     # the gate's vertical edges as corner indices: left (TL, BL), right (TR, BR)

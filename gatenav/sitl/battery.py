@@ -10,6 +10,8 @@ nothing. The open-circuit voltage follows a typical LiPo discharge curve
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from gatenav.sitl.config import BatteryConfig
@@ -18,6 +20,24 @@ from gatenav.hal.types import BatteryState
 # remaining charge -> open-circuit voltage of one LiPo cell (typical curve; 4.2 V full, 3.0 V empty)
 _SOC = np.array([0.0, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0])
 _OCV = np.array([3.0, 3.3, 3.45, 3.6, 3.72, 3.82, 3.97, 4.2])
+_SOC_LIST, _OCV_LIST = _SOC.tolist(), _OCV.tolist()
+
+
+def ocv(soc: float) -> float:
+    """``np.interp(soc, _SOC, _OCV)`` for one float, bit for bit (numpy's compiled_interp: the interval by
+    binary search, ``slope * (x - xp[j]) + fp[j]``, the ends held), without numpy's ~5 us per call: the
+    mission reads the battery at 100 Hz."""
+    xp, fp = _SOC_LIST, _OCV_LIST
+    if soc != soc:
+        return soc
+    if soc < xp[0]:
+        return fp[0]
+    if soc > xp[-1]:
+        return fp[-1]
+    j = bisect.bisect_right(xp, soc) - 1
+    if j >= len(xp) - 1 or xp[j] == soc:
+        return fp[j]
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (soc - xp[j]) + fp[j]
 
 
 class BatteryModel:
@@ -46,5 +66,5 @@ class BatteryModel:
 
     def read(self) -> BatteryState:
         r = self.remaining
-        v = float(np.interp(r, _SOC, _OCV))
+        v = ocv(r)
         return BatteryState(self.t, v, r, v < self.cfg.low_voltage)

@@ -72,6 +72,7 @@ from .firmware.supervisor import Supervisor
 from .sensors.flow import FlowModel
 from .sensors.imu import ImuModel
 from .sensors.tof import ToFModel
+from . import kernels
 from .schedule import Schedule
 from .vehicle import Vehicle
 from .vehicle_kernel import body_frame as _body_frame
@@ -258,6 +259,7 @@ class Simulation:
         self._static_boxes = None if self.world_motion else self._body_boxes()
         self._state = None
         self._v_body = self._w_body = (0.0, 0.0, 0.0)
+        self._body_frame = kernels.direct(_body_frame, (0.0,) * 9, (0.0,) * 3, (0.0,) * 3)  # PyBullet's tuples
         # link servers (CRTP server, MAVLink endpoint; add_link_server), polled every tick by the "links"
         # device; in realtime mode their sockets are waited on instead of sleeping
         self.link_servers: list = []
@@ -356,11 +358,13 @@ class Simulation:
     # ------------------------------------------------------------------ state
     def _read_state(self):
         c = self.client
-        pos, quat = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-        vel, omega = p.getBaseVelocity(self.body, physicsClientId=c)
+        # the client id as the positional argument it is in PyBullet's argument lists: parsing the keyword
+        # cost ~0.5 us a call (five such calls a tick; tests/test_kernel_calls.py holds the lists)
+        pos, quat = p.getBasePositionAndOrientation(self.body, c)
+        vel, omega = p.getBaseVelocity(self.body, c)
         R = p.getMatrixFromQuaternion(quat)
         self._state = (pos, quat, vel, omega, R)
-        self._v_body, self._w_body = _body_frame(R, vel, omega)
+        self._v_body, self._w_body = self._body_frame(R, vel, omega)
         return self._state
 
     def truth(self) -> TruthState:
@@ -496,7 +500,7 @@ class Simulation:
         else:
             self.vehicle.actuate(self.pwm, state[0], state[4], self._v_body, battery.draw)
             battery.t = self.t
-        p.stepSimulation(physicsClientId=self.client)
+        p.stepSimulation(self.client)  # positional: see _read_state
         self.tick += 1
         self.t = self.tick * self.dt
         self._read_state()

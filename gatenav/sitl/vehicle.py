@@ -18,7 +18,7 @@ import pybullet as p
 from gatenav.sitl.config import VehicleConfig
 from gatenav.hal.geometry import GRAVITY  # noqa: F401 (re-exported)
 
-from . import vehicle_kernel
+from . import kernels, vehicle_kernel
 
 _step_motors = vehicle_kernel.step_motors
 _wrench_world = vehicle_kernel.wrench_world
@@ -87,6 +87,10 @@ class Vehicle:
         prm[K.DRAG_ON] = 1.0 if cfg.drag else 0.0
         prm[K.DRAG_XY], prm[K.DRAG_Z] = cfg.drag_coeff_xy, cfg.drag_coeff_z
         K.warm_up()
+        # the 500 Hz call's types: int PWMs (the cascade's and the motor override's), the battery's draw or none,
+        # PyBullet's float tuples
+        self._actuate = kernels.direct(_actuate_tuples, prm, self.rpm, (0, 0, 0, 0), _NO_BATTERY, float(dt), (0.0,) * 9,
+                                       (0.0,) * 3, (0.0,) * 3)
         half = [s / 2.0 for s in cfg.collision_box_m]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=client)
@@ -135,10 +139,10 @@ class Vehicle:
     def actuate(self, pwm, pos, R: tuple, v_body, draw: np.ndarray = _NO_BATTERY) -> None:
         """One tick's :meth:`step_motors`, the battery's draw (``draw``: ``BatteryModel.draw``) and
         :meth:`apply`, in one compiled call."""
-        force, torque = _actuate_tuples(self._prm, self.rpm, pwm, draw, self.dt, R, pos, v_body)
-        c = self.client
-        p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, physicsClientId=c)
+        force, torque = self._actuate(self._prm, self.rpm, pwm, draw, self.dt, R, pos, v_body)
+        c = self.client  # positional, as Simulation._read_state's calls
+        p.applyExternalForce(self.body, -1, force, pos, p.WORLD_FRAME, c)
+        p.applyExternalTorque(self.body, -1, torque, p.WORLD_FRAME, c)
 
     def apply(self, pos, R: tuple, v_body) -> None:
         """Compute the wrench and hand it to PyBullet for the next step."""

@@ -91,7 +91,7 @@ def _aideck_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rendere
             msg = conn.recv()
             if msg is None:
                 break
-            seq, t, pos, quat, vel, w_body, gate_poses = msg
+            seq, t, pos, quat, vel, w_body, gate_poses, run_network = msg
             try:
                 w0 = clock()
                 if gate_poses:
@@ -103,7 +103,7 @@ def _aideck_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rendere
             except Exception:
                 conn.send(("error", seq, traceback.format_exc()))
                 continue
-            if detector is None:
+            if detector is None or not run_network:  # none, or this frame's runs in the loop's process
                 continue
             try:
                 w0 = clock()
@@ -149,12 +149,14 @@ class AideckWorker(RenderWorker):
                                    camera.renderer_name, camera.rng.bit_generator.state,
                                    self.network_args), AIDECK_PROCESS)
 
-    def submit(self, seq: int, t: float, body_pos, body_quat, body_vel, body_omega, gate_poses=None) -> None:
+    def submit(self, seq: int, t: float, body_pos, body_quat, body_vel, body_omega, gate_poses=None,
+               network: bool = True) -> None:
         """Frame ``seq`` captured at ``t`` from this body pose, world velocity and body rates (the blur);
-        ``gate_poses`` moves the moving gates there first."""
+        ``gate_poses`` moves the moving gates there first; ``network``: run the network on it (if there is
+        one; false: the caller runs it on the image)."""
         f = float
         self._request(int(seq), (f(t), tuple(map(f, body_pos)), tuple(map(f, body_quat)), tuple(map(f, body_vel)),
-                                 tuple(map(f, body_omega)), dict(gate_poses) if gate_poses else None))
+                                 tuple(map(f, body_omega)), dict(gate_poses) if gate_poses else None, bool(network)))
 
     def collect_estimate(self, seq: int, timeout: float | None = None) -> tuple:
         """The network's ``(estimate, host seconds)`` for frame ``seq`` (submitted, with a network)."""
@@ -183,7 +185,8 @@ class AideckWorker(RenderWorker):
 
 class WorkerNetwork(GateDetector):
     """The network the AI-deck worker runs, as the simulated GAP8 sees it: its name, model id and input
-    size, and ``detect(frame)`` = the estimate the worker made for that frame (``estimate(seq)``).
+    size, and ``detect(frame)`` = the estimate made for that frame (``estimate(frame)``: the worker's, or
+    the same network's in this process for the frames ``main_network_every`` gives it).
     ``deferred``: the GAP8 asks for it when the detection is due, not when its inference starts."""
 
     deferred = True
@@ -194,4 +197,4 @@ class WorkerNetwork(GateDetector):
         self._estimate = estimate
 
     def detect(self, frame: Frame) -> GateEstimate:
-        return self._estimate(frame.seq)
+        return self._estimate(frame)

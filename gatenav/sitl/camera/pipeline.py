@@ -110,10 +110,18 @@ class CameraPipeline:
         self._aideck = None
         self.worker_s = np.zeros(3)  # the AI-deck worker's host time: render, post-process, network
         self.estimates = 0  # network outputs taken from the AI-deck worker
+        # every Nth frame's network here (main_network_every), by a detector built as the worker builds its own
+        self._network_args = network
+        self._here_every = 0
+        self._here_detector = None
+        self.here_estimates = 0  # network outputs computed in this process
+        self.here_network_s = 0.0
         if cfg.render and aideck_worker_on(cfg):
             from .aideck import AideckWorker
 
             self._aideck = AideckWorker(self.camera, network)
+            if network is not None:
+                self._here_every = cfg.main_network_every
         bands = (split_rows(self.intrinsics.height, cfg.render_workers + 1) if cfg.render and self._aideck is None
                  else [(0, self.intrinsics.height)])
         self._bands = bands
@@ -148,7 +156,7 @@ class CameraPipeline:
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, None))
                 return
             if self._aideck is not None:
-                self._aideck.submit(seq, t, pos, quat, vel, w_body, gate_poses)
+                self._aideck.submit(seq, t, pos, quat, vel, w_body, gate_poses, network=not self._network_here(seq))
                 q.append((seq, t + self.cfg.latency_s, t, tuple(pos), quat, vel, w_body, _IN_AIDECK))
                 return
             for w in self._workers:  # first, so they draw while this process does
@@ -202,20 +210,53 @@ class CameraPipeline:
         """Whether the AI-deck worker runs a network on the frames (``network_detector``)."""
         return self._aideck is not None and self._aideck.network_args is not None
 
+    def _network_here(self, seq: int) -> bool:
+        """Whether frame ``seq``'s network runs in this process (every ``main_network_every``-th frame)."""
+        n = self._here_every
+        return n > 0 and seq % n == n - 1
+
     def network_detector(self):
         """The worker's network as a ``GateDetector`` for the simulated GAP8 (``aideck.WorkerNetwork``):
-        waits for the worker to start; a ConfigError if it could not build the network."""
+        waits for the worker to start (building this process's copy of the network meanwhile, where
+        ``main_network_every`` gives it frames); a ConfigError if either could not build the network."""
         from .aideck import WorkerNetwork
 
         try:
+            if self._here_every:
+                self._network_in_here()
             self._aideck.wait_ready()
+            d = self._here_detector
+            if d is not None and (d.name, int(d.model_id), tuple(d.image_size)) != (
+                    self._aideck.network[0], self._aideck.network[1], tuple(self._aideck.network[2])):
+                raise RuntimeError(f"the AI-deck worker's network {self._aideck.network} is not this process's "
+                                   f"{(d.name, d.model_id, d.image_size)}")
         except BaseException:
             self.close()  # nothing left running behind the error
             raise
         return WorkerNetwork(self._aideck.network, self.estimate)
 
-    def estimate(self, seq: int):
-        """The AI-deck worker's network output for frame ``seq`` (waits for it if the worker is late)."""
+    def _network_in_here(self):
+        """This process's copy of the worker's network (built once, with the worker's arguments)."""
+        if self._here_detector is None:
+            from gatenav.perception.registry import build_detector
+
+            name, weights, precision, runtime, *exact = self._network_args
+            self._here_detector = build_detector(name, weights, precision, runtime, threads=1,
+                                                 exact_int8=exact[0] if exact else True)
+        return self._here_detector
+
+    def estimate(self, frame: Frame):
+        """The network's output for ``frame``: the AI-deck worker's (waits for it if the worker is late),
+        or, for the frames ``main_network_every`` gives this process, this process's network on the image
+        the worker sent (waiting for that image if need be)."""
+        seq = frame.seq
+        if self._network_here(seq):
+            frame.image  # collected from the worker (counted as waiting) before the network's clock starts
+            w0 = time.perf_counter()
+            est = self._network_in_here().detect(frame)
+            self.here_network_s += time.perf_counter() - w0
+            self.here_estimates += 1
+            return est
         w0 = time.perf_counter()
         est, host_s = self._aideck.collect_estimate(seq)
         self.wait_s += time.perf_counter() - w0
@@ -240,6 +281,11 @@ class CameraPipeline:
                                         "postprocess": round(1e3 * float(self.worker_s[1]) / self.frames, 2),
                                         "network": (round(1e3 * float(self.worker_s[2]) / self.estimates, 2)
                                                     if self.estimates else None)},
+                # whose network ran on the frames the GAP8 took (main_network_every)
+                "network_split": {"main_network_every": self._here_every, "in_worker": self.estimates,
+                                  "here": self.here_estimates,
+                                  "here_ms_per_frame": (round(1e3 * self.here_network_s / self.here_estimates, 2)
+                                                        if self.here_estimates else None)},
             }),
         }
 

@@ -45,6 +45,7 @@ import numpy as np
 from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
 
+from .. import kernels
 from . import ekf_step, front_kernel
 from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_NONE, FG_N, FG_SUM,
                            IMU_DT, PG_SUM, QW, QX, RATE_P, RATE_R, ROLL, T, YAW)
@@ -154,6 +155,7 @@ class OnboardEstimator:
         self.rates_view = fe[RATE_P:RATE_R + 1]
         self._fast = False  # calibrated and the feedback compiled: on_imu is front_kernel's
         front_kernel.warm_up()
+        self._on_imu_array = kernels.direct(_front_on_imu_array, fe, 0.0, np.zeros(6))
         self._flow_k = flow_cfg.npix / flow_cfg.thetapix
         self._flow_r = (cfg.flow_std_counts * FLOW_RESOLUTION) ** 2
         self._tof_scale = cfg.tof_std_scale
@@ -391,7 +393,7 @@ class OnboardEstimator:
         the simulation's 500 Hz path, which makes no objects."""
         self._est = None
         if self._fast:
-            if _front_on_imu_array(self._fe, t, s):
+            if self._on_imu_array(self._fe, t, s):
                 self.dropped["imu"] += 1
             return
         self._on_imu(t, *s.tolist())

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import kernels
 from . import pid_kernel
 from .commander import ABS, DISABLE, ControlSetpoint
 from .config import FirmwareConfig
@@ -101,6 +102,9 @@ class PidCascade:
         self.pid_pitch_rate = Pid(fw.pitch_rate, dt_att, bank=bank, row=K.PITCH_RATE)
         self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att, bank=bank, row=K.YAW_RATE)
         pid_kernel.warm_up()
+        # the 500 Hz call's types: the mode flags as bools, the setpoint as floats, the estimator's views
+        self._attitude_arrays = kernels.direct(_attitude_step_arrays, bank, self._c, False, False, False, 0.0, 0.0,
+                                               0.0, 0.0, np.zeros(3), np.zeros(3))
         self.thrust_base = thrust_base
         # posCtlPid.thrustMin, rLimit/pLimit, x/y/zVelMax: live values the loops read, as the firmware's
         self.thrust_min = fw.thrust_min
@@ -143,7 +147,7 @@ class PidCascade:
     def attitude_step_arrays(self, sp: ControlSetpoint, rpy_rad: np.ndarray, rates_rad: np.ndarray) -> tuple[int, int, int, int]:
         """:meth:`attitude_step` with the attitude and the rates in float64 arrays of three (the
         estimator's views: the simulation's 500 Hz path)."""
-        return _attitude_step_arrays(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE,
+        return self._attitude_arrays(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE,
                                      sp.mode_yaw == ABS, sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.yaw_rate_dps,
                                      rpy_rad, rates_rad)
 

@@ -162,6 +162,12 @@ TRANSITIONS: dict[State, tuple[Transition, ...]] = {
 del T, S
 
 
+# the states override() lets the setpoint through, and the one it levels out in, looked up once: an enum
+# member's attribute lookup costs ~0.2 us on Python 3.11, and override runs every tick
+_SETPOINT_PASSES = (State.READY_TO_FLY, State.FLYING, State.LANDED)
+_WARNING_LEVEL_OUT = State.WARNING_LEVEL_OUT
+
+
 def state_update(state: State, conditions: int) -> State:
     """``supervisorStateUpdate``: the first transition of ``state`` whose triggers match and whose
     blockers do not, else ``state``."""
@@ -384,9 +390,9 @@ class Supervisor:
         level out in warning-level-out, the null setpoint (motors off) wherever motors may not run
         or it cannot fly; the setpoint itself otherwise."""
         s = self.state
-        if s in (State.READY_TO_FLY, State.FLYING, State.LANDED):
+        if s in _SETPOINT_PASSES:
             return sp
-        if s == State.WARNING_LEVEL_OUT:
+        if s == _WARNING_LEVEL_OUT:
             return ControlSetpoint(mode_xy=DISABLE, mode_z=sp.mode_z, velocity_body=sp.velocity_body,
                                    vx=sp.vx, vy=sp.vy, vz=sp.vz, x=sp.x, y=sp.y, z=sp.z, roll_deg=0.0,
                                    pitch_deg=0.0, yaw_rate_dps=0.0, mode_yaw=RATE, timestamp=sp.timestamp)

@@ -82,6 +82,12 @@ class CameraConfig(_Section):
     # two or more cores (on one core the worker only takes turns with the loop; an experiment's flight may
     # use its share of them, CORES_ENV); see aideck_worker_on
     aideck_worker: bool | Literal["auto"] = "auto"
+    # with the AI-deck worker running the network: every Nth frame's network runs in this process instead,
+    # on the image the worker sent, when the simulated GAP8 asks for it (0: every frame's in the worker).
+    # On two cores the worker's render, noise and network were the longer half of a frame's work and the
+    # loop waited for it; the same network on the same image gives the same bytes wherever it runs
+    # (tests/test_aideck_worker.py; docs/sitl.md, "The network split")
+    main_network_every: int = Field(2, ge=0)
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster
     render: bool = True

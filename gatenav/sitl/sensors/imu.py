@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from .. import kernels
 from . import imu_kernel
 from .config import ImuConfig
 from gatenav.hal.geometry import GRAVITY
@@ -27,7 +28,7 @@ _sample_motion = imu_kernel.sample_motion
 class ImuModel:
     """Simulated BMI088 (gyro + accelerometer) of the Crazyflie 2.1; the arithmetic is ``imu_kernel``'s."""
 
-    __slots__ = ("cfg", "rng", "_st", "_rows", "_spent", "_out")
+    __slots__ = ("cfg", "rng", "_st", "_rows", "_spent", "_out", "_motion")
 
     def __init__(self, cfg: ImuConfig, rng: np.random.Generator):
         self.cfg = cfg
@@ -48,6 +49,8 @@ class ImuModel:
         self._spent = False  # the block is used up: the next sample draws the next one first
         self._out = np.zeros(6)
         K.warm_up()
+        self._motion = kernels.direct(_sample_motion, st, self._rows, 0.0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1.0,
+                                      GRAVITY, (0.0,) * 9, self._out)  # the simulation's floats and tuples
 
     @property
     def gyro_bias(self) -> Vec3:
@@ -85,7 +88,7 @@ class ImuModel:
         path."""
         if self._spent:
             self._next_block()
-        self._spent = _sample_motion(self._st, self._rows, t, w_body, vel, v_prev, inv_dt, GRAVITY, R, out)
+        self._spent = self._motion(self._st, self._rows, t, w_body, vel, v_prev, inv_dt, GRAVITY, R, out)
 
     def _next_block(self) -> None:
         """The next block of noise rows, drawn when the last one is used up (as late as the Python model drew it)."""

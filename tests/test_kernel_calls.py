@@ -114,3 +114,22 @@ def test_pybullets_positional_client_id_is_the_keyword_one():
     by_keyword, by_position = fly(True), fly(False)
     assert by_position == by_keyword
     assert by_position[-1][0][0] != (0.0, 0.0, 1.0)  # it moved
+
+
+def test_a_simulation_binds_its_tick_to_the_compiled_entries():
+    from gatenav.config import load_config
+    from gatenav.sitl import vehicle_kernel
+    from gatenav.sitl.estimator import front_kernel
+    from gatenav.sitl.firmware import pid_kernel
+    from gatenav.sitl.simulator import Simulation
+
+    sim = Simulation(load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False}))
+    try:
+        bound = {"imu": (sim.imu._motion, imu_kernel.sample_motion),
+                 "estimator": (sim.estimator._on_imu_array, front_kernel.on_imu_array),
+                 "attitude": (sim.cascade._attitude_arrays, pid_kernel.attitude_step_arrays),
+                 "actuate": (sim.vehicle._actuate, vehicle_kernel.actuate_tuples),
+                 "body frame": (sim._body_frame, vehicle_kernel.body_frame)}
+        assert not [name for name, (fn, dispatcher) in bound.items() if fn is dispatcher]
+    finally:
+        sim.close()

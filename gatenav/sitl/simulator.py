@@ -215,6 +215,10 @@ class Simulation:
         self.supervisor = Supervisor(fw.supervisor, self.high_level, fw.watchdog_level_s, fw.watchdog_shutdown_s)
         self.commander.on_takeover = self.high_level.stop  # a low-level setpoint stops the planner
         self.cascade = PidCascade(fw, thrust_base)
+        # the tick's compiled calls without numba's per-call dispatch (kernels.direct), on this simulation's
+        # own buffers; the vehicle binds its own
+        for part in (self.imu, self.estimator, self.cascade):
+            part.use_direct_calls(kernels.direct)
         self.motor_override: tuple[int, int, int, int] | None = None
         from .firmware.parameters import ParameterTable
 

@@ -45,7 +45,6 @@ import numpy as np
 from gatenav.hal.geometry import GRAVITY, quat_from_rpy, rowmajor_from_quat
 from gatenav.hal.types import FlowSample, ImuSample, RangeSample, StateEstimate, Vec3
 
-from .. import kernels
 from . import ekf_step, front_kernel
 from .front_kernel import (ACC_N, ACC_SCALE, ACC_SUM, BIAS, FEEDBACK, FEEDBACK_NONE, FG_N, FG_SUM,
                            IMU_DT, PG_SUM, QW, QX, RATE_P, RATE_R, ROLL, T, YAW)
@@ -155,7 +154,7 @@ class OnboardEstimator:
         self.rates_view = fe[RATE_P:RATE_R + 1]
         self._fast = False  # calibrated and the feedback compiled: on_imu is front_kernel's
         front_kernel.warm_up()
-        self._on_imu_array = kernels.direct(_front_on_imu_array, fe, 0.0, np.zeros(6))
+        self._on_imu_array = _front_on_imu_array  # use_direct_calls: its compiled entry
         self._flow_k = flow_cfg.npix / flow_cfg.thetapix
         self._flow_r = (cfg.flow_std_counts * FLOW_RESOLUTION) ** 2
         self._tof_scale = cfg.tof_std_scale
@@ -387,6 +386,12 @@ class OnboardEstimator:
         gx, gy, gz = s.gyro
         ax, ay, az = s.acc
         self._on_imu(float(s.timestamp), float(gx), float(gy), float(gz), float(ax), float(ay), float(az))
+
+    def use_direct_calls(self, direct) -> None:
+        """Call the IMU front end through ``direct`` (the simulation's ``kernels.direct``: numba's
+        compiled entry, no per-call dispatch): ``on_imu_array``'s ``s`` must then be a C-contiguous
+        float64 array of six, as the simulation's own buffer is."""
+        self._on_imu_array = direct(_front_on_imu_array, self._fe, 0.0, np.zeros(6))
 
     def on_imu_array(self, t: float, s: np.ndarray) -> None:
         """:meth:`on_imu` of a sample at ``t`` held in an array (gyro x3, accelerometer x3, float64):

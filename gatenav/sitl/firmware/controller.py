@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .. import kernels
 from . import pid_kernel
 from .commander import ABS, DISABLE, ControlSetpoint
 from .config import FirmwareConfig
@@ -102,9 +101,7 @@ class PidCascade:
         self.pid_pitch_rate = Pid(fw.pitch_rate, dt_att, bank=bank, row=K.PITCH_RATE)
         self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att, bank=bank, row=K.YAW_RATE)
         pid_kernel.warm_up()
-        # the 500 Hz call's types: the mode flags as bools, the setpoint as floats, the estimator's views
-        self._attitude_arrays = kernels.direct(_attitude_step_arrays, bank, self._c, False, False, False, 0.0, 0.0,
-                                               0.0, 0.0, np.zeros(3), np.zeros(3))
+        self._attitude_arrays = _attitude_step_arrays  # use_direct_calls: its compiled entry
         self.thrust_base = thrust_base
         # posCtlPid.thrustMin, rLimit/pLimit, x/y/zVelMax: live values the loops read, as the firmware's
         self.thrust_min = fw.thrust_min
@@ -143,6 +140,13 @@ class PidCascade:
         return _attitude_step(self._bank, self._c, sp.mode_z == DISABLE, sp.mode_xy == DISABLE, sp.mode_yaw == ABS,
                               sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.yaw_rate_dps,
                               rpy_rad[0], rpy_rad[1], rpy_rad[2], rates_rad[0], rates_rad[1], rates_rad[2])
+
+    def use_direct_calls(self, direct) -> None:
+        """Call the attitude step through ``direct`` (the simulation's ``kernels.direct``): the mode flags
+        as bools, the setpoint as floats, and ``attitude_step_arrays``' arrays C-contiguous float64 of
+        three (the estimator's views)."""
+        self._attitude_arrays = direct(_attitude_step_arrays, self._bank, self._c, False, False, False, 0.0, 0.0,
+                                       0.0, 0.0, np.zeros(3), np.zeros(3))
 
     def attitude_step_arrays(self, sp: ControlSetpoint, rpy_rad: np.ndarray, rates_rad: np.ndarray) -> tuple[int, int, int, int]:
         """:meth:`attitude_step` with the attitude and the rates in float64 arrays of three (the

@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 
-from .. import kernels
 from . import imu_kernel
 from .config import ImuConfig
 from gatenav.hal.geometry import GRAVITY
@@ -49,8 +48,7 @@ class ImuModel:
         self._spent = False  # the block is used up: the next sample draws the next one first
         self._out = np.zeros(6)
         K.warm_up()
-        self._motion = kernels.direct(_sample_motion, st, self._rows, 0.0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1.0,
-                                      GRAVITY, (0.0,) * 9, self._out)  # the simulation's floats and tuples
+        self._motion = _sample_motion  # use_direct_calls: its compiled entry
 
     @property
     def gyro_bias(self) -> Vec3:
@@ -79,6 +77,12 @@ class ImuModel:
         if self._spent:
             self._next_block()
         self._spent = _sample(self._st, self._rows, t, wx, wy, wz, fx, fy, fz, out)
+
+    def use_direct_calls(self, direct) -> None:
+        """Call the kernel of ``sample_motion`` through ``direct`` (the simulation's ``kernels.direct``):
+        its vectors must then be float tuples (PyBullet's) and ``out`` a C-contiguous float64 array of six."""
+        self._motion = direct(_sample_motion, self._st, self._rows, 0.0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1.0,
+                              GRAVITY, (0.0,) * 9, self._out)
 
     def sample_motion(self, t: float, w_body: Vec3, vel: Vec3, v_prev: Vec3, inv_dt: float, R: tuple,
                       out: np.ndarray) -> None:

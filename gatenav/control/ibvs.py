@@ -70,8 +70,14 @@ def pinv(a: np.ndarray) -> np.ndarray:
 
 
 def _is_scalar(x) -> bool:
-    """``np.ndim(x) == 0``, a float or an int answered without numpy's call."""
-    return type(x) is float or type(x) is int or np.ndim(x) == 0
+    """``np.ndim(x) == 0``; a float, an int, a list or a tuple (the per-corner depths) answered without
+    numpy's call."""
+    t = type(x)
+    if t is float or t is int:
+        return True
+    if t is list or t is tuple:
+        return False
+    return np.ndim(x) == 0
 
 
 def body_from_camera(cam: FlightCameraConfig) -> tuple[np.ndarray, np.ndarray]:

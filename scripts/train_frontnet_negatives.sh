@@ -37,6 +37,8 @@ g --domain "$SYN" --n "$N_SYN" --mix $MIX --no-gate 0.5 --seed 30 --out "$SYN_DI
 # more 0-visible views of the synthetic rooms (half gate-free, half bars only) for the heads' refit only: they
 # halved the unseen hall's false "present" (99 -> 49 %) and its phantom corners (docs/models.md, the heads refit)
 [ "${HEADS:-1}" = 1 ] && g --domain "$SYN" --n "$N_SYN" --mix 0,0,0,0,1 --no-gate 0.5 --seed 33 --out "${SYN_DIR%_neg}_zero"
+# varied rooms for the gate-present threshold (below): the lab's gate-free frames are separated at any cut
+[ "${HEADS:-1}" = 1 ] && g --domain synthetic_wide --n 1500 --mix $MIX --no-gate 0.5 --seed 34 --out "$DATA/synthetic_wide_val"
 # fresh test seeds: the paper's mix (Table II), the unseen hall, and sets of 0-visible views only
 for s in 41 42 43 44; do g --domain lab --n 1000 --seed $s --out "$DATA/lab_test_$s"; done
 for s in 45 46; do g --domain unseen --n 1000 --seed $s --out "$DATA/unseen_test_$s"; done
@@ -58,7 +60,11 @@ BEST="$R/best.pt"
 if [ "${HEADS:-1}" = 1 ]; then
   gatenav heads frontnet --weights "$BEST" --train "$DATA/lab_neg" "$SYN_DIR" "${SYN_DIR%_neg}_zero" --val "$DATA/lab_val_neg" \
       --head "${HEAD:-pooled}" --augment-passes 1 --self-hidden-visible --out "$R/heads.pt"
-  BEST="$R/heads.pt"
+  # the gate-present threshold picked again where rooms vary (lab_val_neg + synthetic_wide_val), the visible one
+  # kept on lab_val_neg (frontnet.md, "The gate-present threshold picked on varied rooms")
+  gatenav thresholds frontnet --weights "$R/heads.pt" --val "$DATA/lab_val_neg" \
+      --present-val "$DATA/lab_val_neg" "$DATA/synthetic_wide_val" --self-hidden-visible --out "$R/heads_thr.pt"
+  BEST="$R/heads_thr.pt"
 fi
 S="$R/ship"; mkdir -p "$S"
 python -c "import sys; from gatenav.perception.model_files import load_torch, save_torch; ck=load_torch(sys.argv[1]); save_torch({'model':ck['model'],'meta':ck.get('meta',{})},sys.argv[2])" "$BEST" "$S/frontnet.pt"

@@ -143,3 +143,27 @@ def test_cli_picks_the_thresholds_of_shipped_weights_on_a_set_with_gate_free_fra
     assert det.present_threshold == pytest.approx(t["present"]) and det.visible_threshold == 0.5
     assert main(["thresholds", "frontnet", "--weights", str(tmp_path / "nope.pt"), "--val", str(d),
                  "--out", str(out)]) == 2
+
+
+def test_cli_picks_the_present_threshold_on_present_val_and_keeps_the_visible_one_of_val(tmp_path):
+    from gatenav.cli import main
+    from gatenav.perception.model_files import load_torch
+    from gatenav.perception.offline.datasets.generate import generate_dataset
+    from gatenav.perception.offline.datasets.spec import DatasetConfig
+    from gatenav.perception.runtime import WEIGHTS_DIR
+
+    lab, wide = tmp_path / "lab", tmp_path / "wide"
+    generate_dataset(DatasetConfig(domain="lab", n=24, seed=9, visibility_mix=(0.6, 0, 0.2, 0, 0.2), no_gate_share=0.5), lab)
+    generate_dataset(DatasetConfig(domain="synthetic_wide", n=24, seed=10, visibility_mix=(0.5, 0, 0, 0, 0.5),
+                                   no_gate_share=1.0), wide)
+    args = ["thresholds", "frontnet", "--weights", str(WEIGHTS_DIR / "frontnet.pt"), "--self-hidden-visible"]
+    assert main(args + ["--val", str(lab), "--out", str(tmp_path / "lab.pt")]) == 0
+    assert main(args + ["--val", str(lab), str(wide), "--out", str(tmp_path / "pooled.pt")]) == 0
+    assert main(args + ["--val", str(lab), "--present-val", str(lab), str(wide), "--out", str(tmp_path / "mixed.pt")]) == 0
+    t_lab, t_pool, t_mix = (load_torch(tmp_path / f"{n}.pt")["meta"]["thresholds"] for n in ("lab", "pooled", "mixed"))
+    assert t_mix["present"] == t_pool["present"] and t_mix["visible"] == t_lab["visible"]
+    assert t_pool["present"] != t_lab["present"] and t_pool["visible"] != t_lab["visible"]  # the sets differ
+    assert t_mix["n"]["present_frames"] == 48 and t_mix["n"]["frames"] == 24
+    assert "present: max balanced accuracy on" in t_mix["rule"]
+    det = build_detector("frontnet", tmp_path / "mixed.pt", "float", "torch")
+    assert (det.present_threshold, det.visible_threshold) == (t_mix["present"], t_mix["visible"])

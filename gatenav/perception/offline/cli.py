@@ -101,11 +101,34 @@ def cmd_thresholds(args) -> int:
         t = pick_best_thresholds(model, w, data, pick_device(None), out=Path(args.out))
     except (RuntimeError, KeyError) as err:
         raise ConfigError(f"thresholds error: {w} does not hold {args.model} weights ({str(err).splitlines()[0]})") from None
+    if args.present_val:
+        t = _present_on(model, Path(args.out), args, t)
     print(f"gate present >= {t['present']:.3f} (balanced accuracy {t['score']['present_balanced_accuracy'] or float('nan'):.3f}), "
           f"corner visible >= {t['visible']:.3f} (F1 of unseen corners {t['score']['invisible_f1'] or float('nan'):.3f}), "
           f"picked on {t['n']['frames']} frames ({t['n']['gate_free']} gate-free); written to {args.out} "
           f"(then `gatenav export` / `gatenav quantize` carry them)")
     return 0
+
+
+def _present_on(model, out: Path, args, t: dict) -> dict:
+    """``t`` (picked on --val) with the gate-present threshold picked again on --present-val, written into ``out``."""
+    from .data import load_arrays, to_tensors
+    from gatenav.perception.model_files import load_weights, save_weights
+
+    from .train import pick_best_thresholds, pick_device
+
+    data = to_tensors(load_arrays([_dataset_dir(d) for d in args.present_val],
+                                  self_hidden_visible=args.self_hidden_visible))
+    tp = pick_best_thresholds(model, out, data, pick_device(None), out=out)
+    merged = dict(t, present=tp["present"],
+                  score=dict(t["score"], present_balanced_accuracy=tp["score"]["present_balanced_accuracy"]),
+                  n=dict(t["n"], present_frames=tp["n"]["frames"], present_gate_free=tp["n"]["gate_free"]),
+                  rule=(f"present: max balanced accuracy on {' + '.join(args.present_val)}; visible: max F1 of "
+                        f"invisible corners on {' + '.join(args.val)} (perception/offline/thresholds.py)"))
+    meta = dict(load_weights(model, out, "thresholds").get("meta") or {})
+    meta["thresholds"] = merged
+    save_weights(model, out, meta)
+    return merged
 
 
 def cmd_heads(args) -> int:
@@ -285,6 +308,10 @@ def register(subparsers) -> None:
     th.add_argument("--val", nargs="+", required=True, metavar="DIR",
                     help="validation datasets (with gate-free frames: `dataset generate --no-gate`)")
     th.add_argument("--out", required=True, metavar="PT", help="the weights with the thresholds")
+    th.add_argument("--present-val", nargs="+", metavar="DIR",
+                    help="pick the gate-present threshold on these datasets instead (the visible one stays "
+                         "--val's): e.g. the lab's and a widened-rooms set, so that \"no gate\" holds in rooms "
+                         "the lab does not show (docs/models.md)")
     th.add_argument("--self-hidden-visible", action="store_true",
                     help="self-hidden corners (corner_state 5) count as visible: for a head taught so "
                          "(`gatenav heads --self-hidden-visible`)")

@@ -33,11 +33,11 @@ def direct(dispatcher, *example_args):
 
     Every later call must pass arguments of the example's types, and only some are checked: a float32 array
     where the example has float64, a list, or a tuple of another length raises TypeError, but an array of
-    another rank, layout (a strided view) or 8-byte dtype (int64) is read as if it were the example's, and a float where the example has an int
-    is truncated. So only the hot path's own calls use it, whose arrays are the callers' own buffers
-    (allocated once, C-contiguous, the example's rank) and whose ints are ints; tests/test_kernel_calls.py
-    flies with and without it. Where numba's internals are not as expected the dispatcher itself comes
-    back (slower, never wrong)."""
+    another rank, layout (a strided view) or 8-byte dtype (int64) is read as if it were the example's, and
+    a float where the example has an int is truncated. So only the hot path's own calls use it, whose arrays
+    are the callers' own buffers (allocated once, C-contiguous, the example's rank) and whose ints are ints;
+    tests/test_kernel_calls.py flies with and without it. Where numba's internals are not as expected the
+    dispatcher itself comes back (slower, never wrong)."""
     try:
         sig = tuple(dispatcher.typeof_pyval(a) for a in example_args)
         fn = dispatcher.compile(sig)

@@ -112,9 +112,9 @@ def cmd_thresholds(args) -> int:
 
 def _present_on(model, out: Path, args, t: dict) -> dict:
     """``t`` (picked on --val) with the gate-present threshold picked again on --present-val, written into ``out``."""
-    from .data import load_arrays, to_tensors
     from gatenav.perception.model_files import load_weights, save_weights
 
+    from .data import load_arrays, to_tensors
     from .train import pick_best_thresholds, pick_device
 
     data = to_tensors(load_arrays([_dataset_dir(d) for d in args.present_val],

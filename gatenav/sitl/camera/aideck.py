@@ -54,6 +54,16 @@ def _generator(state: dict) -> np.random.Generator:
     return np.random.Generator(bit_generator)
 
 
+def build_network(network: tuple) -> GateDetector:
+    """The GAP8's network from ``build_detector``'s ``(name, weights, precision, runtime[, exact_int8])``, as
+    the AI-deck worker builds it (one thread; exact int8 unless the fifth says otherwise): the worker's, and
+    the loop's process's copy for the frames ``main_network_every`` gives it, are then the same network."""
+    from gatenav.perception.registry import build_detector
+
+    name, weights, precision, runtime, *exact = network
+    return build_detector(name, weights, precision, runtime, threads=1, exact_int8=exact[0] if exact else True)
+
+
 def _aideck_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, renderer_name: str, rng_state: dict,
                  network: tuple | None) -> None:
     """Body of the AI-deck process: its renderer, the camera's noise stream and the network; a frame per request."""
@@ -67,12 +77,7 @@ def _aideck_main(conn, cfg_data: dict, spec_data: dict, lighting: tuple, rendere
         camera = HimaxCamera(cfg, _generator(rng_state), WorldSpec.model_validate(spec_data),
                              lighting=Lighting(*lighting), renderer=renderer_name)
         renderer = camera.make_renderer()
-        detector = None
-        if network is not None:
-            from gatenav.perception.registry import build_detector
-
-            name, weights, precision, runtime, *exact = network  # the 5th, exact int8, defaults to true
-            detector = build_detector(name, weights, precision, runtime, threads=1, exact_int8=exact[0] if exact else True)
+        detector = None if network is None else build_network(network)
     except ConfigError as err:  # the network's weights: the parent raises it as its own
         conn.send(("config_error", -1, str(err)))
         return

@@ -238,11 +238,9 @@ class CameraPipeline:
     def _network_in_here(self):
         """This process's copy of the worker's network (built once, with the worker's arguments)."""
         if self._here_detector is None:
-            from gatenav.perception.registry import build_detector
+            from .aideck import build_network
 
-            name, weights, precision, runtime, *exact = self._network_args
-            self._here_detector = build_detector(name, weights, precision, runtime, threads=1,
-                                                 exact_int8=exact[0] if exact else True)
+            self._here_detector = build_network(self._network_args)
         return self._here_detector
 
     def estimate(self, frame: Frame):

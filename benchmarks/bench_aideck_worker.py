@@ -6,9 +6,9 @@
 Flies ``gatenav fly`` (the default gate mission with the shipped int8 CNN) for ``--duration`` seconds
 airborne, once per mode per round, the modes alternating so that a machine's changing load falls on
 all of them; each run in a fresh process. Modes: ``inprocess`` (``render_workers: 0``: the frame, its
-noise and the network in the loop's process), ``worker`` (``aideck_worker: true``, every second frame's
-network in the loop's process: ``main_network_every``'s default), ``worker:N`` (the worker with
-``main_network_every`` N; ``worker:0``: every network in the worker), ``inprocess_1core``
+noise and the network in the loop's process), ``worker`` (``aideck_worker: true``, the default
+``main_network_every``: every network in the worker), ``worker:N`` (the worker leaving every N-th frame's
+network to the loop's process, ``main_network_every`` N), ``inprocess_1core``
 (as inprocess, under ``taskset -c 0``), ``bands`` (``render_workers: 1``). Prints, per run, the
 real-time factor, the wall and CPU time the simulation loop (``Simulation.run_until``) took per
 simulated second in the main process, the workers' CPU per simulated second, and the loop's wait for

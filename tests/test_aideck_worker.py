@@ -64,16 +64,17 @@ def test_the_workers_frames_and_estimates_are_the_in_process_ones(main_network_e
     assert any(e.n_visible for _, e in there) and np.mean([f.image.std() for f, _ in there]) > 5
     assert report["aideck_worker"] is True and report["bands"] == [[0, 160]]
     assert set(report["worker_ms_per_frame"]) == {"render", "postprocess", "network"}
-    # main_network_every 2 (the default): the odd frames' networks ran here, the even ones' in the worker
+    # main_network_every 2: the odd frames' networks ran here, the even ones' in the worker
     split = report["network_split"]
     want = (2, 9, 9) if main_network_every == 2 else (0, 18, 0)
     assert (split["main_network_every"], split["in_worker"], split["here"]) == want
 
 
-def _ground_run(aideck: bool, seconds: float = 2.0):
+def _ground_run(aideck: bool, seconds: float = 2.0, main_network_every: int = 0):
     """The moving_gates world with the drone on the floor: every UART byte and every frame."""
     cfg = load_config(None, {**GL, "sitl.world": "moving_gates", "sitl.gap8.detector": "cnn",
-                             "sitl.sensors.camera.aideck_worker": aideck})
+                             "sitl.sensors.camera.aideck_worker": aideck,
+                             "sitl.sensors.camera.main_network_every": main_network_every})
     flight_side, gap8_side = pipe_pair()
     sim = Simulation(cfg, gap8_uart=gap8_side)
     wire, images = [], []
@@ -90,9 +91,10 @@ def _ground_run(aideck: bool, seconds: float = 2.0):
         sim.close()
 
 
-def test_the_gap8_sends_the_same_bytes_with_the_worker():
+@pytest.mark.parametrize("main_network_every", [0, 2])
+def test_the_gap8_sends_the_same_bytes_with_the_worker(main_network_every):
     wire_a, img_a, rep_a = _ground_run(False)
-    wire_b, img_b, rep_b = _ground_run(True)
+    wire_b, img_b, rep_b = _ground_run(True, main_network_every=main_network_every)
     assert len(img_a) == len(img_b) >= 59
     for (sa, a), (sb, b) in zip(img_a, img_b):
         assert sa == sb

@@ -84,10 +84,10 @@ class CameraConfig(_Section):
     aideck_worker: bool | Literal["auto"] = "auto"
     # with the AI-deck worker running the network: every Nth frame's network runs in this process instead,
     # on the image the worker sent, when the simulated GAP8 asks for it (0: every frame's in the worker).
-    # On two cores the worker's render, noise and network were the longer half of a frame's work and the
-    # loop waited for it; the same network on the same image gives the same bytes wherever it runs
-    # (tests/test_aideck_worker.py; docs/sitl.md, "The network split")
-    main_network_every: int = Field(2, ge=0)
+    # For a machine where the worker is the slower half; the same network on the same image gives the same
+    # bytes wherever it runs (tests/test_aideck_worker.py). 0 by default: on the 2-core VM the split was
+    # neither faster nor slower (16 interleaved pairs, median 1.00; docs/sitl.md, "The network split")
+    main_network_every: int = Field(0, ge=0)
     # false: frames keep their timing and capture pose but carry a blank image (no rendering) -- for
     # runs whose detector does not look at pixels (the oracle), ~5x faster
     render: bool = True

@@ -111,21 +111,22 @@ def cmd_thresholds(args) -> int:
 
 
 def _present_on(model, out: Path, args, t: dict) -> dict:
-    """``t`` (picked on --val) with the gate-present threshold picked again on --present-val, written into ``out``."""
-    from gatenav.perception.model_files import load_weights, save_weights
+    """``t`` (picked on --val) with the gate-present threshold picked again on --present-val, written into ``out``
+    (``model`` holds the weights already)."""
+    from gatenav.perception.model_files import load_torch, save_weights
 
     from .data import load_arrays, to_tensors
-    from .train import pick_best_thresholds, pick_device
+    from .train import pick_device, thresholds_on
 
     data = to_tensors(load_arrays([_dataset_dir(d) for d in args.present_val],
                                   self_hidden_visible=args.self_hidden_visible))
-    tp = pick_best_thresholds(model, out, data, pick_device(None), out=out)
+    tp = thresholds_on(model, data, pick_device(None))
     merged = dict(t, present=tp["present"],
                   score=dict(t["score"], present_balanced_accuracy=tp["score"]["present_balanced_accuracy"]),
                   n=dict(t["n"], present_frames=tp["n"]["frames"], present_gate_free=tp["n"]["gate_free"]),
                   rule=(f"present: max balanced accuracy on {' + '.join(args.present_val)}; visible: max F1 of "
                         f"invisible corners on {' + '.join(args.val)} (perception/offline/thresholds.py)"))
-    meta = dict(load_weights(model, out, "thresholds").get("meta") or {})
+    meta = dict(load_torch(out).get("meta") or {})
     meta["thresholds"] = merged
     save_weights(model, out, meta)
     return merged

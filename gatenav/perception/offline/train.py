@@ -392,17 +392,26 @@ def train(cfg: TrainConfig, log=_STDOUT) -> dict:
     return {"history": history, "best": str(out / "best.pt"), "stopped": stopped, "thresholds": thresholds}
 
 
-@torch.no_grad()
 def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size: int = 256,
                          out: Path | None = None) -> dict:
     """Load ``best_path`` into ``model``, pick the heads' thresholds on ``data`` (``thresholds``) and
     write them into the file's metadata (``meta["thresholds"]``, read by the runtime and ``export``),
     or into a copy at ``out``."""
+    ck = load_weights(model, best_path, "train")
+    t = thresholds_on(model, data, device, batch_size)
+    meta = dict(ck.get("meta") or {})
+    meta["thresholds"] = t
+    save_weights(model, best_path if out is None else out, meta)
+    return t
+
+
+@torch.no_grad()
+def thresholds_on(model, data: dict, device, batch_size: int = 256) -> dict:
+    """The heads' thresholds (``thresholds.pick_thresholds``) of the loaded ``model`` on ``data``."""
     from gatenav.perception.models.decode import decode
 
     from .thresholds import pick_thresholds
 
-    ck = load_weights(model, best_path, "train")
     model.to(device).eval()
     vis, pres = [], []
     for i in range(0, len(data["image"]), batch_size):
@@ -410,9 +419,5 @@ def pick_best_thresholds(model, best_path: Path, data: dict, device, batch_size:
                          model.kind)
         vis.append(v)
         pres.append(p)
-    t = pick_thresholds(np.concatenate(vis), np.concatenate(pres), data["visible"].numpy(),
-                        data["gate_present"].numpy())
-    meta = dict(ck.get("meta") or {})
-    meta["thresholds"] = t
-    save_weights(model, best_path if out is None else out, meta)
-    return t
+    return pick_thresholds(np.concatenate(vis), np.concatenate(pres), data["visible"].numpy(),
+                           data["gate_present"].numpy())

@@ -45,7 +45,7 @@ def cmd_train(args) -> int:
                       seed=args.seed, time_budget_s=args.time_budget, threads=args.threads, device=args.device,
                       limit=args.limit, self_hidden_visible=args.self_hidden_visible,
                       self_hidden_min_visible=args.self_hidden_min_visible, two_gate_repeat=args.two_gate_repeat,
-                      nearer_gate_repeat=args.nearer_gate_repeat)
+                      nearer_gate_repeat=args.nearer_gate_repeat, aux_weight=args.aux_weight)
     if args.device:  # before any data is read: a device this machine lacks is the user's to fix
         import torch
 
@@ -239,6 +239,8 @@ def register(subparsers) -> None:
     tr.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                     help="constant (the paper's) or cosine decay to 0 over --epochs")
     tr.add_argument("--batch-size", type=_positive_int, default=64)
+    tr.add_argument("--aux-weight", type=_pos_float, default=1.0, metavar="W",
+                    help="weight of the visibility and gate-present cross-entropy against the corner loss (1)")
     tr.add_argument("--time-budget", type=_pos_float, metavar="S", help="stop after the epoch that passes S seconds")
     tr.add_argument("--seed", type=_seed, default=0)
     tr.add_argument("--threads", type=_positive_int, help="torch CPU threads")

@@ -599,3 +599,58 @@ def test_doc_hexdump_is_the_encoder_output():
     assert block, "docs/uart.md lost its example hexdump"
     assert block.group(1).strip() == hexdump(encode_message(DOC_EXAMPLE))
     assert GateLinkDecoder().feed(encode_message(DOC_EXAMPLE)) == [DOC_EXAMPLE]
+
+
+def test_the_fast_detection_encoder_packs_the_careful_ones_bytes():
+    """``_encode_detection_fast`` (plain Python numbers) against the field-by-field encoder with it switched
+    off, on random messages with values at and past every range's edge: the same bytes where it packs, None
+    (the careful way then converts or names the field) wherever the careful way would convert or refuse."""
+    import math
+
+    import numpy as np
+
+    import gatenav.hal.aideck.gate_protocol as gp
+
+    def careful(d):
+        fast = gp._encode_detection_fast
+        gp._encode_detection_fast = lambda d, v: None
+        try:
+            return gp._encode_detection(d, 2)
+        except ValueError as err:
+            return err
+        finally:
+            gp._encode_detection_fast = fast
+
+    rng = random.Random(3)
+
+    def num(lo, hi):  # mostly inside; now and then on an edge, just past it, NaN, inf or -0.0
+        if rng.random() < 0.95:
+            return rng.uniform(lo, hi)
+        return rng.choice([float(lo), float(hi), lo - 1e-9, hi + 1e-9, math.nan, math.inf, -0.0])
+
+    packed = fell_back = 0
+    for i in range(4000):
+        w, h = rng.choice([(160, 160), (324, 244), (1024, 1)] * 5 + [(0, 160), (1025, 160)])
+        corners = tuple((num(-w, 2 * w), num(-h, 2 * h)) for _ in range(4))
+        if i % 50 == 0:
+            corners = tuple(list(c) for c in corners)  # lists: the careful way takes them
+        visible = tuple(rng.random() < 0.7 for _ in range(4))
+        if i % 40 == 1:
+            visible = tuple(np.bool_(v) for v in visible)
+        d = GateDetection(
+            seq=rng.choice([0, 7, 0xFFFFFFFF, 12345] * 5 + [0x100000000, -1]), capture_time_s=num(0.0, 3e5),
+            corners_px=corners, visible=visible, confidence=num(0.0, 1.0),
+            model_id=rng.choice([0, 3, 0xFFFF] * 5 + [0x10000, np.uint16(4)]), image_size=(w, h),
+            age_at_send_s=rng.choice([None, num(0.0, 4294.967294), 0.02] * 3 + [np.float64(0.01), 4294.9672945]))
+        want = careful(d)
+        got = gp._encode_detection_fast(d, 2)
+        plain = i % 50 != 0 and i % 40 != 1 and type(d.model_id) is int and type(d.age_at_send_s) is not np.float64
+        if got is None:
+            # only what the careful way refuses, or would have to convert
+            assert not plain or isinstance(want, ValueError), d
+            fell_back += 1
+            continue
+        packed += 1
+        assert got == want, d
+    assert packed > 200 and fell_back > 1000  # both ways, often
+    assert gp._encode_detection_fast(d, 1) is None  # version 1: the careful way

@@ -80,3 +80,56 @@ def test_the_in_flight_corner_error_is_the_numpy_sum_bit_for_bit():
         if n:
             d2 = ((corners - true_uv) ** 2).sum(-1)[both]
             assert total == float(d2.sum()) and math.sqrt(total / n / 2.0) == math.sqrt(float(d2.mean()) / 2.0)
+
+
+def reference_detect(oracle: OracleDetector, frame):
+    """The numpy detect that the plain-float one replaced (random() and random(4) drawn apart, then the noise)."""
+    from gatenav.perception.detector import GateEstimate
+
+    pose = frame.capture_pose
+    cam_pos, R = camera_pose(oracle.camera_cfg, pose.position, pose.quaternion)
+    gate, uv, inside = oracle.truth(cam_pos, R, frame.timestamp)
+    rng, cfg = oracle.rng, oracle.cfg
+    miss = rng.random() < cfg.miss_rate
+    drop = rng.random(4) < cfg.corner_dropout
+    noise = rng.normal(0.0, cfg.noise_px, (4, 2)) if cfg.noise_px > 0 else np.zeros((4, 2))
+    if gate is None or miss:
+        return GateEstimate.none()
+    visible = inside & ~drop
+    if not visible.any():
+        return GateEstimate.none()
+    w, h = oracle.image_size
+    corners = uv + noise * visible[:, None]
+    corners[:, 0] = np.clip(corners[:, 0], -w, 2 * w)
+    corners[:, 1] = np.clip(corners[:, 1], -h, 2 * h)
+    return GateEstimate(corners, visible, 1.0)
+
+
+@pytest.mark.parametrize("noise_px, miss_rate, dropout", [(1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (40.0, 0.2, 0.3)])
+def test_detect_is_the_numpy_version_bit_for_bit(noise_px, miss_rate, dropout):
+    """The same estimates, to the bit, and the same random streams afterwards, on random poses (corners
+    off the image and clipped included: 40 px noise pushes some past the protocol's range)."""
+    import pybullet as p
+
+    from gatenav.hal.types import Frame, Pose
+
+    gates = [gate_geometry(g) for g in load_world("two_gates").gates]
+    cfg = OracleConfig(noise_px=noise_px, miss_rate=miss_rate, corner_dropout=dropout)
+    a = OracleDetector(cfg, CameraConfig(), gates, np.random.default_rng(5))
+    b = OracleDetector(cfg, CameraConfig(), gates, np.random.default_rng(5))
+    rng = np.random.default_rng(2)
+    seen = clipped = 0
+    for i in range(1500):
+        g = gates[rng.integers(len(gates))]
+        pos = g.centre + rng.normal(0.0, [1.5, 1.5, 0.3])
+        look = g.centre - pos
+        yaw = float(np.arctan2(look[1], look[0]) + rng.normal(0.0, 0.6))
+        quat = p.getQuaternionFromEuler([rng.normal(0, 0.15), rng.normal(0, 0.15), yaw])
+        frame = Frame(None, 0.01 * i, a.intrinsics, seq=i, capture_pose=Pose(tuple(pos), tuple(quat)))
+        got, want = a.detect(frame), reference_detect(b, frame)
+        assert got.corners_px.tobytes() == want.corners_px.tobytes()
+        assert got.visible.tolist() == want.visible.tolist() and got.confidence == want.confidence
+        seen += got.n_visible > 0
+        clipped += bool(np.any(np.abs(got.corners_px) >= 320.0))
+    assert a.rng.random() == b.rng.random()
+    assert seen > 300 and (noise_px < 40 or clipped > 0)

@@ -35,7 +35,6 @@ subscribes with :meth:`SimulatedGap8.on_bytes`; the UART stays the GAP8's.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import deque
@@ -242,7 +241,9 @@ class SimulatedGap8:
     def _send(self, msg, t: float) -> None:
         start = max(t, self._wire_free_at)
         if isinstance(msg, GateDetection):  # the GAP8 measures its own capture-to-send time
-            msg = dataclasses.replace(msg, age_at_send_s=self.clock(start) - msg.capture_time_s)
+            # dataclasses.replace's field-by-field copy, positionally (~3 us sooner)
+            msg = GateDetection(msg.seq, msg.capture_time_s, msg.corners_px, msg.visible, msg.confidence,
+                                msg.model_id, msg.image_size, self.clock(start) - msg.capture_time_s)
         data = encode_message(msg)
         done = start + len(data) * self.byte_time_s
         self._wire_free_at = done

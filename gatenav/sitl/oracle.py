@@ -31,6 +31,7 @@ from .world import GateInfo
 ORACLE_MODEL_ID = 0
 
 _nearest = oracle_kernel.nearest_gate_in_view
+_NO_NOISE = (0.0,) * 8  # noise_px 0: numpy's zeros, added all the same (-0.0 + 0.0 is 0.0)
 
 
 def _gate_arrays(gates: list[GateInfo]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -86,23 +87,29 @@ class OracleDetector(GateDetector):
             return GateEstimate.none()
         cam_pos, R = camera_pose(self.camera_cfg, pose.position, pose.quaternion)
         gate, uv, inside = self.truth(cam_pos, R, frame.timestamp)
-        rng = self.rng
-        # draw every random number every frame, so the streams do not shift with what is in view
-        miss = rng.random() < self.cfg.miss_rate
-        drop = rng.random(4) < self.cfg.corner_dropout
-        noise = rng.normal(0.0, self.cfg.noise_px, (4, 2)) if self.cfg.noise_px > 0 else np.zeros((4, 2))
-        if gate is None or miss:
+        cfg = self.cfg
+        # draw every random number every frame, so the streams do not shift with what is in view: the miss and
+        # the four dropouts as one call (the stream of random() then random(4)), then the noise
+        u = self.rng.random(5).tolist()
+        noise = self.rng.normal(0.0, cfg.noise_px, 8).tolist() if cfg.noise_px > 0 else _NO_NOISE
+        if gate is None or u[0] < cfg.miss_rate:
             self.last_gate = None
             return GateEstimate.none()
-        visible = inside & ~drop
-        if not visible.any():
+        dropout = cfg.corner_dropout
+        visible = [ins and not d < dropout for ins, d in zip(inside.tolist(), u[1:])]
+        if not any(visible):
             self.last_gate = None
             return GateEstimate.none()
-        w, h = self.image_size
-        corners = uv + noise * visible[:, None]
         # a network regresses all four; a corner far outside the image is reported clipped to the
-        # protocol's range, flagged not visible
-        corners[:, 0] = np.clip(corners[:, 0], -w, 2 * w)
-        corners[:, 1] = np.clip(corners[:, 1], -h, 2 * h)
+        # protocol's range, flagged not visible. Plain floats (numpy's calls on four corners cost ~50 us a
+        # frame): uv + noise * visible, then np.clip's max-then-min, the same IEEE operations, so the same bits
+        w, h = self.image_size
+        lo_u, hi_u, lo_v, hi_v = float(-w), float(2 * w), float(-h), float(2 * h)
+        corners = []
+        for k, (cu, cv) in enumerate(uv.tolist()):
+            m = 1.0 if visible[k] else 0.0
+            cu = cu + noise[2 * k] * m
+            cv = cv + noise[2 * k + 1] * m
+            corners.append((min(max(cu, lo_u), hi_u), min(max(cv, lo_v), hi_v)))
         self.last_gate = gate.name
-        return GateEstimate(corners, visible, 1.0)
+        return GateEstimate(np.array(corners, dtype=float), np.array(visible, dtype=bool), 1.0)

@@ -300,7 +300,58 @@ def _age_us(d: GateDetection, version: int) -> int | None:
     return min(us, AGE_NOT_MEASURED_US - 1)
 
 
+_DETECTION_KIND = int(MessageType.DETECTION)
+_MAX_AGE_S = (AGE_NOT_MEASURED_US - 1) / 1e6  # the largest age below the "not measured" marker: 71.6 minutes
+
+
+def _encode_detection_fast(d: GateDetection, version: int) -> bytes | None:
+    """The version-2 body of a detection made of plain Python numbers, as :func:`_encode_detection` packs it
+    (the same roundings, the same bytes), or None for anything else: a value out of range, NaN, a numpy
+    scalar, a list, ... go the careful way, which converts what it may and names the field it rejects.
+    The simulated GAP8 sends ~35 a second; the careful way's per-field checks cost ~10 us of each."""
+    if version != 2:
+        return None
+    seq, t, model_id, size, corners, visible, conf, age = (
+        d.seq, d.capture_time_s, d.model_id, d.image_size, d.corners_px, d.visible, d.confidence, d.age_at_send_s)
+    if not (type(seq) is int and type(model_id) is int and type(t) is float and type(conf) is float
+            and type(size) is tuple and len(size) == 2 and type(corners) is tuple and len(corners) == 4
+            and type(visible) is tuple and len(visible) == 4):
+        return None
+    w, h = size
+    # chained comparisons are False for NaN and +-inf is out of range: the finiteness checks too
+    if not (type(w) is int and type(h) is int and 0 < w <= MAX_IMAGE_SIZE and 0 < h <= MAX_IMAGE_SIZE
+            and 0 <= seq <= _U32 and 0 <= model_id <= _U16 and 0.0 <= t <= _MAX_TIME_S and 0.0 <= conf <= 1.0):
+        return None
+    flat = []
+    for corner in corners:
+        if type(corner) is not tuple or len(corner) != 2:
+            return None
+        u, v = corner
+        if not (type(u) is float and type(v) is float and -w <= u <= 2 * w and -h <= v <= 2 * h):
+            return None
+        flat += corner
+    mask = 0
+    for k, flag in enumerate(visible):
+        if type(flag) is not bool:
+            return None
+        if flag:
+            mask |= 1 << k
+    if age is None:
+        age_us = AGE_NOT_MEASURED_US
+    elif type(age) is float and 0.0 <= age <= _MAX_AGE_S:
+        age_us = min(round(age * 1e6), AGE_NOT_MEASURED_US - 1)
+    else:
+        return None
+    t_us = round(t * 1e6)
+    if t_us > _U64:
+        return None
+    return _DETECTION.pack(2, _DETECTION_KIND, seq, t_us, model_id, w, h, *flat, mask, conf, age_us)
+
+
 def _encode_detection(d: GateDetection, version: int) -> bytes:
+    fast = _encode_detection_fast(d, version)
+    if fast is not None:
+        return fast
     seq = _uint("GateDetection.seq", d.seq, _U32)
     t_us = _time_us("GateDetection.capture_time_s", d.capture_time_s)
     model_id = _uint("GateDetection.model_id", d.model_id, _U16)

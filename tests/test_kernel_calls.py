@@ -129,7 +129,44 @@ def test_a_simulation_binds_its_tick_to_the_compiled_entries():
                  "estimator": (sim.estimator._on_imu_array, front_kernel.on_imu_array),
                  "attitude": (sim.cascade._attitude_arrays, pid_kernel.attitude_step_arrays),
                  "actuate": (sim.vehicle._actuate, vehicle_kernel.actuate_tuples),
-                 "body frame": (sim._body_frame, vehicle_kernel.body_frame)}
+                 "body frame": (sim._body_frame, vehicle_kernel.body_frame),
+                 # the 100 Hz ones
+                 "prediction sums": (sim.estimator._take_prediction_sums, front_kernel.take_prediction_sums),
+                 "flow sums": (sim.estimator._take_flow_sums, front_kernel.take_flow_sums),
+                 "to world": (sim.estimator._to_world, front_kernel.to_world),
+                 "rpy": (sim.estimator._rpy_into, front_kernel.rpy_into),
+                 "position": (sim.cascade._position, pid_kernel.position_step)}
+        sim.run_until(0.5)
+        for name, fn, dispatcher in zip(("propagate", "condition", "flow"), sim.estimator._kernels(),
+                                        sim.estimator._dispatched):
+            bound[name] = (fn, dispatcher)
         assert not [name for name, (fn, dispatcher) in bound.items() if fn is dispatcher]
     finally:
         sim.close()
+
+
+def test_the_filters_new_arrays_are_checked_before_the_compiled_entries():
+    """filterpy's x and P are assigned anew by a reset or the Python reference path: an array of a layout the
+    compiled entries were not made for (here a Fortran-order P) goes to numba's dispatchers, the same values
+    then give the same estimates and covariance as the entries, and a C-order array goes back to them."""
+    from gatenav.config import load_config
+    from gatenav.sitl.simulator import Simulation
+
+    cfg = load_config(None, {"sitl.gap8.detector": "oracle", "sitl.sensors.camera.render": False})
+    a, b = Simulation(cfg), Simulation(cfg)
+    try:
+        for sim in (a, b):
+            sim.run_until(0.5)
+        est = b.estimator
+        assert est._kernels() is est._direct_k
+        est._ekf.P = np.asfortranarray(est._ekf.P)
+        assert est._kernels() is est._dispatched
+        for sim in (a, b):
+            sim.run_until(1.0)
+        ea, eb = a.estimate(), b.estimate()
+        assert ea == eb and np.array_equal(a.estimator._ekf.P, b.estimator._ekf.P)
+        est._ekf.P = np.ascontiguousarray(est._ekf.P)
+        assert est._kernels() is est._direct_k
+    finally:
+        a.close()
+        b.close()

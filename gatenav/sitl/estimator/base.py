@@ -155,6 +155,7 @@ class OnboardEstimator:
         self._fast = False  # calibrated and the feedback compiled: on_imu is front_kernel's
         front_kernel.warm_up()
         self._on_imu_array = _front_on_imu_array  # use_direct_calls: its compiled entry
+        self._take_prediction_sums, self._take_flow_sums = _take_prediction_sums, _take_flow_sums  # the same
         self._flow_k = flow_cfg.npix / flow_cfg.thetapix
         self._flow_r = (cfg.flow_std_counts * FLOW_RESOLUTION) ** 2
         self._tof_scale = cfg.tof_std_scale
@@ -392,6 +393,9 @@ class OnboardEstimator:
         compiled entry, no per-call dispatch): ``on_imu_array``'s ``s`` must then be a C-contiguous
         float64 array of six, as the simulation's own buffer is."""
         self._on_imu_array = direct(_front_on_imu_array, self._fe, 0.0, np.zeros(6))
+        # the 100 Hz takers of the sums read only the front end's own array
+        self._take_prediction_sums = direct(_take_prediction_sums, self._fe)
+        self._take_flow_sums = direct(_take_flow_sums, self._fe)
 
     def on_imu_array(self, t: float, s: np.ndarray) -> None:
         """:meth:`on_imu` of a sample at ``t`` held in an array (gyro x3, accelerometer x3, float64):
@@ -446,7 +450,7 @@ class OnboardEstimator:
         if tl is not None and dt <= 0.0:
             return
         self._t_predict = t
-        n, a0, a1, a2, g0, g1, g2 = _take_prediction_sums(self._fe)  # cleared there when n > 0
+        n, a0, a1, a2, g0, g1, g2 = self._take_prediction_sums(self._fe)  # cleared there when n > 0
         fresh = n > 0
         if fresh:
             inv = 1.0 / n
@@ -617,7 +621,7 @@ class OnboardEstimator:
     def on_flow(self, s: FlowSample) -> None:
         """A flow sample: both axes in one update (``mm_flow.c`` model)."""
         self._est = None
-        n, f0, f1, wx, wy = _take_flow_sums(self._fe)  # cleared there when n > 0
+        n, f0, f1, wx, wy = self._take_flow_sums(self._fe)  # cleared there when n > 0
         if n > 0:
             inv = 1.0 / n
             wx, wy = f0 * inv, f1 * inv

@@ -140,6 +140,11 @@ _RANGE_VERDICT = {InnovationGate.INSIDE: ADMITTED, InnovationGate.REFUSED: REFUS
                   InnovationGate.PERSISTENT: SURFACE_STEP}
 
 
+def _compiled_matrix(a) -> bool:
+    """What the compiled entries of ``KalmanEstimator.use_direct_calls`` read x and P as."""
+    return type(a) is np.ndarray and a.ndim == 2 and a.dtype == np.float64 and a.flags.c_contiguous
+
+
 class KalmanEstimator(OnboardEstimator):
     """kalman_core.c's 9-state error-state EKF (see the module docstring)."""
 
@@ -161,6 +166,45 @@ class KalmanEstimator(OnboardEstimator):
         kalman_kernel.warm_up()
         super().__init__(cfg, flow_cfg, imu_rate_hz)
         self._q4 = self._fe[QX:QW + 1]  # the quaternion the kernels update in place (x, y, z, w): a view
+        # the 100 Hz kernels (use_direct_calls swaps in their compiled entries): propagate, condition, flow_measure
+        self._k = self._dispatched = (kalman_kernel.propagate, kalman_kernel.condition, kalman_kernel.flow_measure)
+        self._kx = self._kP = None  # the filter's x and P last checked for the compiled entries
+        self._to_world, self._rpy_into = front_kernel.to_world, front_kernel.rpy_into
+
+    def use_direct_calls(self, direct) -> None:
+        """The front end's (``OnboardEstimator.use_direct_calls``) and the 100 Hz kernels' calls through
+        ``direct``. The filter's x and P are filterpy's attributes, which a reset (and the Python reference
+        path) assigns anew: each call checks that they are the arrays last seen, and an array not seen before
+        goes to the compiled entries only if it is a C-contiguous float64 matrix (what they read), else to
+        numba's dispatchers. Every other array argument is this object's own buffer."""
+        super().use_direct_calls(direct)
+        ekf, fe = self._ekf, self._fe
+        x, P, t = ekf.x, ekf.P, True
+        self._direct_k = (
+            direct(kalman_kernel.propagate, x, P, self._F, np.zeros(9), 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                   0.0, 0.01, 0.0, t),
+            direct(kalman_kernel.condition, x, P, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
+                   MAX_VELOCITY_MPS),
+            direct(kalman_kernel.flow_measure, x, P, self._z2, self._R2, self._q4, self._min_cov, MAX_COVARIANCE,
+                   MAX_POSITION_M, MAX_VELOCITY_MPS, 1.0, t, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, self._H_flow,
+                   self._hx_flow),
+        )
+        self._kx = self._kP = None
+        self._to_world = direct(front_kernel.to_world, fe, 0.0, 0.0, 0.0)
+        self._rpy_into = direct(front_kernel.rpy_into, fe)
+
+    def _kernels(self) -> tuple:
+        """(propagate, condition, flow_measure) for the filter's x and P now (``use_direct_calls``)."""
+        ekf = self._ekf
+        x, P = ekf.x, ekf.P
+        if x is self._kx and P is self._kP:
+            return self._k
+        direct = getattr(self, "_direct_k", None)
+        if direct is not None and _compiled_matrix(x) and _compiled_matrix(P):
+            self._k, self._kx, self._kP = direct, x, P
+        else:
+            self._k, self._kx, self._kP = self._dispatched, None, None
+        return self._k
 
     def reset(self, position: Vec3 = (0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
         super().reset(position, yaw)
@@ -199,8 +243,8 @@ class KalmanEstimator(OnboardEstimator):
         kd = ROTOR_DRAG_PER_S if flying else 0.0
         ekf = self._ekf
         qx, qy, qz, qw = self._q4.tolist()
-        kalman_kernel.propagate(ekf.x, ekf.P, self._F, self._qdiag, qx, qy, qz, qw,
-                                ax, ay, az, wx, wy, wz, dt, kd, fresh)
+        self._kernels()[0](ekf.x, ekf.P, self._F, self._qdiag, qx, qy, qz, qw, ax, ay, az, wx, wy, wz, dt, kd,
+                           fresh)
 
         if self._flying is False:
             ax, ay, az = self._acc_last
@@ -245,8 +289,8 @@ class KalmanEstimator(OnboardEstimator):
     def _condition(self) -> None:
         """base.OnboardEstimator._condition, in :func:`kalman_kernel.condition`."""
         ekf = self._ekf
-        status = kalman_kernel.condition(ekf.x, ekf.P, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
-                                         MAX_VELOCITY_MPS)
+        status = self._kernels()[1](ekf.x, ekf.P, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
+                                    MAX_VELOCITY_MPS)
         self._healthy = status == kalman_kernel.HEALTHY
 
     def _stop_at_floor(self, x: np.ndarray) -> None:
@@ -308,15 +352,17 @@ class KalmanEstimator(OnboardEstimator):
     def _flow_update(self, zm: np.ndarray, x: np.ndarray, R: tuple, z: float, floored: bool, c: float, g: float,
                      wx: float, wy: float) -> None:
         """base's flow update with :meth:`_flow_jacobian`'s H, in one :func:`kalman_kernel.flow_measure` call."""
-        status = kalman_kernel.flow_measure(x, self._ekf.P, zm, self._R2, self._q4, self._min_cov, MAX_COVARIANCE,
-                                            MAX_POSITION_M, MAX_VELOCITY_MPS, z, floored, c, g, wx, wy, R[6], R[7],
-                                            self._H_flow, self._hx_flow)
-        front_kernel.rpy_into(self._fe)  # the quaternion moved (finalize)
+        k = self._kernels()
+        if x is not self._kx or zm is not self._z2:  # another x than the filter's, another measurement buffer
+            k = self._dispatched
+        status = k[2](x, self._ekf.P, zm, self._R2, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
+                      MAX_VELOCITY_MPS, z, floored, c, g, wx, wy, R[6], R[7], self._H_flow, self._hx_flow)
+        self._rpy_into(self._fe)  # the quaternion moved (finalize)
         self._healthy = status == kalman_kernel.HEALTHY
 
     def _world_velocity(self, v: Vec3) -> Vec3:
         # to_world(rowmajor_from_quat(q), v), compiled: every estimate asks
-        return front_kernel.to_world(self._fe, float(v[0]), float(v[1]), float(v[2]))
+        return self._to_world(self._fe, float(v[0]), float(v[1]), float(v[2]))
 
     def _body_velocity(self, v: Vec3) -> Vec3:
         return v

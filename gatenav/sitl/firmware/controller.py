@@ -102,6 +102,7 @@ class PidCascade:
         self.pid_yaw_rate = Pid(fw.yaw_rate, dt_att, bank=bank, row=K.YAW_RATE)
         pid_kernel.warm_up()
         self._attitude_arrays = _attitude_step_arrays  # use_direct_calls: its compiled entry
+        self._position = _position_step  # the same
         self.thrust_base = thrust_base
         # posCtlPid.thrustMin, rLimit/pLimit, x/y/zVelMax: live values the loops read, as the firmware's
         self.thrust_min = fw.thrust_min
@@ -125,7 +126,7 @@ class PidCascade:
             self.thrust = 0.0
             return
         mode_xy = sp.mode_xy
-        self.body = _position_step(
+        self.body = self._position(
             self._bank, self._c, mode_xy == ABS, mode_xy == DISABLE, bool(sp.velocity_body), sp.mode_z == ABS,
             float(sp.x), float(sp.y), float(sp.z), float(sp.vx), float(sp.vy), float(sp.vz),
             float(sp.roll_deg), float(sp.pitch_deg), float(pos[0]), float(pos[1]), float(pos[2]),
@@ -142,11 +143,13 @@ class PidCascade:
                               rpy_rad[0], rpy_rad[1], rpy_rad[2], rates_rad[0], rates_rad[1], rates_rad[2])
 
     def use_direct_calls(self, direct) -> None:
-        """Call the attitude step through ``direct`` (the simulation's ``kernels.direct``): the mode flags
-        as bools, the setpoint as floats, and ``attitude_step_arrays``' arrays C-contiguous float64 of
-        three (the estimator's views)."""
+        """Call the attitude step and the position loops through ``direct`` (the simulation's
+        ``kernels.direct``): the mode flags as bools, the setpoint as floats, and ``attitude_step_arrays``'
+        arrays C-contiguous float64 of three (the estimator's views)."""
         self._attitude_arrays = direct(_attitude_step_arrays, self._bank, self._c, False, False, False, 0.0, 0.0,
                                        0.0, 0.0, np.zeros(3), np.zeros(3))
+        # the position loops: their four mode flags as bools, every number through float() (position_step)
+        self._position = direct(_position_step, self._bank, self._c, False, False, False, False, *([0.0] * 20))
 
     def attitude_step_arrays(self, sp: ControlSetpoint, rpy_rad: np.ndarray, rates_rad: np.ndarray) -> tuple[int, int, int, int]:
         """:meth:`attitude_step` with the attitude and the rates in float64 arrays of three (the

@@ -190,3 +190,29 @@ def test_two_gate_views_come_k_times_per_epoch_and_an_old_dataset_is_refused(obl
     with pytest.raises(Exception, match="two_gate_repeat must be a whole number >= 1"):
         train(TrainConfig(model="frontnet", train=[str(oblique_lab)], out=str(tmp_path / "y"), two_gate_repeat=0),
               log=None)
+
+
+def test_aux_weight_from_the_command_line_scales_the_heads_loss(tiny_lab, tmp_path):
+    """``gatenav train --aux-weight W``: the run's config records W, and the validation loss of the same
+    weights is the corner loss plus W times the heads' cross-entropy (the corner part does not move)."""
+    import torch
+
+    from gatenav.perception.offline.data import load_arrays, to_tensors
+    from gatenav.perception.offline.train import evaluate_loss
+    from gatenav.perception.model_files import load_weights
+    from gatenav.perception.registry import build_model
+
+    out = tmp_path / "run"
+    assert main(["train", "frontnet", "--train", str(tiny_lab), "--out", str(out), "--epochs", "1",
+                 "--batch-size", "8", "--threads", "2", "--aux-weight", "3.5"]) == 0
+    assert json.loads((out / "history.json").read_text())["config"]["aux_weight"] == 3.5
+    m = build_model("frontnet")
+    load_weights(m, out / "best.pt")
+    data = to_tensors(load_arrays(tiny_lab))
+    one, w = (evaluate_loss(m, m.kind, data, torch.device("cpu"), aux_weight=a) for a in (1.0, 3.5))
+    assert one["corner_loss"] == w["corner_loss"]
+    bce = one["loss"] - one["corner_loss"]
+    assert bce > 0 and w["loss"] - w["corner_loss"] == pytest.approx(3.5 * bce, rel=1e-5)
+    with pytest.raises(SystemExit) as err:  # argparse: usage, exit 2
+        main(["train", "frontnet", "--train", str(tiny_lab), "--out", str(tmp_path / "x"), "--aux-weight", "0"])
+    assert err.value.code == 2

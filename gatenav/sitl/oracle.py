@@ -101,7 +101,7 @@ class OracleDetector(GateDetector):
             self.last_gate = None
             return GateEstimate.none()
         # a network regresses all four; a corner far outside the image is reported clipped to the
-        # protocol's range, flagged not visible. Plain floats (numpy's calls on four corners cost ~50 us a
+        # protocol's range, flagged not visible. Plain floats (numpy's calls on four corners cost ~20 us a
         # frame): uv + noise * visible, then np.clip's max-then-min, the same IEEE operations, so the same bits
         w, h = self.image_size
         lo_u, hi_u, lo_v, hi_v = float(-w), float(2 * w), float(-h), float(2 * h)

@@ -308,7 +308,7 @@ def _encode_detection_fast(d: GateDetection, version: int) -> bytes | None:
     """The version-2 body of a detection made of plain Python numbers, as :func:`_encode_detection` packs it
     (the same roundings, the same bytes), or None for anything else: a value out of range, NaN, a numpy
     scalar, a list, ... go the careful way, which converts what it may and names the field it rejects.
-    The simulated GAP8 sends ~35 a second; the careful way's per-field checks cost ~10 us of each."""
+    The simulated GAP8 sends ~35 a second; the careful way's per-field checks are most of its ~14 us a message."""
     if version != 2:
         return None
     seq, t, model_id, size, corners, visible, conf, age = (

@@ -168,6 +168,7 @@ class KalmanEstimator(OnboardEstimator):
         self._q4 = self._fe[QX:QW + 1]  # the quaternion the kernels update in place (x, y, z, w): a view
         # the 100 Hz kernels (use_direct_calls swaps in their compiled entries): propagate, condition, flow_measure
         self._k = self._dispatched = (kalman_kernel.propagate, kalman_kernel.condition, kalman_kernel.flow_measure)
+        self._direct_k = None  # their compiled entries, once use_direct_calls has made them
         self._kx = self._kP = None  # the filter's x and P last checked for the compiled entries
         self._to_world, self._rpy_into = front_kernel.to_world, front_kernel.rpy_into
 
@@ -179,17 +180,16 @@ class KalmanEstimator(OnboardEstimator):
         numba's dispatchers. Every other array argument is this object's own buffer."""
         super().use_direct_calls(direct)
         ekf, fe = self._ekf, self._fe
-        x, P, t = ekf.x, ekf.P, True
+        x, P, flag = ekf.x, ekf.P, True
         self._direct_k = (
             direct(kalman_kernel.propagate, x, P, self._F, np.zeros(9), 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                   0.0, 0.01, 0.0, t),
+                   0.0, 0.01, 0.0, flag),
             direct(kalman_kernel.condition, x, P, self._q4, self._min_cov, MAX_COVARIANCE, MAX_POSITION_M,
                    MAX_VELOCITY_MPS),
             direct(kalman_kernel.flow_measure, x, P, self._z2, self._R2, self._q4, self._min_cov, MAX_COVARIANCE,
-                   MAX_POSITION_M, MAX_VELOCITY_MPS, 1.0, t, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, self._H_flow,
+                   MAX_POSITION_M, MAX_VELOCITY_MPS, 1.0, flag, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, self._H_flow,
                    self._hx_flow),
         )
-        self._kx = self._kP = None
         self._to_world = direct(front_kernel.to_world, fe, 0.0, 0.0, 0.0)
         self._rpy_into = direct(front_kernel.rpy_into, fe)
 
@@ -199,7 +199,7 @@ class KalmanEstimator(OnboardEstimator):
         x, P = ekf.x, ekf.P
         if x is self._kx and P is self._kP:
             return self._k
-        direct = getattr(self, "_direct_k", None)
+        direct = self._direct_k
         if direct is not None and _compiled_matrix(x) and _compiled_matrix(P):
             self._k, self._kx, self._kP = direct, x, P
         else:
